@@ -1,0 +1,174 @@
+"""Pure converters: core ``Outputs`` -> plain values -> standard ROS messages.
+
+Two steps so that every consumer sees the same numbers: ``output_values`` flattens an
+``Outputs`` into the labelled floats of ``STATE_FIELDS`` (knee values 0.0 for a scene without a
+leg); the ``*_message`` builders turn those values into messages. No function here holds state:
+the node keeps the last good sample and decides what to publish when values are non-finite
+(``non_finite_fields``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, Float64MultiArray, Header, MultiArrayDimension
+
+from msg_defs.interface import (
+    BASE_FRAME_ID,
+    KNEE_JOINT_NAME,
+    ROD_JOINT_NAME,
+    SCALAR_OUTPUTS,
+    STATE_FIELDS,
+)
+
+__all__ = [
+    "OK", "WARN", "ERROR", "STALE",
+    "StatusReport",
+    "output_values",
+    "non_finite_fields",
+    "stamp_from_ns",
+    "ns_from_stamp",
+    "scalar_messages",
+    "rod_state_message",
+    "joint_state_message",
+    "state_message",
+    "output_messages",
+    "clock_message",
+    "diagnostic_array",
+    "command_value",
+]
+
+OK, WARN, ERROR, STALE = 0, 1, 2, 3  # DiagnosticStatus levels (bytes on the wire)
+
+
+def _attr(obj: Any, path: str) -> Any:
+    """Resolve ``"voltage_v[0]"`` or ``"stroke_m"`` on an Outputs-like object."""
+    if path.endswith("]"):
+        name, index = path[:-1].split("[")
+        return getattr(obj, name)[int(index)]
+    return getattr(obj, path)
+
+
+def output_values(out: Any) -> dict[str, float]:
+    """Flatten ``sim_core.simulator.Outputs`` into ``{label: float}`` in ``STATE_FIELDS`` order.
+
+    Absent knee values (scene without a leg, ``None``) become 0.0.
+    """
+    values: dict[str, float] = {}
+    for label, path in STATE_FIELDS:
+        v = _attr(out, path)
+        values[label] = 0.0 if v is None else float(v)
+    return values
+
+
+def non_finite_fields(values: Mapping[str, float]) -> list[str]:
+    return [k for k, v in values.items() if not math.isfinite(v)]
+
+
+def stamp_from_ns(t_ns: int) -> Time:
+    t_ns = int(t_ns)
+    return Time(sec=t_ns // 1_000_000_000, nanosec=t_ns % 1_000_000_000)
+
+
+def ns_from_stamp(stamp: Any) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def _label_of(path: str) -> str:
+    for label, p in STATE_FIELDS:
+        if p == path:
+            return label
+    raise KeyError(path)
+
+
+#: topic key -> STATE_FIELDS label, for the std_msgs/Float64 outputs
+SCALAR_LABELS: dict[str, str] = {t.key: _label_of(t.outputs_field) for t in SCALAR_OUTPUTS}
+__all__.append("SCALAR_LABELS")
+
+
+def scalar_messages(values: Mapping[str, float]) -> dict[str, Float64]:
+    return {key: Float64(data=float(values[label])) for key, label in SCALAR_LABELS.items()}
+
+
+def _header(stamp_ns: int, frame_id: str) -> Header:
+    return Header(stamp=stamp_from_ns(stamp_ns), frame_id=frame_id)
+
+
+def rod_state_message(values: Mapping[str, float], stamp_ns: int, joint_prefix: str = "") -> JointState:
+    return JointState(
+        header=_header(stamp_ns, BASE_FRAME_ID),
+        name=[joint_prefix + ROD_JOINT_NAME],
+        position=[float(values["stroke_m"])],
+        velocity=[float(values["velocity_m_per_s"])],
+        effort=[float(values["actuator_force_n"])],
+    )
+
+
+def joint_state_message(values: Mapping[str, float], stamp_ns: int, joint_prefix: str = "") -> JointState:
+    """Knee joint state (REP 103 units: rad, rad/s, N*m). Header frame_id is empty, as is usual."""
+    return JointState(
+        header=_header(stamp_ns, ""),
+        name=[joint_prefix + KNEE_JOINT_NAME],
+        position=[float(values["knee_angle_rad"])],
+        velocity=[float(values["knee_velocity_rad_per_s"])],
+        effort=[float(values["knee_torque_nm"])],
+    )
+
+
+def state_message(values: Mapping[str, float]) -> Float64MultiArray:
+    labels = [label for label, _ in STATE_FIELDS]
+    msg = Float64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label=",".join(labels), size=len(labels), stride=len(labels))]
+    msg.layout.data_offset = 0
+    msg.data = [float(values[label]) for label in labels]
+    return msg
+
+
+def output_messages(values: Mapping[str, float], stamp_ns: int, has_leg: bool,
+                    joint_prefix: str = "") -> dict[str, Any]:
+    """Every data output for one publish instant, keyed by topic key (no diagnostics, no clock)."""
+    msgs: dict[str, Any] = dict(scalar_messages(values))
+    msgs["rod_state"] = rod_state_message(values, stamp_ns, joint_prefix)
+    msgs["state"] = state_message(values)
+    if has_leg:
+        msgs["joint_states"] = joint_state_message(values, stamp_ns, joint_prefix)
+    return msgs
+
+
+def clock_message(t_ns: int) -> Clock:
+    return Clock(clock=stamp_from_ns(t_ns))
+
+
+@dataclass
+class StatusReport:
+    """One ``DiagnosticStatus`` as plain data."""
+
+    name: str
+    level: int
+    message: str
+    hardware_id: str = ""
+    values: dict[str, Any] = field(default_factory=dict)
+
+
+def diagnostic_array(stamp_ns: int, reports: list[StatusReport]) -> DiagnosticArray:
+    arr = DiagnosticArray(header=_header(stamp_ns, ""))
+    for r in reports:
+        arr.status.append(DiagnosticStatus(
+            level=bytes([int(r.level)]),
+            name=r.name,
+            message=r.message,
+            hardware_id=r.hardware_id,
+            values=[KeyValue(key=str(k), value=str(v)) for k, v in r.values.items()],
+        ))
+    return arr
+
+
+def command_value(msg: Float64) -> float:
+    """The raw commanded value of a ``std_msgs/Float64`` voltage command (may be non-finite)."""
+    return float(msg.data)
