@@ -1,0 +1,758 @@
+"""Write and read real rosbag2 bags (MCAP or sqlite3) with the ``rosbags`` library.
+
+Messages are serialized with the rosbags typestore of ROS 2 Kilted (``Stores.ROS2_KILTED``), so the
+bags carry Kilted type hashes (RIHS01) and message definitions and open in ``ros2 bag``, Foxglove,
+rosbags and the independent ``mcap`` reader.  ``rclpy.serialization.serialize_message`` is never
+used for writing: it may return padding past the real CDR length, which rosbags rejects
+(``docs``: DESIGN.md, Bags).  Raw bytes received from DDS are checked with the typestore and
+re-serialized when they do not match the canonical CDR length.
+
+Durability (the *chunk interval*)
+---------------------------------
+A :class:`BagWriter` keeps the messages of the current chunk in memory and writes them out at
+least every ``chunk_interval_s`` seconds of wall time (and whenever a chunk exceeds
+``chunk_size_bytes``), then flushes the file (``fsync`` optional) and rewrites a snapshot of
+``metadata.yaml``.  After a ``SIGKILL`` or a power cut:
+
+- ``sqlite3`` bags open as they are, up to the last committed chunk;
+- ``mcap`` bags lack the summary and footer: the independent ``mcap`` stream reader reads every
+  flushed chunk, and :func:`recover_bag` (like ``ros2 bag reindex``) writes a complete copy.
+
+A clean :meth:`BagWriter.close` (what the recorder does on SIGINT/SIGTERM) loses nothing.
+"""
+
+from __future__ import annotations
+
+import errno
+import io
+import math
+import os
+import re
+import sqlite3
+import time
+from collections import defaultdict
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rosbags.interfaces import Nodetype, Qos, QosDurability, QosHistory, QosLiveliness
+from rosbags.interfaces import QosReliability, QosTime
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer, WriterError
+from rosbags.rosbag2.metadata import dump_qos_v9
+from rosbags.typesys import Stores, get_typestore
+
+__all__ = [
+    "BagWriteError",
+    "BagWriter",
+    "DEFAULT_CHUNK_INTERVAL_S",
+    "DEFAULT_CHUNK_SIZE_BYTES",
+    "STORAGES",
+    "TopicSeries",
+    "BagSeries",
+    "typestore",
+    "ros_type_name",
+    "from_rclpy",
+    "serialize",
+    "canonical_cdr",
+    "qos_from_rclpy",
+    "read_messages",
+    "read_series",
+    "recover_bag",
+    "bag_summary",
+    "write_offline_bag",
+    "offline_messages",
+]
+
+#: Default wall-clock interval between chunk flushes [s]; bounds what a SIGKILL can lose.
+DEFAULT_CHUNK_INTERVAL_S = 1.0
+#: A chunk is also written out when its uncompressed size exceeds this [bytes] (rosbags' own
+#: limit is 1 MiB; MCAP's usual chunk size is 768 KiB..4 MiB).
+DEFAULT_CHUNK_SIZE_BYTES = 768 * 1024
+#: Storage plugin names accepted by ``storage=`` (the rosbag2 names).
+STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
+
+_TYPESTORE = None
+
+
+def typestore():
+    """The shared rosbags typestore of ROS 2 Kilted."""
+    global _TYPESTORE
+    if _TYPESTORE is None:
+        _TYPESTORE = get_typestore(Stores.ROS2_KILTED)
+    return _TYPESTORE
+
+
+class BagWriteError(RuntimeError):
+    """A bag cannot be created or written (unwritable path, disk full, existing bag, ...)."""
+
+
+# ---------------------------------------------------------------------------------------------
+# rclpy message -> rosbags message
+
+
+def ros_type_name(msg_or_cls: Any) -> str:
+    """ROS type name ``pkg/msg/Type`` of an rclpy message instance or class."""
+    cls = msg_or_cls if isinstance(msg_or_cls, type) else type(msg_or_cls)
+    module = cls.__module__.split(".")  # e.g. std_msgs.msg._float64
+    if len(module) >= 2 and module[1] in ("msg", "srv", "action"):
+        return f"{module[0]}/{module[1]}/{cls.__name__}"
+    # rosbags classes are named pkg__msg__Type
+    if "__" in cls.__name__:
+        return cls.__name__.replace("__", "/")
+    raise TypeError(f"not a ROS message class: {cls!r}")
+
+
+_DTYPES = {
+    "bool": np.bool_, "byte": np.uint8, "char": np.uint8, "octet": np.uint8,
+    "int8": np.int8, "uint8": np.uint8, "int16": np.int16, "uint16": np.uint16,
+    "int32": np.int32, "uint32": np.uint32, "int64": np.int64, "uint64": np.uint64,
+    "float32": np.float32, "float64": np.float64,
+}
+
+
+def _scalar(value: Any, base: str) -> Any:
+    if base in ("byte", "char", "octet") and isinstance(value, (bytes, bytearray)):
+        return value[0] if value else 0
+    if base == "string" or base == "wstring":
+        return str(value)
+    if base == "bool":
+        return bool(value)
+    if base.startswith("float"):
+        return float(value)
+    return int(value)
+
+
+def _convert(value: Any, node: tuple, store) -> Any:
+    kind, arg = node
+    if kind == Nodetype.BASE:
+        return _scalar(value, arg[0])
+    if kind == Nodetype.NAME:
+        return from_rclpy(value, store, typename=arg)
+    # ARRAY or SEQUENCE: arg = (element node, length)
+    elem, _length = arg
+    if elem[0] == Nodetype.BASE and elem[1][0] in _DTYPES:
+        if isinstance(value, (bytes, bytearray)):
+            return np.frombuffer(bytes(value), dtype=np.uint8).copy()
+        items = [_scalar(v, elem[1][0]) for v in value] if not isinstance(value, np.ndarray) else value
+        return np.asarray(items, dtype=_DTYPES[elem[1][0]])
+    return [_convert(v, elem, store) for v in value]
+
+
+def from_rclpy(msg: Any, store=None, *, typename: str | None = None) -> Any:
+    """Convert an rclpy message (or a rosbags message, returned as is) to a rosbags message."""
+    store = store or typestore()
+    typename = typename or ros_type_name(msg)
+    cls = store.types[typename]
+    if isinstance(msg, cls):
+        return msg
+    _consts, fields = store.fielddefs[typename]
+    return cls(**{name: _convert(getattr(msg, name), node, store) for name, node in fields})
+
+
+def serialize(msg: Any, store=None) -> bytes:
+    """CDR bytes of an rclpy or rosbags message, serialized by the rosbags typestore."""
+    store = store or typestore()
+    typename = ros_type_name(msg)
+    return bytes(store.serialize_cdr(from_rclpy(msg, store, typename=typename), typename))
+
+
+def canonical_cdr(data: bytes, typename: str, store=None) -> bytes:
+    """``data`` if it is exactly one CDR message of ``typename``, else the re-serialized message.
+
+    DDS and ``serialize_message`` may append alignment padding (e.g. ``JointState(effort=[])``);
+    the typestore deserializer tolerates some of it and re-serializing yields the exact length.
+    """
+    store = store or typestore()
+    try:
+        store.deserialize_cdr(data, typename)
+        return bytes(data)
+    except Exception:  # noqa: BLE001 - size mismatch: decode leniently below
+        pass
+    for trim in range(1, 8):
+        try:
+            msg = store.deserialize_cdr(data[:-trim], typename)
+        except Exception:  # noqa: BLE001
+            continue
+        return bytes(store.serialize_cdr(msg, typename))
+    raise ValueError(f"not a CDR message of type {typename} ({len(data)} bytes)")
+
+
+def qos_from_rclpy(profile: Any) -> Qos:
+    """rosbags Qos record of an ``rclpy.qos.QoSProfile`` (for the bag's offered_qos_profiles)."""
+    def dur(d) -> QosTime:
+        ns = int(getattr(d, "nanoseconds", 0) or 0)
+        if ns <= 0 or ns >= 2**63 - 1:
+            return QosTime(2147483647, 4294967295)  # "infinite", as rosbag2 writes it
+        return QosTime(ns // 1_000_000_000, ns % 1_000_000_000)
+
+    return Qos(
+        history=QosHistory(int(profile.history)),
+        depth=int(profile.depth),
+        reliability=QosReliability(int(profile.reliability)),
+        durability=QosDurability(int(profile.durability)),
+        deadline=dur(profile.deadline),
+        lifespan=dur(profile.lifespan),
+        liveliness=QosLiveliness(int(profile.liveliness)),
+        liveliness_lease_duration=dur(profile.liveliness_lease_duration),
+        avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions),
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Writer
+
+
+def _os_error_text(err: BaseException) -> str:
+    if isinstance(err, OSError) and err.errno is not None:
+        name = errno.errorcode.get(err.errno, str(err.errno))
+        return f"{err.strerror or err} [{name}]"
+    return str(err)
+
+
+class BagWriter:
+    """A rosbag2 bag being written, with a bounded-loss flush policy (see the module docstring).
+
+    ``BagWriter(path, storage="mcap", chunk_interval_s=1.0)``; ``add_topic(topic, msgtype, qos)``,
+    then ``write(topic, t_ns, msg)`` (rclpy or rosbags message) or ``write_raw(topic, t_ns, cdr)``;
+    ``close()``.  A context manager.  Every failure is a :class:`BagWriteError` whose message names
+    the path and the OS error; after one, the writer is ``failed`` and refuses further writes.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        *,
+        storage: str = "mcap",
+        chunk_interval_s: float = DEFAULT_CHUNK_INTERVAL_S,
+        chunk_size_bytes: int = DEFAULT_CHUNK_SIZE_BYTES,
+        fsync: bool = False,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        if storage not in STORAGES:
+            raise BagWriteError(f"storage must be one of {sorted(STORAGES)}, got {storage!r}")
+        if not (chunk_interval_s > 0 and math.isfinite(chunk_interval_s)):
+            raise BagWriteError(f"chunk_interval_s must be a positive number, got {chunk_interval_s!r}")
+        self.path = Path(path)
+        self.storage = storage
+        self.chunk_interval_s = float(chunk_interval_s)
+        self.chunk_size_bytes = int(chunk_size_bytes)
+        self.fsync = bool(fsync)
+        self._clock = clock
+        self._store = typestore()
+        self._writer: Writer | None = None
+        self._connections: dict[str, Any] = {}
+        self._types: dict[str, str] = {}
+        self._last_flush = clock()
+        self.failed: BagWriteError | None = None
+        self.message_count = 0
+        self.bytes_written = 0  # CDR payload bytes
+        self.flush_count = 0
+
+    # -- lifecycle --
+    def open(self) -> "BagWriter":
+        parent = self.path.parent if str(self.path.parent) else Path(".")
+        if self.path.exists():
+            raise BagWriteError(f"cannot create bag {self.path}: it exists already (rosbag2 never overwrites)")
+        try:
+            parent.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise BagWriteError(f"cannot create bag {self.path}: {_os_error_text(err)}") from err
+        if not os.access(parent, os.W_OK | os.X_OK):
+            raise BagWriteError(f"cannot create bag {self.path}: directory {parent} is not writable")
+        writer = Writer(self.path, version=9, storage_plugin=STORAGES[self.storage])
+        try:
+            writer.open()
+        except (OSError, WriterError, sqlite3.Error) as err:
+            raise BagWriteError(f"cannot create bag {self.path}: {_os_error_text(err)}") from err
+        self._writer = writer
+        self._last_flush = self._clock()
+        return self
+
+    def __enter__(self) -> "BagWriter":
+        return self.open() if self._writer is None else self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @property
+    def is_open(self) -> bool:
+        return self._writer is not None
+
+    @property
+    def topics(self) -> dict[str, str]:
+        """topic -> message type of every registered connection."""
+        return dict(self._types)
+
+    def counts(self) -> dict[str, int]:
+        """Messages written per topic so far."""
+        assert self._writer is not None or self.failed is not None
+        w = self._writer
+        if w is None:
+            return {}
+        return {c.topic: w.counts[c.id] for c in w.connections}
+
+    def add_topic(self, topic: str, msgtype: str, qos: Qos | Any | None = None) -> None:
+        """Register a topic; ``msgtype`` as ``pkg/msg/Type``; ``qos`` rclpy or rosbags profile."""
+        self._check()
+        if topic in self._connections:
+            if self._types[topic] != msgtype:
+                raise BagWriteError(f"topic {topic} already recorded as {self._types[topic]}, not {msgtype}")
+            return
+        if msgtype not in self._store.types:
+            raise BagWriteError(f"unknown message type {msgtype!r} for topic {topic}")
+        profiles = []
+        if qos is not None:
+            profiles = [qos if isinstance(qos, Qos) else qos_from_rclpy(qos)]
+        try:
+            conn = self._writer.add_connection(topic, msgtype, typestore=self._store, offered_qos_profiles=profiles)
+        except (OSError, sqlite3.Error) as err:
+            self._fail(err)
+        self._connections[topic] = conn
+        self._types[topic] = msgtype
+
+    def write(self, topic: str, t_ns: int, msg: Any) -> None:
+        """Serialize ``msg`` with the typestore and append it at log time ``t_ns`` [ns]."""
+        typename = self._types.get(topic) or ros_type_name(msg)
+        if topic not in self._connections:
+            self.add_topic(topic, typename)
+        data = self._store.serialize_cdr(from_rclpy(msg, self._store, typename=typename), typename)
+        self.write_raw(topic, t_ns, data, checked=True)
+
+    def write_raw(self, topic: str, t_ns: int, data: bytes | memoryview, *, checked: bool = False) -> None:
+        """Append already serialized CDR bytes (made canonical unless ``checked``)."""
+        self._check()
+        if not checked:
+            data = canonical_cdr(bytes(data), self._types[topic], self._store)
+        try:
+            self._writer.write(self._connections[topic], int(t_ns), data)
+        except (OSError, sqlite3.Error) as err:
+            self._fail(err)
+        self.message_count += 1
+        self.bytes_written += len(data)
+        self.maybe_flush()
+
+    def maybe_flush(self) -> bool:
+        """Flush when the chunk interval has elapsed or the chunk is full; True if flushed."""
+        if self._writer is None:
+            return False
+        now = self._clock()
+        storage = self._writer.storage
+        full = self.storage == "mcap" and storage.chunk.bio.tell() >= self.chunk_size_bytes
+        if full or now - self._last_flush >= self.chunk_interval_s:
+            self.flush()
+            return True
+        return False
+
+    def flush(self) -> None:
+        """Write the pending chunk, flush (and fsync) the file, rewrite metadata.yaml."""
+        self._check()
+        storage = self._writer.storage
+        try:
+            if self.storage == "mcap":
+                if storage.chunk.msgs:
+                    storage.close_chunk()
+                storage.bio.flush()
+                if self.fsync:
+                    os.fsync(storage.bio.fileno())
+            else:
+                storage.conn.commit()
+            self._write_metadata_snapshot()
+        except (OSError, sqlite3.Error) as err:
+            self._fail(err)
+        self._last_flush = self._clock()
+        self.flush_count += 1
+
+    def close(self) -> None:
+        """Finish the bag: last chunk, summary/footer (mcap) or commit (sqlite3), metadata.yaml."""
+        writer, self._writer = self._writer, None
+        if writer is None:
+            return
+        if self.failed is not None:
+            try:
+                writer.close()  # best effort: everything already flushed stays readable
+            except Exception:  # noqa: BLE001
+                try:
+                    writer.abort()
+                except Exception:  # noqa: BLE001
+                    pass
+            return
+        try:
+            writer.close()
+        except (OSError, sqlite3.Error) as err:
+            self.failed = BagWriteError(f"cannot finish bag {self.path}: {_os_error_text(err)}")
+            raise self.failed from err
+
+    # -- internals --
+    def _check(self) -> None:
+        if self.failed is not None:
+            raise self.failed
+        if self._writer is None:
+            raise BagWriteError(f"bag {self.path} is not open")
+
+    def _fail(self, err: BaseException):
+        self.failed = BagWriteError(f"cannot write bag {self.path}: {_os_error_text(err)}")
+        raise self.failed from err
+
+    def _write_metadata_snapshot(self) -> None:
+        """metadata.yaml as rosbag2 would write it on close, for the data flushed so far."""
+        from ruamel.yaml import YAML  # a rosbags dependency
+
+        w = self._writer
+        fname = w.storage.path.name
+        count = sum(w.counts.values())
+        start = w.min_timestamp if count else 0
+        duration = max(0, w.max_timestamp - w.min_timestamp) if count else 0
+        info = {
+            "version": 9,
+            "storage_identifier": self.storage,
+            "relative_file_paths": [fname],
+            "duration": {"nanoseconds": duration},
+            "starting_time": {"nanoseconds_since_epoch": start},
+            "message_count": count,
+            "topics_with_message_count": [
+                {
+                    "topic_metadata": {
+                        "name": c.topic,
+                        "type": c.msgtype,
+                        "serialization_format": c.ext.serialization_format,
+                        "offered_qos_profiles": dump_qos_v9(c.ext.offered_qos_profiles),
+                        "type_description_hash": c.digest,
+                    },
+                    "message_count": w.counts[c.id],
+                }
+                for c in w.connections
+            ],
+            "compression_format": "",
+            "compression_mode": "",
+            "files": [{
+                "path": fname,
+                "starting_time": {"nanoseconds_since_epoch": start},
+                "duration": {"nanoseconds": duration},
+                "message_count": count,
+            }],
+            "custom_data": {"dcdea_ros.incomplete": "true"},
+            "ros_distro": "rosbags",
+        }
+        yaml = YAML(typ="safe")
+        yaml.default_flow_style = False
+        text = io.StringIO()
+        yaml.dump({"rosbag2_bagfile_information": info}, text)
+        tmp = self.path / "metadata.yaml.tmp"
+        tmp.write_text(text.getvalue(), "utf8")
+        tmp.replace(self.path / "metadata.yaml")
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading
+
+
+def read_messages(path: str | os.PathLike, topics: Iterable[str] | None = None) -> Iterator[tuple[str, int, Any]]:
+    """Yield ``(topic, log_time_ns, rosbags message)`` in log-time order (rosbags reader)."""
+    store = typestore()
+    wanted = set(topics) if topics is not None else None
+    with Reader(Path(path)) as reader:
+        conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
+        for conn, t_ns, raw in reader.messages(connections=conns):
+            yield conn.topic, t_ns, store.deserialize_cdr(raw, conn.msgtype)
+
+
+@dataclass
+class TopicSeries:
+    """One topic as arrays: log time ``t_s`` [s] and one array per numeric field.
+
+    ``std_msgs/Float64`` -> ``data``; ``sensor_msgs/JointState`` -> ``<joint>.position``,
+    ``<joint>.velocity``, ``<joint>.effort`` and ``stamp_s``; ``rosgraph_msgs/Clock`` ->
+    ``clock_s``; ``std_msgs/Float64MultiArray`` whose ``layout.dim[0].label`` is a comma-separated
+    list of the values (``dcdea/state``) -> one array per label, else ``data`` (2-D); other
+    types: ``t_s`` (and ``stamp_s`` if stamped) only, the messages in ``messages``.
+    """
+
+    topic: str
+    msgtype: str
+    t_s: np.ndarray
+    fields: dict[str, np.ndarray]
+    messages: list[Any] = field(default_factory=list, repr=False)
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        return self.fields[key]
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+
+BagSeries = dict  # topic -> TopicSeries
+
+
+def _stamp_s(stamp: Any) -> float:
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def read_series(path: str | os.PathLike, topics: Iterable[str] | None = None,
+                keep_messages: bool = False) -> dict[str, TopicSeries]:
+    """Every (chosen) topic of a bag as a :class:`TopicSeries`, keyed by topic name."""
+    times: dict[str, list[int]] = defaultdict(list)
+    values: dict[str, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
+    kept: dict[str, list[Any]] = defaultdict(list)
+    types: dict[str, str] = {}
+    with Reader(Path(path)) as reader:
+        for c in reader.connections:
+            if topics is None or c.topic in set(topics):
+                types[c.topic] = c.msgtype
+    store = typestore()
+    with Reader(Path(path)) as reader:
+        conns = [c for c in reader.connections if c.topic in types]
+        for conn, t_ns, raw in reader.messages(connections=conns):
+            msg = store.deserialize_cdr(raw, conn.msgtype)
+            topic = conn.topic
+            times[topic].append(t_ns)
+            vals = values[topic]
+            if conn.msgtype == "std_msgs/msg/Float64":
+                vals["data"].append(msg.data)
+            elif conn.msgtype == "sensor_msgs/msg/JointState":
+                vals["stamp_s"].append(_stamp_s(msg.header.stamp))
+                for i, name in enumerate(msg.name):
+                    for part in ("position", "velocity", "effort"):
+                        arr = getattr(msg, part)
+                        vals[f"{name}.{part}"].append(float(arr[i]) if i < len(arr) else math.nan)
+            elif conn.msgtype == "std_msgs/msg/Float64MultiArray":
+                labels = msg.layout.dim[0].label.split(",") if msg.layout.dim else []
+                if len(labels) == len(msg.data) and len(labels) > 1:
+                    for label, value in zip(labels, msg.data):
+                        vals[label].append(float(value))
+                else:
+                    vals["data"].append(np.asarray(msg.data, dtype=float))
+            elif conn.msgtype == "rosgraph_msgs/msg/Clock":
+                vals["clock_s"].append(_stamp_s(msg.clock))
+            elif hasattr(msg, "header") and hasattr(msg.header, "stamp"):
+                vals["stamp_s"].append(_stamp_s(msg.header.stamp))
+            if keep_messages:
+                kept[topic].append(msg)
+    return {
+        topic: TopicSeries(
+            topic, msgtype,
+            np.asarray(times.get(topic, []), dtype=np.int64) * 1e-9,
+            {k: np.asarray(v, dtype=float) for k, v in values.get(topic, {}).items()},
+            kept.get(topic, []),
+        )
+        for topic, msgtype in types.items()
+    }
+
+
+def bag_summary(path: str | os.PathLike) -> dict[str, Any]:
+    """Storage, file size [bytes], message count, duration [s] and per-topic counts of a bag."""
+    path = Path(path)
+    with Reader(path) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        storage = "mcap" if any(path.glob("*.mcap")) else "sqlite3"
+        duration = reader.duration * 1e-9 if reader.message_count else 0.0
+        n = reader.message_count
+    size = sum(p.stat().st_size for p in path.iterdir() if p.is_file())
+    return {"path": str(path), "storage": storage, "bytes": size, "messages": n,
+            "duration_s": duration, "topics": counts}
+
+
+# ---------------------------------------------------------------------------------------------
+# Recovery after SIGKILL
+
+
+def _read_truncated_mcap(file: Path):
+    """(channels, schemas, messages) from every complete record of a possibly truncated MCAP."""
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Message, Schema
+    from mcap.stream_reader import StreamReader
+
+    schemas: dict[int, Any] = {}
+    channels: dict[int, Any] = {}
+    messages: list[tuple[int, int, bytes]] = []
+    with open(file, "rb") as f:
+        reader = StreamReader(f, skip_magic=False, emit_chunks=False)
+        try:
+            for record in reader.records:
+                if isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+                elif isinstance(record, Message):
+                    messages.append((record.channel_id, record.log_time, bytes(record.data)))
+        except (McapError, EOFError, ValueError, AssertionError, Exception):  # truncated tail
+            pass
+    return channels, schemas, messages
+
+
+def recover_bag(src: str | os.PathLike, dst: str | os.PathLike | None = None) -> Path:
+    """Make a complete bag from one cut short (SIGKILL): every flushed chunk, nothing more.
+
+    ``src`` is the bag directory.  sqlite3 bags only get a fresh ``metadata.yaml`` (their committed
+    rows are intact) and are returned as ``src``.  MCAP bags are re-written to ``dst`` (default
+    ``<src>_recovered``) and ``dst`` is returned.  Like ``ros2 bag reindex``, without ROS.
+    """
+    from rosbags.rosbag2.metadata import parse_qos
+
+    src = Path(src)
+    files = sorted(src.glob("*.mcap"))
+    if not files:
+        db3 = sorted(src.glob("*.db3"))
+        if not db3:
+            raise FileNotFoundError(f"no .mcap or .db3 file in {src}")
+        _rewrite_sqlite_metadata(src, db3[0])
+        return src
+    dst = Path(dst) if dst is not None else src.with_name(src.name + "_recovered")
+    channels, schemas, messages = _read_truncated_mcap(files[0])
+    messages.sort(key=lambda m: m[1])
+    with BagWriter(dst, storage="mcap") as out:
+        for cid, ch in sorted(channels.items()):
+            qos_text = ch.metadata.get("offered_qos_profiles", "")
+            try:
+                qos = parse_qos(qos_text) if qos_text else []
+            except Exception:  # noqa: BLE001
+                qos = []
+            out.add_topic(ch.topic, schemas[ch.schema_id].name, qos[0] if qos else None)
+        for cid, t_ns, data in messages:
+            out.write_raw(channels[cid].topic, t_ns, data)
+    return dst
+
+
+def _rewrite_sqlite_metadata(bag: Path, db3: Path) -> None:
+    from ruamel.yaml import YAML
+
+    con = sqlite3.connect(f"file:{db3}?mode=ro", uri=True)
+    try:
+        topics = con.execute(
+            "SELECT id, name, type, serialization_format, offered_qos_profiles, type_description_hash FROM topics"
+        ).fetchall()
+        counts = dict(con.execute("SELECT topic_id, COUNT(*) FROM messages GROUP BY topic_id").fetchall())
+        tmin, tmax = con.execute("SELECT MIN(timestamp), MAX(timestamp) FROM messages").fetchone()
+    finally:
+        con.close()
+    count = sum(counts.values())
+    start = tmin or 0
+    duration = (tmax - tmin) if count else 0
+    yaml = YAML(typ="safe")
+    info = {
+        "version": 9, "storage_identifier": "sqlite3", "relative_file_paths": [db3.name],
+        "duration": {"nanoseconds": duration}, "starting_time": {"nanoseconds_since_epoch": start},
+        "message_count": count,
+        "topics_with_message_count": [
+            {"topic_metadata": {"name": name, "type": typ, "serialization_format": fmt,
+                                "offered_qos_profiles": yaml.load(qos) if qos else [],
+                                "type_description_hash": digest},
+             "message_count": counts.get(tid, 0)}
+            for tid, name, typ, fmt, qos, digest in topics
+        ],
+        "compression_format": "", "compression_mode": "",
+        "files": [{"path": db3.name, "starting_time": {"nanoseconds_since_epoch": start},
+                   "duration": {"nanoseconds": duration}, "message_count": count}],
+        "custom_data": {"dcdea_ros.recovered": "true"}, "ros_distro": "rosbags",
+    }
+    yaml.default_flow_style = False
+    text = io.StringIO()
+    yaml.dump({"rosbag2_bagfile_information": info}, text)
+    (bag / "metadata.yaml").write_text(text.getvalue(), "utf8")
+
+
+# ---------------------------------------------------------------------------------------------
+# Offline runs -> bag (``dcdea simulate ... --bag OUT``)
+
+
+def _outputs_value(out: Any, path: str) -> float:
+    """Value of an Outputs attribute path such as ``"current_a[0]"``; None becomes 0.0."""
+    m = re.fullmatch(r"(\w+)(?:\[(\d)\])?", path)
+    if m is None:
+        raise ValueError(f"bad Outputs field path {path!r}")
+    value = getattr(out, m.group(1))
+    if m.group(2) is not None:
+        value = value[int(m.group(2))]
+    return 0.0 if value is None else float(value)
+
+
+def _join(namespace: str, name: str) -> str:
+    if name.startswith("/"):
+        return name
+    ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
+    return f"{ns}/{name}"
+
+
+def offline_messages(outputs: Any, *, has_leg: bool, store=None) -> list[tuple[str, Any]]:
+    """``[(topic key, rosbags message)]`` the live device publishes for one ``Outputs``.
+
+    Follows ``msg_defs.interface``: every scalar output as ``std_msgs/Float64``, ``rod_state`` and
+    (with a leg) ``joint_states`` as ``sensor_msgs/JointState`` stamped with ``Outputs.t_s``,
+    ``state`` as ``std_msgs/Float64MultiArray`` labelled with ``STATE_FIELDS``.
+    """
+    from msg_defs import interface as api
+
+    store = store or typestore()
+    T = store.types
+    sec, nsec = divmod(int(round(outputs.t_s * 1e9)), 1_000_000_000)
+    header = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec),
+                                      frame_id=api.BASE_FRAME_ID)
+    msgs: list[tuple[str, Any]] = []
+    for spec in api.SCALAR_OUTPUTS:
+        msgs.append((spec.key, T["std_msgs/msg/Float64"](data=_outputs_value(outputs, spec.outputs_field))))
+    joint = T["sensor_msgs/msg/JointState"]
+    msgs.append(("rod_state", joint(
+        header=header, name=[api.ROD_JOINT_NAME],
+        position=np.array([outputs.stroke_m]), velocity=np.array([outputs.velocity_m_per_s]),
+        effort=np.array([outputs.actuator_force_n]))))
+    labels = [label for label, _ in api.STATE_FIELDS]
+    dim = T["std_msgs/msg/MultiArrayDimension"](label=",".join(labels), size=len(labels), stride=len(labels))
+    msgs.append(("state", T["std_msgs/msg/Float64MultiArray"](
+        layout=T["std_msgs/msg/MultiArrayLayout"](dim=[dim], data_offset=0),
+        data=np.array([_outputs_value(outputs, f) for _, f in api.STATE_FIELDS]))))
+    if has_leg and outputs.knee_angle_rad is not None:
+        msgs.append(("joint_states", joint(
+            header=header, name=[api.KNEE_JOINT_NAME],
+            position=np.array([outputs.knee_angle_rad]),
+            velocity=np.array([outputs.knee_velocity_rad_per_s or 0.0]),
+            effort=np.array([outputs.knee_torque_nm or 0.0]))))
+    return msgs
+
+
+def write_offline_bag(path: str | os.PathLike, scene: Any, outputs_series: Iterable[Any], *,
+                      storage: str = "mcap", namespace: str = "", with_clock: bool = True,
+                      chunk_interval_s: float = DEFAULT_CHUNK_INTERVAL_S) -> dict[str, int]:
+    """Write an offline sim_core run as the bag the live device would have produced.
+
+    ``outputs_series`` is an iterable of ``sim_core.simulator.Outputs`` (one per publish
+    instant, e.g. every 4 ms for the device's 250 Hz).  Every message is stamped, and logged, at
+    the simulated time ``Outputs.t_s``; topics, types and QoS are those of ``msg_defs`` under
+    ``namespace`` (e.g. ``"/leg_left"``); ``/clock`` is added when ``with_clock``.  No DDS and no
+    rclpy are involved, so it runs as fast as the core.  Returns the message count per topic.
+    """
+    from msg_defs import interface as api
+
+    has_leg = bool(getattr(scene, "has_leg", False))
+    store = typestore()
+    T = store.types
+    keys = [s.key for s in api.SCALAR_OUTPUTS] + ["rod_state", "state"] + (["joint_states"] if has_leg else [])
+    with BagWriter(path, storage=storage, chunk_interval_s=chunk_interval_s) as bag:
+        names = {}
+        for key in keys + (["clock"] if with_clock else []):
+            spec = api.topic(key)
+            names[key] = _join(namespace, spec.name)
+            bag.add_topic(names[key], spec.type_name, _qos_from_spec(spec.qos))
+        if getattr(scene, "name", None):
+            bag._writer.set_custom_data("dcdea_ros.scene", str(scene.name))
+        for out in outputs_series:
+            t_ns = int(round(out.t_s * 1e9))
+            if with_clock:
+                sec, nsec = divmod(t_ns, 1_000_000_000)
+                bag.write(names["clock"], t_ns,
+                          T["rosgraph_msgs/msg/Clock"](clock=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec)))
+            for key, msg in offline_messages(out, has_leg=has_leg, store=store):
+                bag.write(names[key], t_ns, msg)
+        return bag.counts()
+
+
+def _qos_from_spec(spec: Any) -> Qos:
+    """rosbags Qos of a ``msg_defs.interface.QosSpec`` (keep-last, no deadline/lifespan)."""
+    inf = QosTime(2147483647, 4294967295)
+    return Qos(
+        history=QosHistory.KEEP_LAST, depth=int(spec.depth),
+        reliability=QosReliability.RELIABLE if spec.reliability == "reliable" else QosReliability.BEST_EFFORT,
+        durability=QosDurability.VOLATILE if spec.durability == "volatile" else QosDurability.TRANSIENT_LOCAL,
+        deadline=inf, lifespan=inf, liveliness=QosLiveliness.AUTOMATIC, liveliness_lease_duration=inf,
+        avoid_ros_namespace_conventions=False,
+    )

@@ -1,0 +1,190 @@
+"""URDF of the three-segment leg (thigh, shank, foot) and the actuator rod, from the leg parameters.
+
+Kinematics follow ``sim_core.params.Leg``: the body (root link ``dcdea_base``, the actuator
+housing, carrying ``body_mass_kg``) rides a vertical guide above the ankle, the foot stays flat
+on the ground, and the knee flexion ``q`` (0 = straight leg) is the only driven joint
+(``knee_joint``, published on ``joint_states``).  The hip and ankle are ``mimic`` joints of the
+knee so that ``robot_state_publisher`` keeps the body upright and the foot flat:
+hip = ``beta(q)``, ankle = ``alpha(q)`` with ``alpha + beta = q``.  For equal thigh and shank
+(the default) ``alpha = beta = q/2`` exactly; otherwise the mimic ratios are those at the rest
+flexion ``knee_flexion_at_rest_rad`` (URDF mimic joints are linear).
+
+Frames: x forward (towards the toe), z up, joints rotate about y.  The prismatic
+``dcdea_rod_joint`` (position = stroke, published on ``dcdea/rod_state``) moves the rod link
+along z in the housing.  Link masses are lumped on slender-rod inertias; joint effort and
+velocity limits are nominal (URDF requires them; the simulator enforces the physics).
+
+Run ``python -m dcdea_ros.urdf_gen [--scene NAME] [-o urdf/dcdea_leg.urdf]`` to regenerate the
+committed file (a test fails when it drifts from the parameters).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+from xml.sax.saxutils import quoteattr
+
+__all__ = ["LegGeometry", "leg_geometry", "generate_urdf", "main", "DEFAULT_SCENE", "URDF_FILE"]
+
+#: The scene whose leg the committed URDF describes.
+DEFAULT_SCENE = "leg_energy_recovery"
+#: Path of the committed URDF, relative to the repository root (installed to share/dcdea_ros/urdf/).
+URDF_FILE = "urdf/dcdea_leg.urdf"
+
+KNEE_JOINT = "knee_joint"
+ROD_JOINT = "dcdea_rod_joint"
+BASE_LINK = "dcdea_base"
+
+
+@dataclass(frozen=True)
+class LegGeometry:
+    """What the URDF needs from ``sim_core.params.Leg`` [m, kg, rad]."""
+
+    thigh_length_m: float
+    shank_length_m: float
+    foot_length_m: float
+    ankle_height_m: float
+    body_mass_kg: float
+    thigh_mass_kg: float
+    shank_mass_kg: float
+    foot_mass_kg: float
+    knee_flexion_at_rest_rad: float
+    rod_mass_kg: float = 0.002
+    rod_height_m: float = 0.026
+
+
+def leg_geometry(params: Any) -> LegGeometry:
+    """LegGeometry from ``sim_core.params.ModelParams`` (or a bare ``Leg``)."""
+    leg = getattr(params, "leg", params)
+    extra = {}
+    if hasattr(params, "load"):
+        extra["rod_mass_kg"] = float(params.load.rod_mass_kg)
+    if hasattr(params, "geometry"):
+        extra["rod_height_m"] = float(params.geometry.rod_height_m)
+    names = [f for f in LegGeometry.__dataclass_fields__ if f not in ("rod_mass_kg", "rod_height_m")]
+    return LegGeometry(**{n: float(getattr(leg, n)) for n in names}, **extra)
+
+
+def mimic_ratios(g: LegGeometry) -> tuple[float, float]:
+    """(hip, ankle) multipliers of the knee angle: beta(q0)/q0 and alpha(q0)/q0."""
+    l1, l2, q = g.thigh_length_m, g.shank_length_m, g.knee_flexion_at_rest_rad
+    if math.isclose(l1, l2):
+        return 0.5, 0.5
+    dist = math.sqrt(l1 * l1 + l2 * l2 + 2 * l1 * l2 * math.cos(q))  # hip-ankle distance
+    alpha = math.asin(l1 * math.sin(q) / dist)  # shank from vertical, at the ankle
+    return (q - alpha) / q, alpha / q
+
+
+def _rod_inertia(m: float, length: float, radius: float = 0.003) -> str:
+    ixx = m * (3 * radius * radius + length * length) / 12.0
+    izz = m * radius * radius / 2.0
+    return (f'<inertia ixx="{ixx:.6e}" ixy="0" ixz="0" iyy="{ixx:.6e}" iyz="0" izz="{izz:.6e}"/>')
+
+
+def _box_inertia(m: float, x: float, y: float, z: float) -> str:
+    return (f'<inertia ixx="{m * (y * y + z * z) / 12:.6e}" ixy="0" ixz="0" '
+            f'iyy="{m * (x * x + z * z) / 12:.6e}" iyz="0" izz="{m * (x * x + y * y) / 12:.6e}"/>')
+
+
+def _link(name: str, mass: float, com_z: float, inertia: str, visual: str, com_x: float = 0.0) -> str:
+    return f"""  <link name="{name}">
+    <inertial>
+      <origin xyz="{com_x:.6g} 0 {com_z:.6g}" rpy="0 0 0"/>
+      <mass value="{mass:.6g}"/>
+      {inertia}
+    </inertial>
+    <visual>
+      {visual}
+    </visual>
+    <collision>
+      {visual}
+    </collision>
+  </link>
+"""
+
+
+def _cyl(length: float, radius: float = 0.003, z: float | None = None) -> str:
+    z = -length / 2 if z is None else z
+    return (f'<origin xyz="0 0 {z:.6g}" rpy="0 0 0"/>\n'
+            f'      <geometry><cylinder radius="{radius}" length="{length:.6g}"/></geometry>')
+
+
+def generate_urdf(params: Any, robot_name: str = "dcdea_leg") -> str:
+    """URDF text for ``params`` (ModelParams, Leg or LegGeometry)."""
+    g = params if isinstance(params, LegGeometry) else leg_geometry(params)
+    hip_k, ankle_k = mimic_ratios(g)
+    l1, l2, lf = g.thigh_length_m, g.shank_length_m, g.foot_length_m
+    body = 0.02
+    links = [
+        _link(BASE_LINK, g.body_mass_kg, 0.0, _box_inertia(g.body_mass_kg, body, body, body),
+              f'<origin xyz="0 0 0" rpy="0 0 0"/>\n      <geometry><box size="{body} {body} {body}"/></geometry>'),
+        _link("dcdea_rod", g.rod_mass_kg, 0.0, _rod_inertia(g.rod_mass_kg, g.rod_height_m, 0.002),
+              _cyl(g.rod_height_m, 0.002, 0.0)),
+        _link("thigh", g.thigh_mass_kg, -l1 / 2, _rod_inertia(g.thigh_mass_kg, l1), _cyl(l1)),
+        _link("shank", g.shank_mass_kg, -l2 / 2, _rod_inertia(g.shank_mass_kg, l2), _cyl(l2)),
+        _link("foot", g.foot_mass_kg, -g.ankle_height_m / 2,
+              _box_inertia(g.foot_mass_kg, lf, 0.01, max(g.ankle_height_m, 1e-3)),
+              f'<origin xyz="{lf / 2:.6g} 0 {-g.ankle_height_m / 2:.6g}" rpy="0 0 0"/>\n'
+              f'      <geometry><box size="{lf:.6g} 0.01 {max(g.ankle_height_m, 1e-3):.6g}"/></geometry>',
+              com_x=lf / 2),
+    ]
+    limit = 'effort="10" velocity="100"'
+    joints = f"""  <joint name="{ROD_JOINT}" type="prismatic">
+    <parent link="{BASE_LINK}"/>
+    <child link="dcdea_rod"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+    <axis xyz="0 0 1"/>
+    <limit lower="{-g.rod_height_m / 2:.6g}" upper="{g.rod_height_m / 2:.6g}" {limit}/>
+  </joint>
+  <joint name="hip_joint" type="revolute">
+    <parent link="{BASE_LINK}"/>
+    <child link="thigh"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+    <axis xyz="0 -1 0"/>
+    <limit lower="0" upper="3.14159" {limit}/>
+    <mimic joint="{KNEE_JOINT}" multiplier="{hip_k:.9g}" offset="0"/>
+  </joint>
+  <joint name="{KNEE_JOINT}" type="revolute">
+    <parent link="thigh"/>
+    <child link="shank"/>
+    <origin xyz="0 0 {-l1:.6g}" rpy="0 0 0"/>
+    <axis xyz="0 1 0"/>
+    <limit lower="0" upper="3.0" {limit}/>
+    <dynamics damping="0" friction="0"/>
+  </joint>
+  <joint name="ankle_joint" type="revolute">
+    <parent link="shank"/>
+    <child link="foot"/>
+    <origin xyz="0 0 {-l2:.6g}" rpy="0 0 0"/>
+    <axis xyz="0 -1 0"/>
+    <limit lower="0" upper="3.14159" {limit}/>
+    <mimic joint="{KNEE_JOINT}" multiplier="{ankle_k:.9g}" offset="0"/>
+  </joint>
+"""
+    return (f'<?xml version="1.0"?>\n'
+            f'<!-- Generated by dcdea_ros.urdf_gen from the leg parameters; do not edit by hand. -->\n'
+            f'<robot name={quoteattr(robot_name)}>\n' + "".join(links) + joints + "</robot>\n")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scene", default=DEFAULT_SCENE, help="scene whose leg parameters to use")
+    ap.add_argument("-o", "--output", default="-", help="output file ('-' = stdout)")
+    args = ap.parse_args(argv)
+    from sim_core.scene import load_scene
+
+    text = generate_urdf(load_scene(args.scene).params)
+    if args.output == "-":
+        sys.stdout.write(text)
+    else:
+        Path(args.output).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.output).write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
