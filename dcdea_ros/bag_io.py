@@ -5,7 +5,7 @@ bags carry Kilted type hashes (RIHS01) and message definitions and open in ``ros
 rosbags and the independent ``mcap`` reader.  ``rclpy.serialization.serialize_message`` is never
 used for writing: it may return padding past the real CDR length, which rosbags rejects
 (``docs``: DESIGN.md, Bags).  Raw bytes received from DDS are checked with the typestore and
-re-serialized when they do not match the canonical CDR length.
+decoded and re-encoded by the typestore (see :func:`canonical_cdr`).
 
 Durability (the *chunk interval*)
 ---------------------------------
@@ -56,6 +56,7 @@ __all__ = [
     "from_rclpy",
     "serialize",
     "canonical_cdr",
+    "rclpy_message_class",
     "qos_from_rclpy",
     "read_messages",
     "read_series",
@@ -158,25 +159,34 @@ def serialize(msg: Any, store=None) -> bytes:
     return bytes(store.serialize_cdr(from_rclpy(msg, store, typename=typename), typename))
 
 
-def canonical_cdr(data: bytes, typename: str, store=None) -> bytes:
-    """``data`` if it is exactly one CDR message of ``typename``, else the re-serialized message.
+def rclpy_message_class(typename: str) -> type:
+    """The rclpy message class of ``pkg/msg/Type``."""
+    import importlib
 
-    DDS and ``serialize_message`` may append alignment padding (e.g. ``JointState(effort=[])``);
-    the typestore deserializer tolerates some of it and re-serializing yields the exact length.
+    pkg, kind, name = typename.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+
+
+def canonical_cdr(data: bytes, typename: str, store=None) -> bytes:
+    """The typestore's own CDR bytes for the message ``data`` encodes.
+
+    ``serialize_message`` (and so possibly DDS) leaves uninitialised alignment bytes and may
+    append garbage past the real length (e.g. ``JointState(effort=[])``, non-ASCII names);
+    rosbags rejects such data, and the garbage would make bags differ run to run.  So every
+    message is decoded and re-encoded: by the typestore when it accepts the bytes, else by rclpy.
     """
     store = store or typestore()
     try:
-        store.deserialize_cdr(data, typename)
-        return bytes(data)
-    except Exception:  # noqa: BLE001 - size mismatch: decode leniently below
-        pass
-    for trim in range(1, 8):
+        msg = store.deserialize_cdr(data, typename)
+    except Exception:  # noqa: BLE001 - size mismatch: let rclpy decode it
+        from rclpy.serialization import deserialize_message
+
         try:
-            msg = store.deserialize_cdr(data[:-trim], typename)
-        except Exception:  # noqa: BLE001
-            continue
-        return bytes(store.serialize_cdr(msg, typename))
-    raise ValueError(f"not a CDR message of type {typename} ({len(data)} bytes)")
+            msg = from_rclpy(deserialize_message(bytes(data), rclpy_message_class(typename)), store,
+                             typename=typename)
+        except Exception as err:  # noqa: BLE001
+            raise ValueError(f"not a CDR message of type {typename} ({len(data)} bytes): {err}") from err
+    return bytes(store.serialize_cdr(msg, typename))
 
 
 def qos_from_rclpy(profile: Any) -> Qos:
@@ -656,17 +666,6 @@ def _rewrite_sqlite_metadata(bag: Path, db3: Path) -> None:
 # Offline runs -> bag (``dcdea simulate ... --bag OUT``)
 
 
-def _outputs_value(out: Any, path: str) -> float:
-    """Value of an Outputs attribute path such as ``"current_a[0]"``; None becomes 0.0."""
-    m = re.fullmatch(r"(\w+)(?:\[(\d)\])?", path)
-    if m is None:
-        raise ValueError(f"bad Outputs field path {path!r}")
-    value = getattr(out, m.group(1))
-    if m.group(2) is not None:
-        value = value[int(m.group(2))]
-    return 0.0 if value is None else float(value)
-
-
 def _join(namespace: str, name: str) -> str:
     if name.startswith("/"):
         return name
@@ -674,44 +673,24 @@ def _join(namespace: str, name: str) -> str:
     return f"{ns}/{name}"
 
 
-def offline_messages(outputs: Any, *, has_leg: bool, store=None) -> list[tuple[str, Any]]:
+def offline_messages(outputs: Any, *, has_leg: bool, joint_prefix: str = "",
+                     store=None) -> list[tuple[str, Any]]:
     """``[(topic key, rosbags message)]`` the live device publishes for one ``Outputs``.
 
-    Follows ``msg_defs.interface``: every scalar output as ``std_msgs/Float64``, ``rod_state`` and
-    (with a leg) ``joint_states`` as ``sensor_msgs/JointState`` stamped with ``Outputs.t_s``,
-    ``state`` as ``std_msgs/Float64MultiArray`` labelled with ``STATE_FIELDS``.
+    Built by ``msg_defs.convert.output_messages`` -- the converters the sim node uses -- and
+    stamped with ``Outputs.t_s``, then converted to rosbags messages.
     """
-    from msg_defs import interface as api
+    from msg_defs import convert
 
     store = store or typestore()
-    T = store.types
-    sec, nsec = divmod(int(round(outputs.t_s * 1e9)), 1_000_000_000)
-    header = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec),
-                                      frame_id=api.BASE_FRAME_ID)
-    msgs: list[tuple[str, Any]] = []
-    for spec in api.SCALAR_OUTPUTS:
-        msgs.append((spec.key, T["std_msgs/msg/Float64"](data=_outputs_value(outputs, spec.outputs_field))))
-    joint = T["sensor_msgs/msg/JointState"]
-    msgs.append(("rod_state", joint(
-        header=header, name=[api.ROD_JOINT_NAME],
-        position=np.array([outputs.stroke_m]), velocity=np.array([outputs.velocity_m_per_s]),
-        effort=np.array([outputs.actuator_force_n]))))
-    labels = [label for label, _ in api.STATE_FIELDS]
-    dim = T["std_msgs/msg/MultiArrayDimension"](label=",".join(labels), size=len(labels), stride=len(labels))
-    msgs.append(("state", T["std_msgs/msg/Float64MultiArray"](
-        layout=T["std_msgs/msg/MultiArrayLayout"](dim=[dim], data_offset=0),
-        data=np.array([_outputs_value(outputs, f) for _, f in api.STATE_FIELDS]))))
-    if has_leg and outputs.knee_angle_rad is not None:
-        msgs.append(("joint_states", joint(
-            header=header, name=[api.KNEE_JOINT_NAME],
-            position=np.array([outputs.knee_angle_rad]),
-            velocity=np.array([outputs.knee_velocity_rad_per_s or 0.0]),
-            effort=np.array([outputs.knee_torque_nm or 0.0]))))
-    return msgs
+    values = convert.output_values(outputs)
+    msgs = convert.output_messages(values, int(round(outputs.t_s * 1e9)), has_leg, joint_prefix)
+    return [(key, from_rclpy(msg, store)) for key, msg in msgs.items()]
 
 
 def write_offline_bag(path: str | os.PathLike, scene: Any, outputs_series: Iterable[Any], *,
                       storage: str = "mcap", namespace: str = "", with_clock: bool = True,
+                      joint_prefix: str = "",
                       chunk_interval_s: float = DEFAULT_CHUNK_INTERVAL_S) -> dict[str, int]:
     """Write an offline sim_core run as the bag the live device would have produced.
 
@@ -719,7 +698,7 @@ def write_offline_bag(path: str | os.PathLike, scene: Any, outputs_series: Itera
     instant, e.g. every 4 ms for the device's 250 Hz).  Every message is stamped, and logged, at
     the simulated time ``Outputs.t_s``; topics, types and QoS are those of ``msg_defs`` under
     ``namespace`` (e.g. ``"/leg_left"``); ``/clock`` is added when ``with_clock``.  No DDS and no
-    rclpy are involved, so it runs as fast as the core.  Returns the message count per topic.
+    ``rclpy.init`` are involved (only the message classes), so it runs as fast as the core.  Returns the message count per topic.
     """
     from msg_defs import interface as api
 
@@ -741,7 +720,7 @@ def write_offline_bag(path: str | os.PathLike, scene: Any, outputs_series: Itera
                 sec, nsec = divmod(t_ns, 1_000_000_000)
                 bag.write(names["clock"], t_ns,
                           T["rosgraph_msgs/msg/Clock"](clock=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec)))
-            for key, msg in offline_messages(out, has_leg=has_leg, store=store):
+            for key, msg in offline_messages(out, has_leg=has_leg, joint_prefix=joint_prefix, store=store):
                 bag.write(names[key], t_ns, msg)
         return bag.counts()
 
