@@ -1,0 +1,178 @@
+"""Fixed-step integrators (compiled) and the scipy reference, all on the same ``model.rhs``.
+
+A method is data: explicit Runge-Kutta methods are Butcher tableaux, linearly implicit
+methods are Rosenbrock (W-form) tableaux with the stage rule
+
+    (I - gamma h J) k_i = f(x + h sum_j a_ij k_j) + sum_j c_ij k_j,   x+ = x + h sum_i m_i k_i,
+
+with J the Jacobian at the step start (forward differences). Inputs are held constant over a
+step (zero-order hold), so every step is autonomous and no stage reaches across an edge.
+The integrators know nothing about membranes: they see ``rhs(x, u, P, F, dx)``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+
+from . import model
+
+__all__ = ["Method", "METHODS", "EXPLICIT", "LINEARLY_IMPLICIT", "step", "step_w", "tableau_arrays"]
+
+
+@dataclass(frozen=True)
+class Method:
+    """One fixed-step method as coefficients. kind: 0 explicit RK, 1 Rosenbrock (W-form)."""
+
+    name: str
+    kind: int
+    order: int
+    A: tuple  # stage coupling a_ij (lower triangular)
+    weights: tuple  # b_i (explicit) or m_i (Rosenbrock)
+    gamma: float = 0.0
+    C: tuple = ()  # Rosenbrock c_ij
+    description: str = ""
+
+
+_G = 1.0 + 1.0 / math.sqrt(2.0)
+METHODS = {
+    "euler": Method("euler", 0, 1, ((0.0,),), (1.0,), description="forward Euler"),
+    "heun": Method("heun", 0, 2, ((0.0, 0.0), (1.0, 0.0)), (0.5, 0.5), description="Heun (explicit trapezoid)"),
+    "rk4": Method(
+        "rk4", 0, 4,
+        ((0.0, 0.0, 0.0, 0.0), (0.5, 0.0, 0.0, 0.0), (0.0, 0.5, 0.0, 0.0), (0.0, 0.0, 1.0, 0.0)),
+        (1 / 6, 1 / 3, 1 / 3, 1 / 6), description="classic Runge-Kutta 4",
+    ),
+    "lie": Method("lie", 1, 1, ((0.0,),), (1.0,), gamma=1.0, C=((0.0,),),
+                  description="linearly implicit Euler (Rosenbrock-Euler), L-stable"),
+    "ros2": Method(
+        "ros2", 1, 2, ((0.0, 0.0), (1.0, 0.0)), (1.5, 0.5), gamma=_G,
+        C=((0.0, 0.0), (-2.0, 0.0)),
+        description="ROS2 of Verwer et al. (1999), 2nd order, L-stable",
+    ),
+}
+EXPLICIT = tuple(n for n, m in METHODS.items() if m.kind == 0)
+LINEARLY_IMPLICIT = tuple(n for n, m in METHODS.items() if m.kind == 1)
+
+
+def tableau_arrays(method: Method):
+    """(kind, A[s,s], w[s], C[s,s], gamma) as numpy arrays for the compiled kernels."""
+    s = len(method.weights)
+    A = np.zeros((s, s))
+    C = np.zeros((s, s))
+    for i, row in enumerate(method.A):
+        A[i, : len(row)] = row
+    for i, row in enumerate(method.C):
+        C[i, : len(row)] = row
+    return method.kind, A, np.array(method.weights, dtype=float), C, float(method.gamma)
+
+
+_jit = nb.njit(cache=True)
+
+
+@_jit
+def _lu_solve_inplace(M, bvec):
+    """Solve M z = bvec for small dense M by Gaussian elimination with partial pivoting.
+
+    M and bvec are overwritten; the solution is returned in bvec.
+    """
+    n = bvec.shape[0]
+    for col in range(n):
+        piv = col
+        big = abs(M[col, col])
+        for r in range(col + 1, n):
+            if abs(M[r, col]) > big:
+                big = abs(M[r, col])
+                piv = r
+        if piv != col:
+            for j in range(n):
+                tmp = M[col, j]
+                M[col, j] = M[piv, j]
+                M[piv, j] = tmp
+            tmp = bvec[col]
+            bvec[col] = bvec[piv]
+            bvec[piv] = tmp
+        inv = 1.0 / M[col, col]
+        for r in range(col + 1, n):
+            fac = M[r, col] * inv
+            if fac != 0.0:
+                for j in range(col, n):
+                    M[r, j] -= fac * M[col, j]
+                bvec[r] -= fac * bvec[col]
+    for r in range(n - 1, -1, -1):
+        acc = bvec[r]
+        for j in range(r + 1, n):
+            acc -= M[r, j] * bvec[j]
+        bvec[r] = acc / M[r, r]
+
+
+@_jit
+def jacobian_fd(x, u, P, F, f0, J):
+    """Forward-difference Jacobian of model.rhs at x (f0 = rhs(x)) into J."""
+    n = x.shape[0]
+    xp = x.copy()
+    fp = np.empty(n)
+    for j in range(n):
+        h = max(1e-7 * abs(x[j]), 1e-11)
+        xp[j] = x[j] + h
+        model.rhs(xp, u, P, F, fp)
+        for i in range(n):
+            J[i, j] = (fp[i] - f0[i]) / h
+        xp[j] = x[j]
+
+
+@_jit
+def step(kind, A, w, C, gamma, x, u, P, F, h, x_new):
+    """One step of size h from x with input u held; writes x_new (Jacobian fresh each step)."""
+    J = np.empty((x.shape[0], x.shape[0]))
+    step_w(kind, A, w, C, gamma, x, u, P, F, h, x_new, J, True)
+
+
+@_jit
+def step_w(kind, A, w, C, gamma, x, u, P, F, h, x_new, J, refresh):
+    """One step; for Rosenbrock methods J is the Jacobian buffer, recomputed when ``refresh``
+    (a W-method: ROS2 keeps order 2 with an outdated J; stability then rests on J's quality)."""
+    n = x.shape[0]
+    s = w.shape[0]
+    K = np.zeros((s, n))
+    xs = np.empty(n)
+    if kind == 0:
+        for i in range(s):
+            for q in range(n):
+                acc = x[q]
+                for j in range(i):
+                    acc += h * A[i, j] * K[j, q]
+                xs[q] = acc
+            model.rhs(xs, u, P, F, K[i])
+    else:
+        f0 = np.empty(n)
+        model.rhs(x, u, P, F, f0)
+        if refresh:
+            jacobian_fd(x, u, P, F, f0, J)
+        W = np.empty((n, n))
+        for i in range(s):
+            if i == 0:
+                for q in range(n):
+                    K[0, q] = f0[q]
+            else:
+                for q in range(n):
+                    acc = x[q]
+                    for j in range(i):
+                        acc += h * A[i, j] * K[j, q]
+                    xs[q] = acc
+                model.rhs(xs, u, P, F, K[i])
+                for j in range(i):
+                    for q in range(n):
+                        K[i, q] += C[i, j] * K[j, q]
+            for r in range(n):
+                for q in range(n):
+                    W[r, q] = -gamma * h * J[r, q]
+                W[r, r] += 1.0
+            _lu_solve_inplace(W, K[i])
+    for q in range(n):
+        acc = x[q]
+        for i in range(s):
+            acc += h * w[i] * K[i, q]
+        x_new[q] = acc

@@ -1,0 +1,229 @@
+"""Compiled stepping loops: many fixed steps per Python call, health checked after each.
+
+``advance``: n steps at a held input (the real-time path, one call per control period).
+``run``: a whole scenario under a packed waveform, sampled at every step start (zero-order
+hold, as a real-time controller would), recording outputs every ``rec_every`` steps.
+``run_batch``: many scenarios in parallel (numba prange), reducing each to last-cycle
+energetics instead of storing time series (Figs 12-15 sweeps).
+"""
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from . import health, model
+from .integrators import step_w
+from .waveforms import wave_value
+
+__all__ = ["advance", "run", "run_batch", "equilibrium", "BATCH_NAMES"]
+
+_jit = nb.njit(cache=True)
+
+
+@_jit
+def equilibrium(x, u, P, F):
+    """Algebraic scenes: Newton on the static force for d (from the current d), in place."""
+    i = F[model.F_I_D]
+    half = 0.5 * P[model.P_L]
+    for _ in range(50):
+        d = x[i]
+        f0 = model.static_force(x, u, P, F, 0.0)
+        h = 1e-8
+        x[i] = d + h
+        f1 = model.static_force(x, u, P, F, 0.0)
+        x[i] = d
+        kd = (f1 - f0) / h
+        if kd == 0.0 or not math.isfinite(kd):
+            return
+        dn = d - f0 / kd
+        dn = min(max(dn, -0.99 * half), 0.99 * half)
+        x[i] = dn
+        if abs(dn - d) < 1e-14:
+            return
+
+
+@_jit
+def _one_step(kind, A, w, C, gamma, x, u, P, F, h, xn, algebraic, J, refresh):
+    if algebraic:
+        for q in range(x.shape[0]):
+            xn[q] = x[q]
+        equilibrium(xn, u, P, F)
+    else:
+        step_w(kind, A, w, C, gamma, x, u, P, F, h, xn, J, refresh)
+
+
+@_jit
+def advance(kind, A, w, C, gamma, x, u, P, F, h, n_steps, algebraic, hist, flags, J, jac_every, counter):
+    """n_steps steps of h at input u, in place on x. flags[k] set for every event met; on a
+    fatal event the last finite state is kept and the loop stops. Returns steps taken.
+    J: Jacobian buffer kept across calls, refreshed every jac_every steps (counter[0] counts)
+    and whenever the input changed (counter[1:3] hold the last input)."""
+    xn = np.empty_like(x)
+    if u[0] != counter[1] or u[1] != counter[2]:
+        counter[0] = 0
+        counter[1] = u[0]
+        counter[2] = u[1]
+    for k in range(n_steps):
+        refresh = counter[0] % jac_every == 0
+        counter[0] += 1
+        _one_step(kind, A, w, C, gamma, x, u, P, F, h, xn, algebraic, J, refresh)
+        health.check(xn, u, P, F, hist, flags)
+        if flags[health.EV_NON_FINITE]:
+            return k
+        for q in range(x.shape[0]):
+            x[q] = xn[q]
+        if flags[health.EV_UNSTABLE]:
+            return k + 1
+    return n_steps
+
+
+@_jit
+def run(kind, A, w, C, gamma, x0, P, F, wp, t0, n_steps, h, rec_every, algebraic, Y, T, ev_time, jac_every):
+    """Integrate from x0 at t0 for n_steps under waveform wp; Y[j] = outputs every rec_every
+    steps (row 0 at t0), T[j] their times; ev_time[k] = first time of event k (NaN if none).
+    Returns (rows written, final state)."""
+    x = x0.copy()
+    xn = np.empty_like(x)
+    u = np.empty(2)
+    hist = np.zeros(3)
+    flags = np.zeros(health.N_EVENTS, dtype=np.int64)
+    for k in range(health.N_EVENTS):
+        ev_time[k] = np.nan
+    J = np.empty((x.shape[0], x.shape[0]))
+    u_prev = np.array([np.nan, np.nan])
+    since = 0
+    wave_value(wp, t0, u)
+    model.outputs(x, u, P, F, Y[0])
+    T[0] = t0
+    row = 1
+    for n in range(n_steps):
+        t = t0 + n * h
+        wave_value(wp, t, u)
+        if u[0] != u_prev[0] or u[1] != u_prev[1] or since >= jac_every:
+            refresh = True
+            since = 0
+            u_prev[0] = u[0]
+            u_prev[1] = u[1]
+        else:
+            refresh = False
+        since += 1
+        _one_step(kind, A, w, C, gamma, x, u, P, F, h, xn, algebraic, J, refresh)
+        health.check(xn, u, P, F, hist, flags)
+        tn = t0 + (n + 1) * h
+        for k in range(health.N_EVENTS):
+            if flags[k] and math.isnan(ev_time[k]):
+                ev_time[k] = tn
+        if flags[health.EV_NON_FINITE]:
+            return row, x
+        for q in range(x.shape[0]):
+            x[q] = xn[q]
+        if (n + 1) % rec_every == 0 and row < Y.shape[0]:
+            wave_value(wp, tn, u)
+            model.outputs(x, u, P, F, Y[row])
+            T[row] = tn
+            row += 1
+    return row, x
+
+
+BATCH_NAMES = (
+    "w_out_j",  # eq (17): int c v^2 over the last cycle (load work; leg: knee friction work)
+    "e_in_j",  # eq (18) without recovery: int max(Phi_in i, 0) per port
+    "e_in_recovery_j",  # eq (18) with recovery: int Phi_in i
+    "w_passive_j",  # load work while both inputs are 0 V
+    "stroke_pp_m",  # max d - min d over the last cycle
+    "d_max_m", "d_min_m",
+    "es_swing_j",  # max - min strain energy (eqs 22-24) over the last cycle
+    "ek_swing_j",  # max - min kinetic energy over the last cycle
+    "peak_current_a",  # max |i| over both ports, last cycle
+    "stable",  # 1.0 when no fatal event
+)
+
+
+@_jit
+def _cycle_metrics(kind, A, w, C, gamma, x0, P, F, wp, n_cycles, steps_per_cycle, algebraic, res, jac_every):
+    h = 1.0 / (wp[2] * steps_per_cycle)
+    J = np.empty((x0.shape[0], x0.shape[0]))
+    u_prev = np.array([np.nan, np.nan])
+    since = 0
+    x = x0.copy()
+    xn = np.empty_like(x)
+    u = np.empty(2)
+    y = np.empty(model.N_OUT)
+    hist = np.zeros(3)
+    flags = np.zeros(health.N_EVENTS, dtype=np.int64)
+    for k in range(res.shape[0]):
+        res[k] = 0.0
+    res[5] = -1e9
+    res[6] = 1e9
+    res[7] = 0.0
+    es_min = 1e30
+    es_max = -1e30
+    ek_min = 1e30
+    ek_max = -1e30
+    first = (n_cycles - 1) * steps_per_cycle
+    total = n_cycles * steps_per_cycle
+    prev_pw = 0.0
+    prev_prec = 0.0
+    prev_pl = 0.0
+    prev_passive = False
+    for n in range(total + 1):
+        t = n * h
+        wave_value(wp, t, u)
+        if n >= first:
+            model.outputs(x, u, P, F, y)
+            p_top = u[0] * y[model.O_CURRENT_TOP_A]
+            p_bot = u[1] * y[model.O_CURRENT_BOTTOM_A]
+            pw = max(p_top, 0.0) + max(p_bot, 0.0)
+            prec = p_top + p_bot
+            pl = y[model.O_P_LOAD_W]
+            passive = u[0] == 0.0 and u[1] == 0.0
+            if n > first:  # trapezoid over [t - h, t]
+                res[0] += 0.5 * h * (pl + prev_pl)
+                res[1] += 0.5 * h * (pw + prev_pw)
+                res[2] += 0.5 * h * (prec + prev_prec)
+                if passive and prev_passive:
+                    res[3] += 0.5 * h * (pl + prev_pl)
+            prev_pw, prev_prec, prev_pl, prev_passive = pw, prec, pl, passive
+            d = y[model.O_STROKE_M]
+            res[5] = max(res[5], d)
+            res[6] = min(res[6], d)
+            es = y[model.O_STRAIN_ENERGY_J]
+            ek = y[model.O_KINETIC_ENERGY_J]
+            es_min = min(es_min, es)
+            es_max = max(es_max, es)
+            ek_min = min(ek_min, ek)
+            ek_max = max(ek_max, ek)
+            res[9] = max(res[9], abs(y[model.O_CURRENT_TOP_A]), abs(y[model.O_CURRENT_BOTTOM_A]))
+        if n == total:
+            break
+        if u[0] != u_prev[0] or u[1] != u_prev[1] or since >= jac_every:
+            refresh = True
+            since = 0
+            u_prev[0] = u[0]
+            u_prev[1] = u[1]
+        else:
+            refresh = False
+        since += 1
+        _one_step(kind, A, w, C, gamma, x, u, P, F, h, xn, algebraic, J, refresh)
+        health.check(xn, u, P, F, hist, flags)
+        if flags[health.EV_NON_FINITE]:
+            for k in range(res.shape[0]):
+                res[k] = np.nan
+            res[10] = 0.0
+            return
+        for q in range(x.shape[0]):
+            x[q] = xn[q]
+    res[4] = res[5] - res[6]
+    res[7] = es_max - es_min
+    res[8] = ek_max - ek_min
+    res[10] = 0.0 if flags[health.EV_UNSTABLE] else 1.0
+
+
+@nb.njit(cache=True, parallel=True)
+def run_batch(kind, A, w, C, gamma, X0, PP, F, WP, n_cycles, steps_per_cycle, algebraic, RES, jac_every):
+    """RES[j] = last-cycle metrics (BATCH_NAMES) of scenario j = (X0[j], PP[j], WP[j])."""
+    for j in nb.prange(PP.shape[0]):
+        _cycle_metrics(kind, A, w, C, gamma, X0[j], PP[j], F, WP[j], n_cycles, steps_per_cycle, algebraic, RES[j],
+                       jac_every)

@@ -1,0 +1,402 @@
+"""The DCDEA vector field and its outputs, eqs (1)-(16) with the slips resolved (docs/MODEL.md).
+
+Pure, compiled (numba) functions of ``(x, u, P, F)``:
+
+- ``x``: state, layout given by the scene (``F[F_I*]`` hold the index of each state or -1);
+- ``u``: the two supply voltages (top, bottom) [V], held constant by the caller;
+- ``P``: packed float parameters (index constants ``P_*`` below, filled by sim_core.scene);
+- ``F``: packed integer flags and state indices (``F_*``).
+
+The rhs has no time argument: inputs are held between calls, so every scene is autonomous
+over a step. Membrane i has sign s = +1 (top, I) or -1 (bottom, II); z = L/2 + s d.
+"""
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+__all__ = [
+    "P_NAMES", "F_NAMES", "N_P", "N_F", "OUT_NAMES", "N_OUT",
+    "rhs", "outputs", "membrane", "membrane_forces", "membrane_forces_v", "static_force",
+]
+
+EPS0 = 8.8541878128e-12
+
+P_NAMES = (
+    "a", "b", "L", "lam_p", "H0",
+    "mu1", "mu2", "al1", "al2", "mu3", "al3", "eta1", "eta2", "eps", "E_break",
+    "Rs", "C0", "gamma", "Eb",
+    "m_rod", "M", "c", "g",
+    "r_eff",
+    "l1", "l2", "h_ankle", "m_body", "lever", "q0", "b_knee",
+)
+F_NAMES = (
+    "electrical",  # 0 ideal, 1 rc, 2 rc_leak
+    "material",  # 0 elastic, 1 viscous, 2 maxwell
+    "capacitance",  # 0 constant, 1 deforming
+    "inertia",  # 0 quasi_static, 1 dynamic
+    "load",  # 0 none, 1 mass_dashpot, 2 payload, 3 leg
+    "gravity",  # 0 off, 1 on
+    "i_d", "i_v", "i_xi_top", "i_xi_bottom", "i_q_top", "i_q_bottom",
+)
+for _k, _n in enumerate(P_NAMES):
+    globals()["P_" + _n.upper()] = _k
+for _k, _n in enumerate(F_NAMES):
+    globals()["F_" + _n.upper()] = _k
+N_P = len(P_NAMES)
+N_F = len(F_NAMES)
+
+(P_A, P_B, P_L, P_LAM_P, P_H0, P_MU1, P_MU2, P_AL1, P_AL2, P_MU3, P_AL3, P_ETA1, P_ETA2, P_EPS,
+ P_E_BREAK, P_RS, P_C0, P_GAMMA, P_EB, P_M_ROD, P_M, P_C, P_G, P_R_EFF, P_L1, P_L2, P_H_ANKLE,
+ P_M_BODY, P_LEVER, P_Q0, P_B_KNEE) = range(N_P)
+(F_ELECTRICAL, F_MATERIAL, F_CAPACITANCE, F_INERTIA, F_LOAD, F_GRAVITY, F_I_D, F_I_V, F_I_XI_TOP,
+ F_I_XI_BOTTOM, F_I_Q_TOP, F_I_Q_BOTTOM) = range(N_F)
+
+OUT_NAMES = (
+    "stroke_m", "velocity_m_per_s",
+    "voltage_top_v", "voltage_bottom_v",
+    "current_top_a", "current_bottom_a",
+    "leakage_top_a", "leakage_bottom_a",
+    "field_top_v_per_m", "field_bottom_v_per_m",
+    "stress_top_pa", "stress_bottom_pa",
+    "stretch_top", "stretch_bottom",
+    "strain_energy_j", "maxwell_energy_j", "kinetic_energy_j", "potential_energy_j",
+    "capacitor_energy_j",
+    "input_power_w",
+    "actuator_force_n",
+    "p_viscous_w", "p_maxwell_w", "p_load_w", "p_resistive_w", "p_leakage_w", "p_electrostatic_w",
+    "p_cap_conversion_w",
+    "knee_angle_rad", "knee_velocity_rad_per_s", "knee_torque_nm",
+    "capacitance_top_f", "capacitance_bottom_f",
+    "stiffness_n_per_m",
+)
+N_OUT = len(OUT_NAMES)
+for _k, _n in enumerate(OUT_NAMES):
+    globals()["O_" + _n.upper()] = _k
+
+_jit = nb.njit(cache=True, fastmath={"afn", "contract", "arcp", "reassoc"})
+
+
+@_jit
+def _ogden_stress(lam1, lam2, P):
+    """Hyperelastic radial stress [Pa], first two terms of eq (9) (lambda3 = 1/(lam1 lam2)).
+
+    Written with one log and four exp: lam^alpha = exp(alpha log lam) (the hot path)."""
+    l1 = math.log(lam1)
+    l3 = -(l1 + math.log(lam2))
+    return (P[P_MU1] * (math.exp(P[P_AL1] * l1) - math.exp(P[P_AL1] * l3))
+            + P[P_MU2] * (math.exp(P[P_AL2] * l1) - math.exp(P[P_AL2] * l3)))
+
+
+@_jit
+def _ogden_energy_density(lam1, lam2, P):
+    """Strain energy density [J/m^3], eq (23) with the Ogden exponents alpha_p (not 2 and 4)."""
+    l3 = 1.0 / (lam1 * lam2)
+    w = 0.0
+    for mu, al in ((P[P_MU1], P[P_AL1]), (P[P_MU2], P[P_AL2])):
+        w += mu / al * (lam1 ** al + lam2 ** al + l3 ** al - 3.0)
+    return w
+
+
+@_jit
+def _pow_pair(lam_e, al):
+    """(lam_e^al, lam_e^-al), with a multiply for the paper's alpha3 = 2."""
+    if al == 2.0:
+        sq = lam_e * lam_e
+        return sq, 1.0 / sq
+    p = math.exp(al * math.log(lam_e))
+    return p, 1.0 / p
+
+
+@_jit
+def _maxwell_stress(lam_e, P):
+    """Maxwell spring radial stress [Pa], eq (9) 4th term with lambda2^e = 1."""
+    p, inv = _pow_pair(lam_e, P[P_AL3])
+    return P[P_MU3] * (p - inv)
+
+
+@_jit
+def _maxwell_energy_density(lam_e, P):
+    p, inv = _pow_pair(lam_e, P[P_AL3])
+    return P[P_MU3] / P[P_AL3] * (p + 1.0 + inv - 3.0)
+
+
+@_jit
+def _xi_rate(xi, lam_e, P):
+    """Dashpot stretch rate, eq (10) with lambda2^e = 1 (eq 11 dropped, see MODEL.md)."""
+    p, inv = _pow_pair(lam_e, P[P_AL3])
+    mu3 = P[P_MU3]
+    return xi / (3.0 * P[P_ETA1]) * (mu3 * (p - inv) - 0.5 * mu3 * (1.0 - inv))
+
+
+@_jit
+def _kinematics(s, d, P):
+    """Eqs (1)-(5), slant-length form. Returns lam1, dlam1_dd, sin_theta, cos_theta, H."""
+    w = P[P_B] - P[P_A]
+    z = 0.5 * P[P_L] + s * d
+    ell = math.sqrt(z * z + w * w)
+    lam1 = P[P_LAM_P] * ell / w
+    dlam = s * P[P_LAM_P] * z / (w * ell)
+    H = P[P_H0] / (lam1 * P[P_LAM_P])
+    return lam1, dlam, z / ell, w / ell, H
+
+
+@_jit
+def _capacitance(lam1, cos_t, H, P, F):
+    if F[F_CAPACITANCE] == 0:
+        return P[P_C0]
+    area = math.pi * (P[P_B] ** 2 - P[P_A] ** 2) / cos_t
+    return P[P_EPS] * area / H
+
+
+@_jit
+def _leg_geometry(d, P):
+    """Knee flexion q, hip height h(q), dh/dq and d2h/dq2 for the leg load."""
+    q = P[P_Q0] + d / P[P_LEVER]
+    k = P[P_L1] * P[P_L2]
+    h2 = P[P_L1] ** 2 + P[P_L2] ** 2 + 2.0 * k * math.cos(q)
+    h = math.sqrt(h2)
+    dh = -k * math.sin(q) / h
+    ddh = -k * math.cos(q) / h - (k * math.sin(q)) ** 2 / (h2 * h)
+    return q, h, dh, ddh
+
+
+@_jit
+def membrane(k, x, u, P, F, v):
+    """Membrane k (0 top, 1 bottom) at state x, velocity v: a tuple
+
+    (force_up, lam1, dlam, sin, cos, H, phi_dea, E, sigma_total, sigma_visc, lam_e, C, i_leak)
+
+    where force_up is its contribution to the net upward force on the rod (eq 6 signs).
+    """
+    s = 1.0 if k == 0 else -1.0
+    d = x[F[F_I_D]]
+    lam1, dlam, sin_t, cos_t, H = _kinematics(s, d, P)
+    C = _capacitance(lam1, cos_t, H, P, F)
+    iq = F[F_I_Q_TOP + k]
+    phi = u[k] if iq < 0 else x[iq] / C
+    E = phi / H
+    sigma = _ogden_stress(lam1, P[P_LAM_P], P) - P[P_EPS] * E * E
+    lam_e = 1.0
+    ixi = F[F_I_XI_TOP + k]
+    if ixi >= 0:
+        lam_e = lam1 / x[ixi]
+        sigma += _maxwell_stress(lam_e, P)
+    s_visc = 0.0
+    if F[F_MATERIAL] >= 1:
+        s_visc = P[P_ETA2] * dlam * v / lam1  # eq (9) last term: eta2 * lam_dot / lam
+        sigma += s_visc
+    i_leak = 0.0
+    if F[F_ELECTRICAL] == 2:
+        area = math.pi * (P[P_B] * P[P_B] - P[P_A] * P[P_A]) / cos_t  # eq (16), lateral cone area
+        i_leak = P[P_GAMMA] * E * math.exp(E / P[P_EB]) * area  # eq (15)
+    force = 2.0 * math.pi * P[P_R_EFF] * H * sigma * sin_t  # eq (7) (r_eff = a) or virtual work
+    return (-force if k == 0 else force), lam1, dlam, sin_t, cos_t, H, phi, E, sigma, s_visc, lam_e, C, i_leak
+
+
+@_jit
+def membrane_health(k, x, u, P, F, v):
+    """(lam1, sigma_total, E) of membrane k: what the health check needs, without eq 15's exp."""
+    s = 1.0 if k == 0 else -1.0
+    lam1, dlam, sin_t, cos_t, H = _kinematics(s, x[F[F_I_D]], P)
+    iq = F[F_I_Q_TOP + k]
+    phi = u[k] if iq < 0 else x[iq] / _capacitance(lam1, cos_t, H, P, F)
+    E = phi / H
+    sigma = _ogden_stress(lam1, P[P_LAM_P], P) - P[P_EPS] * E * E
+    ixi = F[F_I_XI_TOP + k]
+    if ixi >= 0:
+        sigma += _maxwell_stress(lam1 / x[ixi], P)
+    if F[F_MATERIAL] >= 1:
+        sigma += P[P_ETA2] * dlam * v / lam1
+    return lam1, sigma, E
+
+
+@_jit
+def membrane_forces_v(x, u, P, F, out_m, v):
+    """Both membranes at velocity v into out_m[2, 12] (the tuple of ``membrane`` without the
+    force); returns the net upward membrane force [N]."""
+    net = 0.0
+    for k in range(2):
+        m = membrane(k, x, u, P, F, v)
+        net += m[0]
+        for j in range(12):
+            out_m[k, j] = m[j + 1]
+    return net
+
+
+@_jit
+def membrane_forces(x, u, P, F, out_m):
+    v = x[F[F_I_V]] if F[F_I_V] >= 0 else 0.0
+    return membrane_forces_v(x, u, P, F, out_m, v)
+
+
+@_jit
+def _load(d, v, P, F):
+    """Load on the rod: (effective mass, force up [N], half dm/dd, load power absorbed [W])."""
+    kind = F[F_LOAD]
+    g = P[P_G] if F[F_GRAVITY] == 1 else 0.0
+    m = P[P_M_ROD]
+    force = -P[P_M_ROD] * g
+    half_dm = 0.0
+    p_load = 0.0
+    if kind == 1:  # horizontal mass + dashpot, section 4
+        m += P[P_M]
+        force += -P[P_C] * v - P[P_M] * g
+        p_load = P[P_C] * v * v
+    elif kind == 2:  # vertical payload, section 3.5
+        m += P[P_M]
+        force += -P[P_M] * g
+    elif kind == 3:  # leg: hip mass on h(q), q = q0 + d/lever
+        q, h, dh, ddh = _leg_geometry(d, P)
+        mb = P[P_M_BODY] + P[P_M]
+        lev = P[P_LEVER]
+        m += mb * dh * dh / (lev * lev)
+        half_dm = mb * dh * ddh / (lev * lev * lev)
+        force += -mb * P[P_G] * dh / lev - P[P_B_KNEE] * v / (lev * lev)
+        p_load = P[P_B_KNEE] * v * v / (lev * lev)
+    return m, force, half_dm, p_load
+
+
+@_jit
+def static_force(x, u, P, F, v):
+    """Net force on the rod (membranes + load) at state x and velocity v, without inertia."""
+    fm = membrane(0, x, u, P, F, v)[0] + membrane(1, x, u, P, F, v)[0]
+    m, fl, half_dm, p_load = _load(x[F[F_I_D]], v, P, F)
+    return fm + fl
+
+
+@_jit
+def quasi_static_velocity(x, u, P, F):
+    """Overdamped rod: the force is affine in v, F(v) = F0 - B v; the balance gives v = F0 / B."""
+    f0 = static_force(x, u, P, F, 0.0)
+    f1 = static_force(x, u, P, F, 1.0)
+    B = f0 - f1
+    if B <= 0.0:
+        return 0.0
+    return f0 / B
+
+
+@_jit
+def rhs(x, u, P, F, dx):
+    """Vector field dx = f(x, u): eqs (6), (10), (12)-(14). Writes into dx, returns nothing."""
+    d = x[F[F_I_D]]
+    if F[F_INERTIA] == 1:
+        v = x[F[F_I_V]]
+    else:
+        v = quasi_static_velocity(x, u, P, F)
+    m0 = membrane(0, x, u, P, F, v)
+    m1 = membrane(1, x, u, P, F, v)
+    dx[F[F_I_D]] = v
+    if F[F_INERTIA] == 1:
+        m, fl, half_dm, p_load = _load(d, v, P, F)
+        # eq (6) (+ the leg's configuration-dependent inertia term)
+        dx[F[F_I_V]] = (m0[0] + m1[0] + fl - half_dm * v * v) / m
+    for k in range(2):
+        mk = m0 if k == 0 else m1
+        ixi = F[F_I_XI_TOP + k]
+        if ixi >= 0:
+            dx[ixi] = _xi_rate(x[ixi], mk[10], P)
+        iq = F[F_I_Q_TOP + k]
+        if iq >= 0:
+            i_supply = (u[k] - mk[6]) / P[P_RS]  # series resistor: i = (Phi_in - Q/C)/R_s
+            dx[iq] = i_supply - mk[12]  # eq (12): Q_dot = i - i_leak
+
+
+@_jit
+def outputs(x, u, P, F, y):
+    """Observables and power flows at (x, u) into y[N_OUT] (names in OUT_NAMES)."""
+    out_m = np.empty((2, 12))
+    dx = np.empty(x.shape[0])
+    rhs(x, u, P, F, dx)
+    d = x[F[F_I_D]]
+    v = x[F[F_I_V]] if F[F_I_V] >= 0 else dx[F[F_I_D]]
+    fm = membrane_forces_v(x, u, P, F, out_m, v)
+    m, fl, half_dm, p_load = _load(d, v, P, F)
+    vol = math.pi * (P[P_B] ** 2 - P[P_A] ** 2) * P[P_H0] / P[P_LAM_P] ** 2  # eq (24)
+    kappa = 2.0 * P[P_R_EFF] / (P[P_A] + P[P_B])  # eq 7 force / virtual-work force
+    es = 0.0
+    emx = 0.0
+    p_visc = 0.0
+    p_mx = 0.0
+    p_res = 0.0
+    p_leak = 0.0
+    p_es = 0.0
+    p_conv = 0.0
+    p_in = 0.0
+    e_cap = 0.0
+    for k in range(2):
+        s = 1.0 if k == 0 else -1.0
+        lam1 = out_m[k, 0]
+        dlam = out_m[k, 1]
+        phi = out_m[k, 5]
+        E = out_m[k, 6]
+        C = out_m[k, 10]
+        i_leak = out_m[k, 11]
+        es += vol * _ogden_energy_density(lam1, P[P_LAM_P], P)  # eq (22)
+        lam_dot_rel = dlam * v / lam1
+        if F[F_I_XI_TOP + k] >= 0:
+            ixi = F[F_I_XI_TOP + k]
+            lam_e = out_m[k, 9]
+            emx += kappa * vol * _maxwell_energy_density(lam_e, P)
+            p_mx += kappa * vol * _maxwell_stress(lam_e, P) * dx[ixi] / x[ixi]
+        p_visc += kappa * vol * out_m[k, 8] * lam_dot_rel
+        # electrostatic part of eq (7) force times the rod velocity: mechanical power it delivers
+        p_es += kappa * vol * P[P_EPS] * E * E * lam_dot_rel
+        iq = F[F_I_Q_TOP + k]
+        if iq >= 0:
+            i_s = (u[k] - phi) / P[P_RS]
+            p_res += i_s * i_s * P[P_RS]
+            if F[F_CAPACITANCE] == 1:
+                # dC/dt via the chain rule: C = eps A0 lam1^2 lam2^2 / H0  ->  dC/dd = 2 C dlam/lam1
+                p_conv += 0.5 * phi * phi * 2.0 * C * dlam * v / lam1
+            e_cap += 0.5 * x[iq] * x[iq] / C
+        else:
+            i_s = i_leak
+        p_leak += phi * i_leak
+        p_in += u[k] * i_s
+        y[O_VOLTAGE_TOP_V + k] = phi
+        y[O_CURRENT_TOP_A + k] = i_s
+        y[O_LEAKAGE_TOP_A + k] = i_leak
+        y[O_FIELD_TOP_V_PER_M + k] = E
+        y[O_STRESS_TOP_PA + k] = out_m[k, 7]
+        y[O_STRETCH_TOP + k] = lam1
+        y[O_CAPACITANCE_TOP_F + k] = C
+    y[O_STROKE_M] = d
+    y[O_VELOCITY_M_PER_S] = v
+    y[O_STRAIN_ENERGY_J] = es
+    y[O_MAXWELL_ENERGY_J] = emx
+    y[O_KINETIC_ENERGY_J] = 0.5 * m * v * v if F[F_INERTIA] == 1 else 0.0
+    g = P[P_G] if F[F_GRAVITY] == 1 else 0.0
+    pot = (P[P_M_ROD] + (P[P_M] if F[F_LOAD] in (1, 2) else 0.0)) * g * d
+    q = 0.0
+    qd = 0.0
+    tau = 0.0
+    if F[F_LOAD] == 3:
+        q, h, dh, ddh = _leg_geometry(d, P)
+        pot += (P[P_M_BODY] + P[P_M]) * P[P_G] * h
+        qd = v / P[P_LEVER]
+        tau = fm * P[P_LEVER]
+    y[O_POTENTIAL_ENERGY_J] = pot
+    y[O_CAPACITOR_ENERGY_J] = e_cap
+    y[O_INPUT_POWER_W] = p_in
+    y[O_ACTUATOR_FORCE_N] = fm
+    y[O_P_VISCOUS_W] = p_visc  # dissipated in the eta2 dashpot (>= 0)
+    y[O_P_MAXWELL_W] = p_mx  # dissipated in the Maxwell dashpot (>= 0)
+    y[O_P_LOAD_W] = p_load
+    y[O_P_RESISTIVE_W] = p_res
+    y[O_P_LEAKAGE_W] = p_leak
+    y[O_P_ELECTROSTATIC_W] = p_es
+    y[O_P_CAP_CONVERSION_W] = p_conv
+    y[O_KNEE_ANGLE_RAD] = q
+    y[O_KNEE_VELOCITY_RAD_PER_S] = qd
+    y[O_KNEE_TORQUE_NM] = tau
+    # quasi-static tangent stiffness of the full force at the held input: -dF/dd
+    hstep = 1e-7
+    xp = x.copy()
+    xp[F[F_I_D]] = d + hstep
+    fp = static_force(xp, u, P, F, 0.0)
+    xp[F[F_I_D]] = d - hstep
+    fmn = static_force(xp, u, P, F, 0.0)
+    y[O_STIFFNESS_N_PER_M] = -(fp - fmn) / (2.0 * hstep)

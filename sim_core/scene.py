@@ -1,0 +1,210 @@
+"""Scenes: a YAML file names the components and the fidelity; the assembled model carries only those.
+
+The state vector is laid out here, once, from the fidelity:
+
+    d_m                      always (rod stroke)
+    v_m_per_s                inertia == dynamic
+    xi_top, xi_bottom        material == maxwell (eq 10 dashpot stretch)
+    q_top_c, q_bottom_c      electrical != ideal (charge on each membrane)
+
+and the packed parameter/flag arrays for ``sim_core.model`` are filled. A scene with the
+electrical port ideal and elastic material in quasi-static balance has only d, found by
+Newton's method (``scene.algebraic``).
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from scipy.optimize import brentq
+
+from . import model
+from .params import ConfigError, ModelParams, apply_overrides, model_params_from_dict
+from .waveforms import PRESETS, Waveform
+
+__all__ = ["Scene", "load_scene", "list_scenes", "build_scene", "config_dir", "initial_state"]
+
+_SCENE_KEYS = {"name", "description", "fidelity", "parameters", "drive", "duration_s", "dropped", "observables"}
+_DRIVE_KEYS = {"preset", "kind", "amplitude_v", "frequency_hz", "duty_ratio_top", "duty_ratio_bottom",
+               "phase_top", "phase_bottom"}
+
+
+def config_dir() -> Path:
+    """config/ of the source tree, or share/dcdea_ros/config of an install, or $DCDEA_CONFIG_DIR."""
+    env = os.environ.get("DCDEA_CONFIG_DIR")
+    candidates = [Path(env)] if env else []
+    here = Path(__file__).resolve().parent
+    candidates.append(here.parent / "config")
+    import sys
+
+    candidates.append(Path(sys.prefix) / "share" / "dcdea_ros" / "config")
+    for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
+        if prefix:
+            candidates.append(Path(prefix) / "share" / "dcdea_ros" / "config")
+    for c in candidates:
+        if (c / "scenes").is_dir():
+            return c
+    raise ConfigError(f"scene directory not found (looked in {[str(c) for c in candidates]})")
+
+
+def list_scenes() -> list[str]:
+    return sorted(p.stem for p in (config_dir() / "scenes").glob("*.yaml"))
+
+
+@dataclass(frozen=True, eq=False)
+class Scene:
+    name: str
+    description: str
+    params: ModelParams
+    drive: Waveform
+    duration_s: float
+    dropped: str
+    state_labels: tuple
+    P: np.ndarray
+    F: np.ndarray
+    x0: np.ndarray
+    algebraic: bool
+
+    @property
+    def has_leg(self) -> bool:
+        return self.params.load.kind == "leg"
+
+    @property
+    def n_states(self) -> int:
+        return len(self.state_labels)
+
+    def index(self, label: str) -> int:
+        return self.state_labels.index(label)
+
+
+def _pack(params: ModelParams) -> tuple[np.ndarray, np.ndarray, tuple]:
+    g, m, e, ld, leg, fid = (params.geometry, params.material, params.electrical, params.load, params.leg,
+                             params.fidelity)
+    P = np.zeros(model.N_P)
+    vals = {
+        "a": g.inner_radius_m, "b": g.outer_radius_m, "L": g.rod_height_m, "lam_p": g.prestretch,
+        "H0": g.initial_thickness_m,
+        "mu1": m.mu1_pa, "mu2": m.mu2_pa, "al1": m.alpha1, "al2": m.alpha2, "mu3": m.mu3_pa, "al3": m.alpha3,
+        "eta1": m.eta1_pa_s, "eta2": m.eta2_pa_s, "eps": model.EPS0 * m.relative_permittivity,
+        "E_break": m.dielectric_strength_v_per_m,
+        "Rs": e.series_resistance_ohm, "C0": e.capacitance_f, "gamma": e.low_field_conductivity_s_per_m,
+        "Eb": e.leakage_field_v_per_m,
+        "m_rod": ld.rod_mass_kg, "M": ld.mass_kg, "c": ld.damping_n_s_per_m, "g": ld.gravity_m_per_s2,
+        "r_eff": g.inner_radius_m if fid.force_model == "eq7" else 0.5 * (g.inner_radius_m + g.outer_radius_m),
+        "l1": leg.thigh_length_m, "l2": leg.shank_length_m, "h_ankle": leg.ankle_height_m,
+        "m_body": leg.body_mass_kg + leg.thigh_mass_kg + leg.shank_mass_kg, "lever": leg.lever_arm_m,
+        "q0": leg.knee_flexion_at_rest_rad, "b_knee": leg.knee_damping_n_m_s,
+    }
+    for k, name in enumerate(model.P_NAMES):
+        P[k] = vals[name]
+    labels = ["d_m"]
+    F = np.full(model.N_F, -1, dtype=np.int64)
+    F[model.F_ELECTRICAL] = ("ideal", "rc", "rc_leak").index(fid.electrical)
+    F[model.F_MATERIAL] = ("elastic", "viscous", "maxwell").index(fid.material)
+    F[model.F_CAPACITANCE] = ("constant", "deforming").index(fid.capacitance)
+    F[model.F_INERTIA] = ("quasi_static", "dynamic").index(fid.inertia)
+    F[model.F_LOAD] = ("none", "mass_dashpot", "payload", "leg").index(ld.kind)
+    F[model.F_GRAVITY] = 1 if (ld.gravity_on or ld.kind == "leg") else 0
+    F[model.F_I_D] = 0
+    if fid.inertia == "dynamic":
+        F[model.F_I_V] = len(labels)
+        labels.append("v_m_per_s")
+    if fid.material == "maxwell":
+        F[model.F_I_XI_TOP] = len(labels)
+        labels.append("xi_top")
+        F[model.F_I_XI_BOTTOM] = len(labels)
+        labels.append("xi_bottom")
+    if fid.electrical != "ideal":
+        F[model.F_I_Q_TOP] = len(labels)
+        labels.append("q_top_c")
+        F[model.F_I_Q_BOTTOM] = len(labels)
+        labels.append("q_bottom_c")
+    return P, F, tuple(labels)
+
+
+def initial_state(P: np.ndarray, F: np.ndarray, n: int) -> np.ndarray:
+    """Rest state: no charge, Maxwell branch relaxed (xi = lambda1), rod at its static balance."""
+    half = 0.5 * P[model.P_L]
+    zeros = np.zeros(2)
+
+    def state_at(d):
+        x = np.zeros(n)
+        x[F[model.F_I_D]] = d
+        for k, s in ((0, 1.0), (1, -1.0)):
+            i = F[model.F_I_XI_TOP + k]
+            if i >= 0:
+                w = P[model.P_B] - P[model.P_A]
+                x[i] = P[model.P_LAM_P] * np.hypot(half + s * d, w) / w
+        return x
+
+    def force(d):
+        return model.static_force(state_at(d), zeros, P, F, 0.0)
+
+    lo, hi = -0.95 * half, 0.95 * half
+    if force(lo) * force(hi) > 0:
+        raise ConfigError("load: no static balance of the rod within the cone's stroke (load too heavy?)")
+    return state_at(brentq(force, lo, hi, xtol=1e-15, rtol=1e-14))
+
+
+def _drive(spec: Any, scene_name: str) -> Waveform:
+    if spec is None:
+        return PRESETS["characterisation_0p25hz"]
+    if not isinstance(spec, dict):
+        raise ConfigError(f"{scene_name}.drive: expected a mapping, got {spec!r}")
+    unknown = set(spec) - _DRIVE_KEYS
+    if unknown:
+        raise ConfigError(f"{scene_name}.drive.{sorted(unknown)[0]}: unknown key (known: {sorted(_DRIVE_KEYS)})")
+    if "preset" in spec:
+        if spec["preset"] not in PRESETS:
+            raise ConfigError(f"{scene_name}.drive.preset: {spec['preset']!r} is not one of {sorted(PRESETS)}")
+        return PRESETS[spec["preset"]]
+    args = dict(spec)
+    return Waveform(**args)
+
+
+def build_scene(data: dict, overrides: dict | None = None, name: str = "scene") -> Scene:
+    if not isinstance(data, dict):
+        raise ConfigError(f"{name}: a scene file must be a mapping, got {type(data).__name__}")
+    unknown = set(data) - _SCENE_KEYS
+    if unknown:
+        raise ConfigError(f"{name}.{sorted(unknown)[0]}: unknown scene key (known: {sorted(_SCENE_KEYS)})")
+    params_data = dict(data.get("parameters") or {})
+    if "fidelity" in data:
+        params_data["fidelity"] = data["fidelity"]
+    params = apply_overrides(model_params_from_dict(params_data), overrides)
+    fid = params.fidelity
+    damping = (fid.material != "elastic" or (params.load.kind == "mass_dashpot" and params.load.damping_n_s_per_m > 0)
+               or (params.load.kind == "leg" and params.leg.knee_damping_n_m_s > 0))
+    algebraic = fid.inertia == "quasi_static" and not damping
+    if fid.inertia == "quasi_static" and fid.material == "maxwell":
+        raise ConfigError("fidelity.inertia: quasi_static needs material elastic or viscous (not maxwell)")
+    if algebraic and fid.electrical != "ideal":
+        raise ConfigError("fidelity.electrical: a quasi-static scene without damping needs the ideal electrical port")
+    P, F, labels = _pack(params)
+    x0 = initial_state(P, F, len(labels))
+    duration = data.get("duration_s", 8.0)
+    if not isinstance(duration, (int, float)) or isinstance(duration, bool) or duration <= 0:
+        raise ConfigError(f"{name}.duration_s: {duration!r} must be a positive number")
+    return Scene(
+        name=str(data.get("name", name)), description=str(data.get("description", "")), params=params,
+        drive=_drive(data.get("drive"), name), duration_s=float(duration), dropped=str(data.get("dropped", "")),
+        state_labels=labels, P=P, F=F, x0=x0, algebraic=algebraic,
+    )
+
+
+def load_scene(name_or_path: str, overrides: dict | None = None) -> Scene:
+    """Load a shipped scene by name, or a scene YAML by path; ConfigError names the bad field."""
+    path = Path(name_or_path)
+    if not (path.suffix in (".yaml", ".yml") and path.exists()):
+        path = config_dir() / "scenes" / f"{name_or_path}.yaml"
+        if not path.exists():
+            raise ConfigError(f"scene: {name_or_path!r} is not a scene file nor one of {list_scenes()}")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"scene {str(path)!r}: not valid YAML: {exc}") from None
+    return build_scene(data, overrides, name=path.stem)

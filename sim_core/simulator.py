@@ -1,0 +1,166 @@
+"""The one stateful object of the core: ``(t, x)`` and ``advance(u, dt)``.
+
+Inputs are held (zero-order hold) over each ``advance``; the step is taken by a fixed-step
+method from ``sim_core.integrators`` in ``n_substeps`` equal steps, inside one compiled call.
+Health events come back as labelled ``HealthEvent`` objects on their rising edge. On a fatal
+event (non-finite state, numerical instability) the simulator enters its **safe state**: it
+keeps the last finite state, zeroes the velocity, forces both inputs to 0 V and switches to
+the L-stable ``ros2`` method with 10 sub-steps, and says so in ``safe_state``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import health, kernels, model
+from .integrators import METHODS, tableau_arrays
+from .scene import Scene
+
+__all__ = ["Simulator", "Outputs", "HealthEvent", "outputs_from_vector"]
+
+
+@dataclass(frozen=True)
+class HealthEvent:
+    name: str
+    t_s: float
+    detail: str
+    fatal: bool
+
+
+@dataclass(frozen=True)
+class Outputs:
+    t_s: float
+    stroke_m: float
+    velocity_m_per_s: float
+    supply_voltage_v: tuple
+    voltage_v: tuple
+    current_a: tuple
+    leakage_current_a: tuple
+    field_v_per_m: tuple
+    strain_energy_j: float
+    kinetic_energy_j: float
+    input_power_w: float
+    actuator_force_n: float
+    knee_angle_rad: float | None
+    knee_velocity_rad_per_s: float | None
+    knee_torque_nm: float | None
+    events: tuple = ()
+
+
+def outputs_from_vector(t_s, y, u, has_leg, events=()) -> Outputs:
+    """Label a raw model.outputs vector."""
+    o = {name: float(y[k]) for k, name in enumerate(model.OUT_NAMES)}
+    return Outputs(
+        t_s=float(t_s), stroke_m=o["stroke_m"], velocity_m_per_s=o["velocity_m_per_s"],
+        supply_voltage_v=(float(u[0]), float(u[1])),
+        voltage_v=(o["voltage_top_v"], o["voltage_bottom_v"]),
+        current_a=(o["current_top_a"], o["current_bottom_a"]),
+        leakage_current_a=(o["leakage_top_a"], o["leakage_bottom_a"]),
+        field_v_per_m=(o["field_top_v_per_m"], o["field_bottom_v_per_m"]),
+        strain_energy_j=o["strain_energy_j"], kinetic_energy_j=o["kinetic_energy_j"],
+        input_power_w=o["input_power_w"], actuator_force_n=o["actuator_force_n"],
+        knee_angle_rad=o["knee_angle_rad"] if has_leg else None,
+        knee_velocity_rad_per_s=o["knee_velocity_rad_per_s"] if has_leg else None,
+        knee_torque_nm=o["knee_torque_nm"] if has_leg else None,
+        events=tuple(events),
+    )
+
+
+_DETAIL = {
+    "non_finite": "a state became NaN or infinite; last finite state kept",
+    "stroke_out_of_range": "|stroke| reached 95 % of L/2: the truncated-cone model ends there",
+    "stretch_out_of_range": f"radial stretch above {health.STRETCH_LIMIT}",
+    "loss_of_tension": "a membrane's radial stress fell to zero or below (wrinkling)",
+    "dielectric_breakdown": "electric field above the dielectric strength",
+    "pull_in": "quasi-static stiffness <= 0 at the held input (electromechanical pull-in)",
+    "unstable": "non-decaying step-to-step velocity alternation: the step is beyond the method's stability",
+}
+
+
+class Simulator:
+    """Fixed-step real-time stepper of a Scene."""
+
+    def __init__(self, scene: Scene, solver: str = "ros2", n_substeps: int = 1, jac_every: int = 1):
+        if solver not in METHODS:
+            raise ValueError(f"solver: {solver!r} is not one of {sorted(METHODS)}")
+        if int(n_substeps) < 1:
+            raise ValueError(f"n_substeps: {n_substeps!r} must be >= 1")
+        self.scene = scene
+        self.solver = solver
+        self.n_substeps = int(n_substeps)
+        if int(jac_every) < 1:
+            raise ValueError(f"jac_every: {jac_every!r} must be >= 1")
+        self.jac_every = int(jac_every)
+        self._tab = tableau_arrays(METHODS[solver])
+        self.reset()
+
+    def reset(self) -> None:
+        self._x = self.scene.x0.copy()
+        self.t_s = 0.0
+        self._u = np.zeros(2)
+        self._hist = np.zeros(3)
+        n = self.scene.n_states
+        self._J = np.zeros((n, n))
+        self._jac_counter = np.array([0.0, np.nan, np.nan])
+        self._active = np.zeros(health.N_EVENTS, dtype=np.int64)
+        self._y = np.empty(model.N_OUT)
+        self.events: list[HealthEvent] = []
+        self.safe_state = False
+
+    @property
+    def x(self) -> np.ndarray:
+        return self._x.copy()
+
+    def _enter_safe_state(self) -> None:
+        self.safe_state = True
+        iv = self.scene.F[model.F_I_V]
+        if iv >= 0:
+            self._x[iv] = 0.0
+        self._tab = tableau_arrays(METHODS["ros2"])
+        self.n_substeps = max(self.n_substeps, 10)
+        self.jac_every = 1
+        self._jac_counter[:] = [0.0, np.nan, np.nan]
+        self._hist[:] = 0.0
+
+    def advance(self, u, dt_s: float) -> Outputs:
+        """Hold u = (top, bottom) supply voltages [V] for dt_s [s]; return the outputs at the end."""
+        u = np.asarray(u, dtype=float).reshape(2)
+        if not np.all(np.isfinite(u)):
+            raise ValueError(f"u: {u.tolist()} is not finite (the caller must filter commands)")
+        if not (math.isfinite(dt_s) and dt_s > 0):
+            raise ValueError(f"dt_s: {dt_s!r} must be a positive number")
+        if self.safe_state:
+            u = np.zeros(2)
+        self._u = u
+        kind, A, w, C, gamma = self._tab
+        flags = np.zeros(health.N_EVENTS, dtype=np.int64)
+        h = dt_s / self.n_substeps
+        taken = kernels.advance(kind, A, w, C, gamma, self._x, u, self.scene.P, self.scene.F, h,
+                                self.n_substeps, self.scene.algebraic, self._hist, flags, self._J, self.jac_every,
+                                self._jac_counter)
+        self.t_s += dt_s
+        if not flags[health.EV_NON_FINITE] and health.pull_in(self._x, u, self.scene.P, self.scene.F):
+            flags[health.EV_PULL_IN] = 1
+        new = []
+        rising = (flags == 1) & (self._active == 0)
+        for k in np.flatnonzero(rising):
+            name = health.EVENT_NAMES[k]
+            ev = HealthEvent(name, self.t_s, _DETAIL[name] + f" (solver {self.solver}, step {h:g} s, "
+                             f"{taken}/{self.n_substeps} sub-steps)", name in health.FATAL)
+            new.append(ev)
+        self._active = flags.copy()
+        self.events.extend(new)
+        if any(ev.fatal for ev in new) and not self.safe_state:
+            self._enter_safe_state()
+        return self.outputs(new)
+
+    def outputs(self, events=()) -> Outputs:
+        model.outputs(self._x, self._u, self.scene.P, self.scene.F, self._y)
+        return outputs_from_vector(self.t_s, self._y, self._u, self.scene.has_leg, events)
+
+    def output_vector(self) -> np.ndarray:
+        """Raw outputs (model.OUT_NAMES order) at the current state."""
+        model.outputs(self._x, self._u, self.scene.P, self.scene.F, self._y)
+        return self._y.copy()

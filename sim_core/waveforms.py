@@ -1,0 +1,143 @@
+"""Antagonistic drive signals: duty-ratio square pairs (with passive gaps) and sine pairs.
+
+A waveform is a frozen description packed into a small float array for the compiled kernels
+(``Waveform.packed``); ``Waveform.value(t)`` is the same formula in Python. Square channel:
+on (amplitude) while frac(f t - phase) < duty_ratio. Sine pairs: the paper's "sinusoidal"
+drive is undefined for two membranes (E^2 makes a +-A sine on both cancel), so we offer
+``half_wave`` (top = A max(sin, 0), bottom = A max(-sin, 0): a +-A sine split by polarity,
+the analogue of the paper's square pair; used for every headline number) and ``offset``
+(top = A (1 + sin)/2, bottom = A (1 - sin)/2). See docs/MODEL.md.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+
+__all__ = ["Waveform", "square_pair", "sine_pair", "constant_pair", "PRESETS", "wave_value", "EDGE_EPS"]
+
+KIND_SQUARE, KIND_SINE_HALF, KIND_SINE_OFFSET, KIND_CONSTANT = 0, 1, 2, 3
+EDGE_EPS = 1e-9  # an instant within 1e-9 of an edge (in cycles) counts as after it
+
+
+@dataclass(frozen=True)
+class Waveform:
+    kind: str  # square | sine_half_wave | sine_offset | constant
+    amplitude_v: float
+    frequency_hz: float
+    duty_ratio_top: float = 0.5
+    duty_ratio_bottom: float = 0.5
+    phase_top: float = 0.0
+    phase_bottom: float = 0.5
+    amplitude_bottom_v: float | None = None  # constant kind: (top, bottom) levels
+
+    def __post_init__(self):
+        from .params import ConfigError
+
+        if self.kind not in ("square", "sine_half_wave", "sine_offset", "constant"):
+            raise ConfigError(f"waveform.kind: {self.kind!r} is not square, sine_half_wave, sine_offset or constant")
+        if not (math.isfinite(self.amplitude_v) and self.amplitude_v >= 0):
+            raise ConfigError(f"waveform.amplitude_v: {self.amplitude_v!r} must be finite and >= 0")
+        if self.kind != "constant" and not (math.isfinite(self.frequency_hz) and self.frequency_hz > 0):
+            raise ConfigError(f"waveform.frequency_hz: {self.frequency_hz!r} must be > 0")
+        for name in ("duty_ratio_top", "duty_ratio_bottom"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ConfigError(f"waveform.{name}: {v!r} must be in [0, 1]")
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.frequency_hz
+
+    @property
+    def packed(self) -> np.ndarray:
+        kind = {"square": KIND_SQUARE, "sine_half_wave": KIND_SINE_HALF, "sine_offset": KIND_SINE_OFFSET,
+                "constant": KIND_CONSTANT}[self.kind]
+        bottom = self.amplitude_v if self.amplitude_bottom_v is None else self.amplitude_bottom_v
+        return np.array([kind, self.amplitude_v, self.frequency_hz, self.duty_ratio_top, self.duty_ratio_bottom,
+                         self.phase_top, self.phase_bottom, bottom], dtype=float)
+
+    def value(self, t_s: float) -> tuple[float, float]:
+        out = np.empty(2)
+        wave_value(self.packed, float(t_s), out)
+        return float(out[0]), float(out[1])
+
+    def edges(self, t0: float, t1: float) -> list[float]:
+        """Switching instants in (t0, t1) (square only; a sine has none)."""
+        if self.kind != "square":
+            return []
+        f = self.frequency_hz
+        times = []
+        for phase, dr in ((self.phase_top, self.duty_ratio_top), (self.phase_bottom, self.duty_ratio_bottom)):
+            if dr <= 0.0 or dr >= 1.0:
+                continue
+            for offset in (phase, phase + dr):
+                k0 = math.floor(t0 * f - offset)
+                for k in range(k0, int(math.ceil(t1 * f - offset)) + 1):
+                    t = (k + offset) / f
+                    if t0 < t < t1:
+                        times.append(t)
+        return sorted(set(round(t, 12) for t in times))
+
+
+@nb.njit(cache=True)
+def wave_value(wp, t, out):
+    """Packed waveform wp at time t into out[2] = (top, bottom) [V]."""
+    kind = int(wp[0])
+    A = wp[1]
+    if kind == KIND_CONSTANT:
+        out[0] = A
+        out[1] = wp[7]
+        return
+    f = wp[2]
+    if kind == KIND_SQUARE:
+        for k in range(2):
+            ph = wp[5 + k]
+            dr = wp[3 + k]
+            c = t * f - ph + EDGE_EPS
+            frac = c - math.floor(c)
+            out[k] = (A if k == 0 else wp[7]) if frac < dr else 0.0
+        return
+    s = math.sin(2.0 * math.pi * f * t)
+    if kind == KIND_SINE_HALF:
+        out[0] = A * max(s, 0.0)
+        out[1] = wp[7] * max(-s, 0.0)
+    else:
+        out[0] = 0.5 * A * (1.0 + s)
+        out[1] = 0.5 * wp[7] * (1.0 - s)
+
+
+def square_pair(amplitude_v, frequency_hz, duty_ratio_top=0.5, duty_ratio_bottom=0.5, phase_top=0.0,
+                phase_bottom=0.5) -> Waveform:
+    return Waveform("square", float(amplitude_v), float(frequency_hz), float(duty_ratio_top),
+                    float(duty_ratio_bottom), float(phase_top), float(phase_bottom))
+
+
+def reduced_duty_pair(amplitude_v, frequency_hz, duty_ratio) -> Waveform:
+    """Symmetric pair of Fig 17: each membrane on for DR of the period, then a passive gap."""
+    return square_pair(amplitude_v, frequency_hz, duty_ratio, duty_ratio, 0.0, 0.5)
+
+
+def sine_pair(amplitude_v, frequency_hz, mode="half_wave") -> Waveform:
+    kind = {"half_wave": "sine_half_wave", "offset": "sine_offset"}.get(mode)
+    if kind is None:
+        from .params import ConfigError
+
+        raise ConfigError(f"waveform.mode: {mode!r} is not half_wave or offset")
+    return Waveform(kind, float(amplitude_v), float(frequency_hz))
+
+
+def constant_pair(top_v, bottom_v) -> Waveform:
+    return Waveform("constant", float(top_v), 1.0, amplitude_bottom_v=float(bottom_v))
+
+
+PRESETS = {
+    # section 3.4 / Figs 7, 8, 10: 3 kV, 0.25 Hz, antagonistic square
+    "characterisation_0p25hz": square_pair(3000.0, 0.25),
+    # section 4: 3 kV, 1 Hz
+    "energetic_1hz": square_pair(3000.0, 1.0),
+    # Fig 21: 2 s cycle; Phi_I on 0-1 s, both off 1-1.2 s, Phi_II on 1.2-2 s
+    "leg_energy_recovery": square_pair(3000.0, 0.5, 0.5, 0.4, 0.0, 0.6),
+}
