@@ -146,9 +146,11 @@ class Leg:
     thigh_mass_kg: float = _p(0.002, "kg", "thigh link mass (URDF; lumped at the hip in the dynamics)", 0.0, 10.0)
     shank_mass_kg: float = _p(0.002, "kg", "shank link mass (URDF; lumped at the hip in the dynamics)", 0.0, 10.0)
     foot_mass_kg: float = _p(0.002, "kg", "foot link mass (URDF; static)", 0.0, 10.0)
-    lever_arm_m: float = _p(0.012, "m", "rod-to-knee lever: dq = dd / lever_arm", 1e-4, 1.0)
+    lever_arm_m: float = _p(0.0118, "m", "rod-to-knee lever: dq = dd / lever_arm (calibrated: Fig 21 total 18 deg)",
+                            1e-4, 1.0)
     knee_flexion_at_rest_rad: float = _p(0.9, "rad", "q0: knee flexion at d = 0", 0.05, 3.0)
-    knee_damping_n_m_s: float = _p(0.0, "N*m*s/rad", "viscous friction in the knee", 0.0, 10.0)
+    knee_damping_n_m_s: float = _p(1.72e-3, "N*m*s/rad",
+                                   "viscous friction in the knee (calibrated: Fig 21 passive 6.5 deg)", 0.0, 10.0)
 
     def __post_init__(self):
         _validate(self, "leg")
