@@ -1,0 +1,39 @@
+"""sim_core knows numpy/scipy/numba/yaml only: it imports with rclpy and the ROS layers absent."""
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+BLOCKER = r'''
+import sys
+class Block:
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in {"rclpy", "std_msgs", "sensor_msgs", "rosgraph_msgs", "diagnostic_msgs",
+                                  "msg_defs", "dcdea_ros", "rosbags", "mcap"}:
+            raise ImportError("blocked for the layering test: " + name)
+        return None
+sys.meta_path.insert(0, Block())
+import pkgutil, importlib, sim_core
+names = [m.name for m in pkgutil.iter_modules(sim_core.__path__)]
+for n in names:
+    importlib.import_module("sim_core." + n)
+from sim_core.scene import load_scene
+from sim_core.simulator import Simulator
+sim = Simulator(load_scene("bare"))
+sim.advance((3000.0, 0.0), 1e-3)
+print("OK", len(names))
+'''
+
+
+def test_sim_core_imports_without_ros():
+    res = subprocess.run([sys.executable, "-c", BLOCKER], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.startswith("OK")
+
+
+def test_no_ros_import_statement_in_sim_core():
+    pattern = re.compile(r"^\s*(import|from)\s+(rclpy|std_msgs|sensor_msgs|msg_defs|dcdea_ros)\b", re.M)
+    offenders = [p.name for p in (ROOT / "sim_core").glob("*.py") if pattern.search(p.read_text())]
+    assert offenders == []

@@ -1,0 +1,87 @@
+"""The real-time Simulator: zero-order hold, directions, health events, safe state."""
+import math
+
+import numpy as np
+import pytest
+
+from sim_core import runs
+from sim_core.scene import load_scene
+from sim_core.simulator import Simulator
+from sim_core.waveforms import PRESETS, constant_pair, square_pair, reduced_duty_pair, sine_pair
+
+
+def test_advance_matches_offline_run():
+    scene = load_scene("leg_energy_recovery")
+    sim = Simulator(scene, "rk4")
+    ys = []
+    for k in range(2000):
+        ys.append(sim.advance(scene.drive.value(sim.t_s), 1e-3).stroke_m)
+    run = runs.simulate(scene, "rk4", 1e-3, duration_s=2.0)
+    assert np.allclose(ys, run["stroke_m"][1:], rtol=0, atol=1e-12)
+
+
+def test_top_moves_up_bottom_moves_down():
+    scene = load_scene("bare")
+    for u, sign in (((3000.0, 0.0), 1), ((0.0, 3000.0), -1)):
+        sim = Simulator(scene)
+        d0 = sim.outputs().stroke_m
+        for _ in range(500):
+            out = sim.advance(u, 1e-3)
+        assert sign * (out.stroke_m - d0) > 5e-4
+        assert out.knee_angle_rad is None
+
+
+def test_leg_outputs_present():
+    sim = Simulator(load_scene("leg_squat"))
+    out = sim.advance((3000.0, 0.0), 1e-3)
+    assert out.knee_angle_rad is not None and math.isfinite(out.knee_torque_nm)
+
+
+def test_breakdown_event_at_6kv():
+    sim = Simulator(load_scene("bare"))
+    events = []
+    for _ in range(300):
+        events += sim.advance((6000.0, 0.0), 1e-3).events
+    assert "dielectric_breakdown" in [e.name for e in events]
+    assert [e.name for e in sim.events].count("dielectric_breakdown") == 1  # rising edge only
+
+
+def test_instability_is_named_and_safe_state_keeps_outputs_finite():
+    scene = load_scene("mass_dashpot", {"load.damping_n_s_per_m": 100.0})
+    sim = Simulator(scene, "euler")
+    for k in range(200):
+        out = sim.advance(scene.drive.value(sim.t_s), 5e-3)
+        assert all(math.isfinite(v) for v in (out.stroke_m, out.velocity_m_per_s, *out.current_a))
+    names = [e.name for e in sim.events]
+    assert "unstable" in names or "non_finite" in names
+    assert sim.safe_state
+
+
+def test_bad_arguments():
+    sim = Simulator(load_scene("bare"))
+    with pytest.raises(ValueError, match="not finite"):
+        sim.advance((float("nan"), 0.0), 1e-3)
+    with pytest.raises(ValueError, match="dt_s"):
+        sim.advance((0.0, 0.0), 0.0)
+    with pytest.raises(ValueError, match="solver"):
+        Simulator(load_scene("bare"), "rk45")
+
+
+def test_square_wave_duty_phase_and_edges():
+    w = PRESETS["leg_energy_recovery"]
+    assert w.value(0.5) == (3000.0, 0.0)
+    assert w.value(1.1) == (0.0, 0.0)
+    assert w.value(1.5) == (0.0, 3000.0)
+    assert w.value(1.0) == (0.0, 0.0) and w.value(1.2) == (0.0, 3000.0)  # an edge counts as after it
+    assert w.edges(0.0, 2.0) == [1.0, 1.2]
+    g = reduced_duty_pair(1000.0, 1.0, 0.2)
+    assert g.value(0.1) == (1000.0, 0.0) and g.value(0.3) == (0.0, 0.0) and g.value(0.6) == (0.0, 1000.0)
+
+
+def test_sine_pairs():
+    h = sine_pair(3000.0, 1.0)
+    assert h.value(0.25) == pytest.approx((3000.0, 0.0))
+    assert h.value(0.75) == pytest.approx((0.0, 3000.0))
+    o = sine_pair(3000.0, 1.0, "offset")
+    assert o.value(0.0) == pytest.approx((1500.0, 1500.0))
+    assert constant_pair(10.0, 20.0).value(3.0) == (10.0, 20.0)
