@@ -180,8 +180,6 @@ def build_scene(data: dict, overrides: dict | None = None, name: str = "scene") 
     damping = (fid.material != "elastic" or (params.load.kind == "mass_dashpot" and params.load.damping_n_s_per_m > 0)
                or (params.load.kind == "leg" and params.leg.knee_damping_n_m_s > 0))
     algebraic = fid.inertia == "quasi_static" and not damping
-    if fid.inertia == "quasi_static" and fid.material == "maxwell":
-        raise ConfigError("fidelity.inertia: quasi_static needs material elastic or viscous (not maxwell)")
     if algebraic and fid.electrical != "ideal":
         raise ConfigError("fidelity.electrical: a quasi-static scene without damping needs the ideal electrical port")
     P, F, labels = _pack(params)

@@ -78,9 +78,10 @@ def test_bad_scene_key_and_name():
         load_scene("no_such_scene")
 
 
-def test_quasi_static_maxwell_is_refused():
-    with pytest.raises(pm.ConfigError, match="fidelity.inertia"):
-        load_scene("quasi_static", {"fidelity.material": "maxwell"})
+def test_undamped_quasi_static_needs_the_ideal_port():
+    with pytest.raises(pm.ConfigError, match="fidelity.electrical"):
+        load_scene("quasi_static", {"fidelity.electrical": "rc"})
+    assert load_scene("quasi_static", {"fidelity.material": "maxwell", "fidelity.electrical": "rc"}).n_states == 5
 
 
 _float_specs = [s for s in pm.parameter_specs() if s.kind == "float" and s.min is not None and s.max is not None]
