@@ -19,7 +19,8 @@ import numpy as np
 
 from . import model
 
-__all__ = ["Method", "METHODS", "EXPLICIT", "LINEARLY_IMPLICIT", "step", "step_w", "tableau_arrays"]
+__all__ = ["Method", "METHODS", "EXPLICIT", "LINEARLY_IMPLICIT", "step", "step_w", "step_ws", "workspace",
+           "tableau_arrays"]
 
 
 @dataclass(frozen=True)
@@ -69,7 +70,9 @@ def tableau_arrays(method: Method):
     return method.kind, A, np.array(method.weights, dtype=float), C, float(method.gamma)
 
 
-_jit = nb.njit(cache=True)
+# error_model="numpy": a division by zero in a diverging run gives inf/NaN, which the health
+# check reports as ``non_finite``, instead of raising ZeroDivisionError out of compiled code.
+_jit = nb.njit(cache=True, error_model="numpy")
 
 
 @_jit
@@ -109,11 +112,63 @@ def _lu_solve_inplace(M, bvec):
 
 
 @_jit
-def jacobian_fd(x, u, P, F, f0, J):
-    """Forward-difference Jacobian of model.rhs at x (f0 = rhs(x)) into J."""
+def _lu_factor_inplace(M, piv):
+    """LINPACK-style LU with partial pivoting of M in place (multipliers below the diagonal,
+    never swapped afterwards; piv[k] = row swapped with k at step k).
+
+    Together with ``_lu_apply`` it performs exactly the floating-point operations of
+    ``_lu_solve_inplace`` in the same order, so a factor-once / solve-many W-method step is
+    bit-for-bit the solve-every-stage one."""
+    n = M.shape[0]
+    for col in range(n):
+        p = col
+        big = abs(M[col, col])
+        for r in range(col + 1, n):
+            if abs(M[r, col]) > big:
+                big = abs(M[r, col])
+                p = r
+        piv[col] = p
+        if p != col:
+            for j in range(col, n):
+                tmp = M[col, j]
+                M[col, j] = M[p, j]
+                M[p, j] = tmp
+        inv = 1.0 / M[col, col]
+        for r in range(col + 1, n):
+            fac = M[r, col] * inv
+            if fac != 0.0:
+                for j in range(col + 1, n):
+                    M[r, j] -= fac * M[col, j]
+            M[r, col] = fac
+
+
+@_jit
+def _lu_apply(M, piv, bvec):
+    """Solve with the factors of ``_lu_factor_inplace``; bvec is overwritten by the solution."""
+    n = bvec.shape[0]
+    for col in range(n):
+        p = piv[col]
+        if p != col:
+            tmp = bvec[col]
+            bvec[col] = bvec[p]
+            bvec[p] = tmp
+        for r in range(col + 1, n):
+            fac = M[r, col]
+            if fac != 0.0:
+                bvec[r] -= fac * bvec[col]
+    for r in range(n - 1, -1, -1):
+        acc = bvec[r]
+        for j in range(r + 1, n):
+            acc -= M[r, j] * bvec[j]
+        bvec[r] = acc / M[r, r]
+
+
+@_jit
+def jacobian_fd_ws(x, u, P, F, f0, J, xp, fp):
+    """Forward-difference Jacobian of model.rhs at x (f0 = rhs(x)) into J; xp, fp: work [n]."""
     n = x.shape[0]
-    xp = x.copy()
-    fp = np.empty(n)
+    for j in range(n):
+        xp[j] = x[j]
     for j in range(n):
         h = max(1e-7 * abs(x[j]), 1e-11)
         xp[j] = x[j] + h
@@ -121,6 +176,26 @@ def jacobian_fd(x, u, P, F, f0, J):
         for i in range(n):
             J[i, j] = (fp[i] - f0[i]) / h
         xp[j] = x[j]
+
+
+@_jit
+def jacobian_fd(x, u, P, F, f0, J):
+    """Forward-difference Jacobian of model.rhs at x (f0 = rhs(x)) into J."""
+    n = x.shape[0]
+    jacobian_fd_ws(x, u, P, F, f0, J, np.empty(n), np.empty(n))
+
+
+def workspace(n_states: int, n_stages: int = 4):
+    """Preallocated buffers for ``step_ws``: (K[s, n], xs, f0, xp, fp, LU[n, n], piv, lu_key).
+
+    lu_key = (h, gamma, valid) of the factorised W = I - gamma h J held in LU."""
+    return _workspace(n_states, n_stages)
+
+
+@_jit
+def _workspace(n, s):
+    return (np.zeros((s, n)), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty((n, n)),
+            np.zeros(n, dtype=np.int64), np.zeros(3))
 
 
 @_jit
@@ -133,11 +208,19 @@ def step(kind, A, w, C, gamma, x, u, P, F, h, x_new):
 @_jit
 def step_w(kind, A, w, C, gamma, x, u, P, F, h, x_new, J, refresh):
     """One step; for Rosenbrock methods J is the Jacobian buffer, recomputed when ``refresh``
-    (a W-method: ROS2 keeps order 2 with an outdated J; stability then rests on J's quality)."""
+    (a W-method: ROS2 keeps order 2 with an outdated J; stability then rests on J's quality).
+    Allocates its work buffers; the compiled loops call ``step_ws`` with preallocated ones."""
+    K, xs, f0, xp, fp, LU, piv, lu_key = _workspace(x.shape[0], w.shape[0])
+    step_ws(kind, A, w, C, gamma, x, u, P, F, h, x_new, J, refresh, K, xs, f0, xp, fp, LU, piv, lu_key)
+
+
+@_jit
+def step_ws(kind, A, w, C, gamma, x, u, P, F, h, x_new, J, refresh, K, xs, f0, xp, fp, LU, piv, lu_key):
+    """``step_w`` on preallocated buffers (see ``workspace``). For Rosenbrock methods
+    W = I - gamma h J is factorised once and reused while J, h and gamma stay the same
+    (lu_key), instead of being eliminated again for every stage of every step."""
     n = x.shape[0]
     s = w.shape[0]
-    K = np.zeros((s, n))
-    xs = np.empty(n)
     if kind == 0:
         for i in range(s):
             for q in range(n):
@@ -147,11 +230,18 @@ def step_w(kind, A, w, C, gamma, x, u, P, F, h, x_new, J, refresh):
                 xs[q] = acc
             model.rhs(xs, u, P, F, K[i])
     else:
-        f0 = np.empty(n)
         model.rhs(x, u, P, F, f0)
         if refresh:
-            jacobian_fd(x, u, P, F, f0, J)
-        W = np.empty((n, n))
+            jacobian_fd_ws(x, u, P, F, f0, J, xp, fp)
+        if refresh or lu_key[2] == 0.0 or lu_key[0] != h or lu_key[1] != gamma:
+            for r in range(n):
+                for q in range(n):
+                    LU[r, q] = -gamma * h * J[r, q]
+                LU[r, r] += 1.0
+            _lu_factor_inplace(LU, piv)
+            lu_key[0] = h
+            lu_key[1] = gamma
+            lu_key[2] = 1.0
         for i in range(s):
             if i == 0:
                 for q in range(n):
@@ -166,11 +256,7 @@ def step_w(kind, A, w, C, gamma, x, u, P, F, h, x_new, J, refresh):
                 for j in range(i):
                     for q in range(n):
                         K[i, q] += C[i, j] * K[j, q]
-            for r in range(n):
-                for q in range(n):
-                    W[r, q] = -gamma * h * J[r, q]
-                W[r, r] += 1.0
-            _lu_solve_inplace(W, K[i])
+            _lu_apply(LU, piv, K[i])
     for q in range(n):
         acc = x[q]
         for i in range(s):

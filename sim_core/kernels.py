@@ -14,12 +14,12 @@ import numba as nb
 import numpy as np
 
 from . import health, model
-from .integrators import step_w
+from .integrators import _workspace, step_ws
 from .waveforms import wave_value
 
 __all__ = ["advance", "run", "run_batch", "equilibrium", "BATCH_NAMES"]
 
-_jit = nb.njit(cache=True)
+_jit = nb.njit(cache=True, error_model="numpy")
 
 
 @_jit
@@ -45,13 +45,14 @@ def equilibrium(x, u, P, F):
 
 
 @_jit
-def _one_step(kind, A, w, C, gamma, x, u, P, F, h, xn, algebraic, J, refresh):
+def _one_step(kind, A, w, C, gamma, x, u, P, F, h, xn, algebraic, J, refresh, ws):
     if algebraic:
         for q in range(x.shape[0]):
             xn[q] = x[q]
         equilibrium(xn, u, P, F)
     else:
-        step_w(kind, A, w, C, gamma, x, u, P, F, h, xn, J, refresh)
+        step_ws(kind, A, w, C, gamma, x, u, P, F, h, xn, J, refresh, ws[0], ws[1], ws[2], ws[3], ws[4], ws[5],
+                ws[6], ws[7])
 
 
 @_jit
@@ -61,6 +62,7 @@ def advance(kind, A, w, C, gamma, x, u, P, F, h, n_steps, algebraic, hist, flags
     J: Jacobian buffer kept across calls, refreshed every jac_every steps (counter[0] counts)
     and whenever the input changed (counter[1:3] hold the last input)."""
     xn = np.empty_like(x)
+    ws = _workspace(x.shape[0], w.shape[0])
     if u[0] != counter[1] or u[1] != counter[2]:
         counter[0] = 0
         counter[1] = u[0]
@@ -68,7 +70,7 @@ def advance(kind, A, w, C, gamma, x, u, P, F, h, n_steps, algebraic, hist, flags
     for k in range(n_steps):
         refresh = counter[0] % jac_every == 0
         counter[0] += 1
-        _one_step(kind, A, w, C, gamma, x, u, P, F, h, xn, algebraic, J, refresh)
+        _one_step(kind, A, w, C, gamma, x, u, P, F, h, xn, algebraic, J, refresh, ws)
         health.check(xn, u, P, F, hist, flags)
         if flags[health.EV_NON_FINITE]:
             return k
@@ -92,6 +94,7 @@ def run(kind, A, w, C, gamma, x0, P, F, wp, t0, n_steps, h, rec_every, algebraic
     for k in range(health.N_EVENTS):
         ev_time[k] = np.nan
     J = np.empty((x.shape[0], x.shape[0]))
+    ws = _workspace(x.shape[0], w.shape[0])
     u_prev = np.array([np.nan, np.nan])
     since = 0
     wave_value(wp, t0, u)
@@ -109,7 +112,7 @@ def run(kind, A, w, C, gamma, x0, P, F, wp, t0, n_steps, h, rec_every, algebraic
         else:
             refresh = False
         since += 1
-        _one_step(kind, A, w, C, gamma, x, u, P, F, h, xn, algebraic, J, refresh)
+        _one_step(kind, A, w, C, gamma, x, u, P, F, h, xn, algebraic, J, refresh, ws)
         health.check(xn, u, P, F, hist, flags)
         tn = t0 + (n + 1) * h
         for k in range(health.N_EVENTS):
@@ -145,6 +148,7 @@ BATCH_NAMES = (
 def _cycle_metrics(kind, A, w, C, gamma, x0, P, F, wp, n_cycles, steps_per_cycle, algebraic, res, jac_every):
     h = 1.0 / (wp[2] * steps_per_cycle)
     J = np.empty((x0.shape[0], x0.shape[0]))
+    ws = _workspace(x0.shape[0], w.shape[0])
     u_prev = np.array([np.nan, np.nan])
     since = 0
     x = x0.copy()
@@ -206,7 +210,7 @@ def _cycle_metrics(kind, A, w, C, gamma, x0, P, F, wp, n_cycles, steps_per_cycle
         else:
             refresh = False
         since += 1
-        _one_step(kind, A, w, C, gamma, x, u, P, F, h, xn, algebraic, J, refresh)
+        _one_step(kind, A, w, C, gamma, x, u, P, F, h, xn, algebraic, J, refresh, ws)
         health.check(xn, u, P, F, hist, flags)
         if flags[health.EV_NON_FINITE]:
             for k in range(res.shape[0]):
@@ -221,7 +225,7 @@ def _cycle_metrics(kind, A, w, C, gamma, x0, P, F, wp, n_cycles, steps_per_cycle
     res[10] = 0.0 if flags[health.EV_UNSTABLE] else 1.0
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True, parallel=True, error_model="numpy")
 def run_batch(kind, A, w, C, gamma, X0, PP, F, WP, n_cycles, steps_per_cycle, algebraic, RES, jac_every):
     """RES[j] = last-cycle metrics (BATCH_NAMES) of scenario j = (X0[j], PP[j], WP[j])."""
     for j in nb.prange(PP.shape[0]):
