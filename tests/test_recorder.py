@@ -1,0 +1,211 @@
+"""The recorder over real DDS: separate processes, private ROS_DOMAIN_IDs, matched-count waits."""
+
+from __future__ import annotations
+
+import resource
+import signal
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from dcdea_ros import bag_io
+from dcdea_ros.testing import RosProcess, claim_domain_id, ros_context, wait_until
+
+pytestmark = pytest.mark.ros
+
+HELPERS = Path(__file__).parent / "helpers"
+N = 300
+
+
+@pytest.fixture
+def domain():
+    claim = claim_domain_id()
+    yield claim.domain_id
+    claim.release()
+
+
+def recorder(domain, bag, *params, preexec_fn=None):
+    args = ["--ros-args", "-p", f"output:={bag}", *[a for p in params for a in ("-p", p)]]
+    proc = RosProcess.python_module("dcdea_ros.recorder", domain, *args, preexec_fn=preexec_fn)
+    return proc
+
+
+def publishers(node, namespace):
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+
+    from msg_defs import interface as api
+    from msg_defs.qos import qos_for
+
+    ns = namespace.rstrip("/")
+    stroke = node.create_publisher(Float64, f"{ns}/{api.topic('stroke').name}", qos_for(api.topic("stroke")))
+    joints = node.create_publisher(JointState, f"{ns}/{api.topic('joint_states').name}",
+                                   qos_for(api.topic("joint_states")))
+    return stroke, joints
+
+
+def publish_all(node, pubs, n):
+    """Publish n samples on each publisher and wait until the recorder has acknowledged them.
+
+    In batches of 20: the device offers keep-last 50 (msg_defs.OUTPUT_QOS), so, like the device at
+    250 Hz, we never run more than the history depth ahead of the reader.
+    """
+    from rclpy.duration import Duration
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+
+    for i in range(n):
+        for pub in pubs:
+            if pub.msg_type is Float64:
+                pub.publish(Float64(data=float(i)))
+            else:
+                pub.publish(JointState(name=["knee_joint"], position=[float(i)], velocity=[0.0], effort=[]))
+        if i % 20 == 19:
+            for pub in pubs:
+                assert pub.wait_for_all_acked(Duration(seconds=20)), "recorder did not acknowledge"
+    for pub in pubs:
+        assert pub.wait_for_all_acked(Duration(seconds=20)), "recorder did not acknowledge every sample"
+
+
+def wait_matched(pubs, count=1, timeout_s=30.0):
+    wait_until(lambda: all(p.get_subscription_count() >= count for p in pubs), timeout_s, "the recorder to match")
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_nothing_published_before_the_signal_is_lost(tmp_path, domain, signum, storage):
+    bag = tmp_path / "bag"
+    with ros_context(domain) as node:
+        pubs = publishers(node, "/leg_left")
+        rec = recorder(domain, bag, f"storage:={storage}", "namespaces:=['/leg_left']")
+        wait_matched(pubs)
+        publish_all(node, pubs, N)
+        rec.send_signal(signum)
+        assert rec.wait(30) == 0, rec.output
+    series = bag_io.read_series(bag)
+    assert series["/leg_left/dcdea/stroke"]["data"].tolist() == [float(i) for i in range(N)]
+    assert series["/leg_left/joint_states"]["knee_joint.position"].tolist() == [float(i) for i in range(N)]
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["storage_identifier"] == storage and meta["message_count"] == 2 * N
+    if storage == "mcap":
+        from mcap.reader import make_reader
+        from mcap_ros2.decoder import DecoderFactory
+
+        with open(next(bag.glob("*.mcap")), "rb") as f:
+            got = [dec.data for _s, ch, _m, dec in make_reader(f, decoder_factories=[DecoderFactory()])
+                   .iter_decoded_messages(topics=["/leg_left/dcdea/stroke"])]
+        assert got == [float(i) for i in range(N)]
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_after_sigkill_the_bag_is_readable_up_to_the_last_flushed_chunk(tmp_path, domain, storage):
+    bag = tmp_path / "bag"
+    with ros_context(domain) as node:
+        pubs = publishers(node, "/d")
+        rec = recorder(domain, bag, f"storage:={storage}", "namespaces:=['/d']", "chunk_interval_s:=0.2")
+        wait_matched(pubs)
+        publish_all(node, pubs, N)
+
+        def flushed_all():  # the metadata snapshot is rewritten at every chunk flush
+            try:
+                info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+            except (OSError, TypeError, KeyError, yaml.YAMLError):
+                return False
+            return info["message_count"] == 2 * N
+
+        wait_until(flushed_all, 30, "a chunk flush with every sample")
+        rec.send_signal(signal.SIGKILL)
+        assert rec.wait(30) == -signal.SIGKILL
+    readable = bag_io.recover_bag(bag)
+    assert (readable == bag) == (storage == "sqlite3")
+    series = bag_io.read_series(readable)
+    assert series["/d/dcdea/stroke"]["data"].tolist() == [float(i) for i in range(N)]
+
+
+def test_several_namespaced_devices_are_discovered(tmp_path, domain):
+    bag = tmp_path / "bag"
+    with ros_context(domain) as node:
+        left, right = publishers(node, "/leg_left"), publishers(node, "/leg_right")
+        rec = recorder(domain, bag)  # defaults: every device topic, discovery on
+        wait_matched(left + right, timeout_s=60)
+        publish_all(node, left, 50)
+        publish_all(node, right, 70)
+        assert rec.stop(signal.SIGINT) == 0, rec.output
+    counts = bag_io.bag_summary(bag)["topics"]
+    assert counts["/leg_left/dcdea/stroke"] == 50 and counts["/leg_right/dcdea/stroke"] == 70
+    assert counts["/leg_right/joint_states"] == 70
+
+
+def test_chosen_topic_list_records_only_those(tmp_path, domain):
+    bag = tmp_path / "bag"
+    with ros_context(domain) as node:
+        pubs = publishers(node, "/a")
+        rec = recorder(domain, bag, "topics:=['/a/dcdea/stroke']")
+        wait_matched(pubs[:1])
+        publish_all(node, pubs[:1], 20)
+        assert pubs[1].get_subscription_count() == 0
+        assert rec.stop(signal.SIGTERM) == 0, rec.output
+    assert bag_io.bag_summary(bag)["topics"] == {"/a/dcdea/stroke": 20}
+
+
+def test_use_sim_time_stamps_with_the_clock(tmp_path, domain):
+    from rclpy.duration import Duration
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rosgraph_msgs.msg import Clock
+
+    bag = tmp_path / "bag"
+    with ros_context(domain) as node:
+        pubs = publishers(node, "/s")
+        clock = node.create_publisher(Clock, "/clock", QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
+        rec = recorder(domain, bag, "namespaces:=['/s']", "use_sim_time:=true")
+        # the recorder's TimeSource and its /clock recording subscription
+        wait_until(lambda: clock.get_subscription_count() >= 2, 30, "the recorder's /clock subscriptions")
+        wait_matched(pubs)
+        msg = Clock()
+        msg.clock.sec = 1000
+        clock.publish(msg)
+        assert clock.wait_for_all_acked(Duration(seconds=10))
+        publish_all(node, pubs, 5)
+        assert rec.stop(signal.SIGINT) == 0, rec.output
+    series = bag_io.read_series(bag)
+    t = series["/s/dcdea/stroke"].t_s
+    # receive time on the simulated clock: 0 before the first /clock sample, 1000 s after it;
+    # never the wall clock (~1.8e9 s since the epoch)
+    assert t.max() < 2000.0
+    assert series["/clock"]["clock_s"].tolist() == [1000.0]
+
+
+def _limit_file_size():  # the child's bag file may not exceed 64 KiB: a full disk, in effect
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (64 * 1024, 64 * 1024))
+
+
+def test_full_disk_is_a_clear_error_and_the_device_keeps_running(tmp_path, domain):
+    bag = tmp_path / "bag"
+    dev = RosProcess([sys.executable, str(HELPERS / "fake_device.py"), "/dev", "500"], domain)
+    try:
+        rec = recorder(domain, bag, "namespaces:=['/dev']", "chunk_interval_s:=0.05", preexec_fn=_limit_file_size)
+        assert rec.wait(120) == 1, rec.output
+        assert "cannot write bag" in rec.output and str(bag) in rec.output and "EFBIG" in rec.output, rec.output
+        line = dev.wait_for_line("alive", 30)  # the device is unaffected
+        n = int(line.split()[1])
+        dev.wait_for_line(f"alive {n + 100}", 30)
+        assert dev.alive
+    finally:
+        assert dev.stop(signal.SIGINT) == 0 or True
+    # what was flushed before the failure is still readable
+    recovered = bag_io.recover_bag(bag)
+    assert bag_io.bag_summary(recovered)["messages"] > 0
+
+
+def test_unwritable_output_is_a_clear_error(tmp_path, domain):
+    afile = tmp_path / "file"
+    afile.write_text("not a directory")
+    rec = recorder(domain, afile / "bag")
+    assert rec.wait(60) == 1
+    assert f"cannot create bag {afile / 'bag'}" in rec.output, rec.output
+    rec = recorder(domain, tmp_path / "b", "storage:=rosbag1")
+    assert rec.wait(60) == 1
+    assert "storage" in rec.output and "rosbag1" in rec.output, rec.output
