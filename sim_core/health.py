@@ -31,7 +31,7 @@ STRETCH_LIMIT = 8.0
 ALTERNATION_STEPS = 6
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def check(x, u, P, F, hist, flags):
     """Set flags[k] = 1 for every event condition that holds at x. hist: alternation detector
     state (previous velocity, previous increment, count), updated in place."""
@@ -66,7 +66,7 @@ def check(x, u, P, F, hist, flags):
         hist[1] = dv
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def pull_in(x, u, P, F):
     """True when the quasi-static stiffness -dF/dd of membranes + load is <= 0 at (x, u)."""
     d = x[F[model.F_I_D]]

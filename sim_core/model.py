@@ -76,7 +76,7 @@ N_OUT = len(OUT_NAMES)
 for _k, _n in enumerate(OUT_NAMES):
     globals()["O_" + _n.upper()] = _k
 
-_jit = nb.njit(cache=True, fastmath={"afn", "contract", "arcp", "reassoc"})
+_jit = nb.njit(cache=True, error_model="numpy", fastmath={"afn", "contract", "arcp", "reassoc"})
 
 
 @_jit

@@ -82,7 +82,7 @@ class Waveform:
         return sorted(set(round(t, 12) for t in times))
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def wave_value(wp, t, out):
     """Packed waveform wp at time t into out[2] = (top, bottom) [V]."""
     kind = int(wp[0])
