@@ -673,19 +673,60 @@ def _join(namespace: str, name: str) -> str:
     return f"{ns}/{name}"
 
 
+def _output_values(out: Any) -> dict[str, float]:
+    """``msg_defs.convert.output_values`` without ROS imports: labels of ``STATE_FIELDS``."""
+    from msg_defs.interface import STATE_FIELDS
+
+    values = {}
+    for label, path in STATE_FIELDS:
+        m = re.fullmatch(r"(\w+)(?:\[(\d+)\])?", path)
+        v = getattr(out, m.group(1))
+        if m.group(2) is not None:
+            v = v[int(m.group(2))]
+        values[label] = 0.0 if v is None else float(v)
+    return values
+
+
 def offline_messages(outputs: Any, *, has_leg: bool, joint_prefix: str = "",
                      store=None) -> list[tuple[str, Any]]:
     """``[(topic key, rosbags message)]`` the live device publishes for one ``Outputs``.
 
-    Built by ``msg_defs.convert.output_messages`` -- the converters the sim node uses -- and
-    stamped with ``Outputs.t_s``, then converted to rosbags messages.
+    The rclpy-free twin of ``msg_defs.convert.output_messages`` (so ``dcdea simulate --bag``
+    works without ROS); a test checks that both give the same CDR bytes.  Stamped with
+    ``Outputs.t_s``.
     """
-    from msg_defs import convert
+    from msg_defs import interface as api
+    from msg_defs.interface import STATE_FIELDS
 
     store = store or typestore()
-    values = convert.output_values(outputs)
-    msgs = convert.output_messages(values, int(round(outputs.t_s * 1e9)), has_leg, joint_prefix)
-    return [(key, from_rclpy(msg, store)) for key, msg in msgs.items()]
+    T = store.types
+    values = _output_values(outputs)
+    sec, nsec = divmod(int(round(outputs.t_s * 1e9)), 1_000_000_000)
+
+    def header(frame_id: str):
+        return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec),
+                                        frame_id=frame_id)
+
+    def joint(name: str, frame_id: str, pos: str, vel: str, eff: str):
+        return T["sensor_msgs/msg/JointState"](
+            header=header(frame_id), name=[joint_prefix + name], position=np.array([values[pos]]),
+            velocity=np.array([values[vel]]), effort=np.array([values[eff]]))
+
+    f64 = T["std_msgs/msg/Float64"]
+    labels = {path: label for label, path in STATE_FIELDS}
+    msgs: list[tuple[str, Any]] = [(spec.key, f64(data=values[labels[spec.outputs_field]]))
+                                   for spec in api.SCALAR_OUTPUTS]
+    msgs.append(("rod_state", joint(api.ROD_JOINT_NAME, api.BASE_FRAME_ID,
+                                    "stroke_m", "velocity_m_per_s", "actuator_force_n")))
+    names = [label for label, _ in STATE_FIELDS]
+    dim = T["std_msgs/msg/MultiArrayDimension"](label=",".join(names), size=len(names), stride=len(names))
+    msgs.append(("state", T["std_msgs/msg/Float64MultiArray"](
+        layout=T["std_msgs/msg/MultiArrayLayout"](dim=[dim], data_offset=0),
+        data=np.array([values[n] for n in names], dtype=np.float64))))
+    if has_leg:
+        msgs.append(("joint_states", joint(api.KNEE_JOINT_NAME, "", "knee_angle_rad",
+                                           "knee_velocity_rad_per_s", "knee_torque_nm")))
+    return msgs
 
 
 def write_offline_bag(path: str | os.PathLike, scene: Any, outputs_series: Iterable[Any], *,
@@ -697,8 +738,8 @@ def write_offline_bag(path: str | os.PathLike, scene: Any, outputs_series: Itera
     ``outputs_series`` is an iterable of ``sim_core.simulator.Outputs`` (one per publish
     instant, e.g. every 4 ms for the device's 250 Hz).  Every message is stamped, and logged, at
     the simulated time ``Outputs.t_s``; topics, types and QoS are those of ``msg_defs`` under
-    ``namespace`` (e.g. ``"/leg_left"``); ``/clock`` is added when ``with_clock``.  No DDS and no
-    ``rclpy.init`` are involved (only the message classes), so it runs as fast as the core.  Returns the message count per topic.
+    ``namespace`` (e.g. ``"/leg_left"``); ``/clock`` is added when ``with_clock``.  Needs neither
+    DDS nor any ROS package (rosbags only), and runs as fast as the core.  Returns the message count per topic.
     """
     from msg_defs import interface as api
 

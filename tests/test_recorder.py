@@ -19,16 +19,24 @@ HELPERS = Path(__file__).parent / "helpers"
 N = 300
 
 
+_STARTED: list[RosProcess] = []
+
+
 @pytest.fixture
 def domain():
     claim = claim_domain_id()
     yield claim.domain_id
+    while _STARTED:  # never leave a child behind, whatever the test did
+        proc = _STARTED.pop()
+        if proc.alive:
+            proc.stop(signal.SIGINT, timeout_s=10)
     claim.release()
 
 
 def recorder(domain, bag, *params, preexec_fn=None):
     args = ["--ros-args", "-p", f"output:={bag}", *[a for p in params for a in ("-p", p)]]
     proc = RosProcess.python_module("dcdea_ros.recorder", domain, *args, preexec_fn=preexec_fn)
+    _STARTED.append(proc)
     return proc
 
 
@@ -185,6 +193,7 @@ def _limit_file_size():  # the child's bag file may not exceed 64 KiB: a full di
 def test_full_disk_is_a_clear_error_and_the_device_keeps_running(tmp_path, domain):
     bag = tmp_path / "bag"
     dev = RosProcess([sys.executable, str(HELPERS / "fake_device.py"), "/dev", "500"], domain)
+    _STARTED.append(dev)
     try:
         rec = recorder(domain, bag, "namespaces:=['/dev']", "chunk_interval_s:=0.05", preexec_fn=_limit_file_size)
         assert rec.wait(120) == 1, rec.output
