@@ -439,7 +439,7 @@ def fig7(out_dir: Path | None = DEFAULT_OUT, quick: bool = False, progress: bool
     0.25 Hz and vs frequency at 3 kV; square and sine (half-wave; offset for comparison)."""
     t0 = time.perf_counter()
     scene = load_scene("bare")
-    amps = np.arange(0.5e3, 4.0e3 + 1, 1.0e3 if quick else 0.5e3)
+    amps = np.arange(1.0e3 if quick else 0.5e3, 4.0e3 + 1, 1.0e3 if quick else 0.5e3)
     freqs = np.logspace(-1, 1, 5 if quick else 11)
     kinds = ["square", "sine:half_wave", "sine:offset"]
     ia = _col("stroke_pp_m")
@@ -665,8 +665,9 @@ def figs12_15(out_dir: Path | None = DEFAULT_OUT, quick: bool = False, progress:
         g["eta"][:, j] = R[:, iw] / R[:, ie]
         g["stable"][:, j] = R[:, _col("stable")]
     fine = {}
-    for wname in _progress(list(waves), "fig13 (c at 1 Hz)", progress):
-        R = batch_grid(scene, [({model.P_C: c}, waves[wname](1.0)) for c in c_fine], quick)
+    waves_1hz = {**waves, "sine_offset": lambda f: _sine(f, "offset")}
+    for wname in _progress(list(waves_1hz), "fig13 (c at 1 Hz)", progress):
+        R = batch_grid(scene, [({model.P_C: c}, waves_1hz[wname](1.0)) for c in c_fine], quick)
         fine[wname] = {"p": R[:, iw], "eta": R[:, iw] / R[:, ie], "s": R[:, istr],
                        "es_swing": R[:, _col("es_swing_j")], "ek_swing": R[:, _col("ek_swing_j")]}
     lf = np.log10(freqs)
@@ -699,6 +700,10 @@ def figs12_15(out_dir: Path | None = DEFAULT_OUT, quick: bool = False, progress:
                                 **{f"stroke_pp_m_{w}": fine[w]["s"] for w in fine}}
     summary["power_ratio_square_to_sine_1hz"] = summary["square"]["max_power_1hz_mw"] / summary["sine"][
         "max_power_1hz_mw"]
+    lc_off, p_off = _parabolic_peak(lc, fine["sine_offset"]["p"])
+    summary["sine_offset_1hz"] = {"max_power_1hz_mw": p_off * 1e3, "optimal_damping_1hz_ns_per_m": 10 ** lc_off}
+    summary["power_ratio_square_to_sine_offset_1hz"] = summary["square"]["max_power_1hz_mw"] / (p_off * 1e3)
+    summary["fine_1hz_c_grid_n_s_per_m"] = c_fine
     both = summary["square"]["peak_power_frequency_hz_range"] + summary["sine"]["peak_power_frequency_hz_range"]
     summary["peak_power_frequency_hz_range"] = [min(both), max(both)]
     best = max(("square", "sine"), key=lambda w: summary[w]["max_efficiency_percent"])
