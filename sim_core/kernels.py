@@ -71,7 +71,7 @@ def advance(kind, A, w, C, gamma, x, u, P, F, h, n_steps, algebraic, hist, flags
         refresh = counter[0] % jac_every == 0
         counter[0] += 1
         _one_step(kind, A, w, C, gamma, x, u, P, F, h, xn, algebraic, J, refresh, ws)
-        health.check(xn, u, P, F, hist, flags)
+        health.check_step(x, xn, h, u, P, F, hist, flags)
         if flags[health.EV_NON_FINITE]:
             return k
         for q in range(x.shape[0]):
@@ -85,11 +85,12 @@ def advance(kind, A, w, C, gamma, x, u, P, F, h, n_steps, algebraic, hist, flags
 def run(kind, A, w, C, gamma, x0, P, F, wp, t0, n_steps, h, rec_every, algebraic, Y, T, ev_time, jac_every):
     """Integrate from x0 at t0 for n_steps under waveform wp; Y[j] = outputs every rec_every
     steps (row 0 at t0), T[j] their times; ev_time[k] = first time of event k (NaN if none).
-    Returns (rows written, final state)."""
+    Stops at a fatal event (non_finite: last finite state kept; unstable). Returns (rows
+    written, final state)."""
     x = x0.copy()
     xn = np.empty_like(x)
     u = np.empty(2)
-    hist = np.zeros(3)
+    hist = np.zeros(health.HIST_SIZE)
     flags = np.zeros(health.N_EVENTS, dtype=np.int64)
     for k in range(health.N_EVENTS):
         ev_time[k] = np.nan
@@ -113,7 +114,7 @@ def run(kind, A, w, C, gamma, x0, P, F, wp, t0, n_steps, h, rec_every, algebraic
             refresh = False
         since += 1
         _one_step(kind, A, w, C, gamma, x, u, P, F, h, xn, algebraic, J, refresh, ws)
-        health.check(xn, u, P, F, hist, flags)
+        health.check_step(x, xn, h, u, P, F, hist, flags)
         tn = t0 + (n + 1) * h
         for k in range(health.N_EVENTS):
             if flags[k] and math.isnan(ev_time[k]):
@@ -127,6 +128,8 @@ def run(kind, A, w, C, gamma, x0, P, F, wp, t0, n_steps, h, rec_every, algebraic
             model.outputs(x, u, P, F, Y[row])
             T[row] = tn
             row += 1
+        if flags[health.EV_UNSTABLE]:  # fatal: the numerical solution is meaningless from here on
+            return row, x
     return row, x
 
 
@@ -155,7 +158,7 @@ def _cycle_metrics(kind, A, w, C, gamma, x0, P, F, wp, n_cycles, steps_per_cycle
     xn = np.empty_like(x)
     u = np.empty(2)
     y = np.empty(model.N_OUT)
-    hist = np.zeros(3)
+    hist = np.zeros(health.HIST_SIZE)
     flags = np.zeros(health.N_EVENTS, dtype=np.int64)
     for k in range(res.shape[0]):
         res[k] = 0.0
@@ -211,8 +214,8 @@ def _cycle_metrics(kind, A, w, C, gamma, x0, P, F, wp, n_cycles, steps_per_cycle
             refresh = False
         since += 1
         _one_step(kind, A, w, C, gamma, x, u, P, F, h, xn, algebraic, J, refresh, ws)
-        health.check(xn, u, P, F, hist, flags)
-        if flags[health.EV_NON_FINITE]:
+        health.check_step(x, xn, h, u, P, F, hist, flags)
+        if flags[health.EV_NON_FINITE] or flags[health.EV_UNSTABLE]:  # fatal: NaN metrics, never garbage
             for k in range(res.shape[0]):
                 res[k] = np.nan
             res[10] = 0.0
