@@ -100,7 +100,7 @@ class Simulator:
         self._x = self.scene.x0.copy()
         self.t_s = 0.0
         self._u = np.zeros(2)
-        self._hist = np.zeros(3)
+        self._hist = np.zeros(health.HIST_SIZE)
         n = self.scene.n_states
         self._J = np.zeros((n, n))
         self._jac_counter = np.array([0.0, np.nan, np.nan])
