@@ -1,0 +1,70 @@
+"""dcdea_ros: ament_python package, installable with colcon or with a plain (non-editable) pip.
+
+Installed layout (both ways): the ament index marker, share/dcdea_ros/{package.xml, config,
+launch, urdf}, console scripts in <prefix>/bin and, for ``ros2 run``, small shell shims in
+<prefix>/lib/dcdea_ros that exec ../../bin/<exe> (pip ignores setup.cfg's install_scripts, so the
+shims are data files). ROS wheels for pip users: ``pip install .[ros]`` or requirements-ros.txt;
+colcon never installs extras, so a rosdep-provided ROS is untouched.
+"""
+
+from pathlib import Path
+
+from setuptools import find_packages, setup
+
+PACKAGE = "dcdea_ros"
+HERE = Path(__file__).resolve().parent
+
+EXECUTABLES = {
+    "sim_node": "dcdea_ros.sim_node:main",
+    "controller_node": "dcdea_ros.controller_node:main",
+    "bringup": "dcdea_ros.bringup:main",
+    "recorder": "dcdea_ros.recorder:main",
+    "dcdea": "dcdea_ros.cli:main",
+    "bench_ros": "dcdea_ros.bench_ros:main",
+}
+
+ROS_REQUIRES = [
+    line.strip() for line in (HERE / "requirements-ros.txt").read_text().splitlines()
+    if line.strip() and not line.startswith("#")
+]
+
+
+def tree(directory: str, dest: str) -> list[tuple[str, list[str]]]:
+    """data_files entries mirroring ``directory`` (recursively) under ``dest``."""
+    root = HERE / directory
+    entries: dict[str, list[str]] = {}
+    if root.is_dir():
+        for path in sorted(root.rglob("*")):
+            if path.is_file() and "__pycache__" not in path.parts and path.suffix != ".pyc":
+                rel = path.relative_to(HERE)
+                target = str(Path(dest) / path.parent.relative_to(HERE))
+                entries.setdefault(target, []).append(str(rel))
+    return sorted(entries.items())
+
+
+data_files = [
+    ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+    (f"share/{PACKAGE}", ["package.xml"]),
+    (f"lib/{PACKAGE}", [f"resource/lib/{exe}" for exe in EXECUTABLES]),
+]
+data_files += tree("config", f"share/{PACKAGE}")
+data_files += tree("launch", f"share/{PACKAGE}")
+data_files += tree("urdf", f"share/{PACKAGE}")
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    description="A virtual double-cone dielectric elastomer actuator (DCDEA) as a ROS 2 device",
+    python_requires=">=3.10",
+    packages=find_packages(include=["sim_core", "sim_core.*", "msg_defs", "msg_defs.*",
+                                    "dcdea_ros", "dcdea_ros.*"]),
+    include_package_data=True,
+    data_files=data_files,
+    install_requires=["numpy", "scipy", "numba", "pyyaml", "matplotlib", "tqdm", "rosbags"],
+    extras_require={
+        "ros": ROS_REQUIRES,
+        "test": ["pytest", "hypothesis", "mcap", "mcap-ros2-support"],
+    },
+    zip_safe=False,
+    entry_points={"console_scripts": [f"{exe} = {target}" for exe, target in EXECUTABLES.items()]},
+)
