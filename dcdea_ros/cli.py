@@ -141,7 +141,10 @@ def _cmd_simulate(args) -> int:
         idx = range(0, len(run.t_s), stride)
         series = (outputs_from_vector(run.t_s[j], Y[j], (cols["supply_top_v"][j], cols["supply_bottom_v"][j]),
                                       scene.has_leg) for j in idx)
-        counts = write_offline_bag(args.bag, scene, series, storage=args.bag_storage)
+        try:
+            counts = write_offline_bag(args.bag, scene, series, storage=args.bag_storage)
+        except (ValueError, OSError) as exc:
+            return _err(f"--bag {args.bag}: {exc}")
         print(f"bag {args.bag}: {sum(counts.values())} messages on {len(counts)} topics")
     d = run["stroke_m"]
     status = "stable" if run.stable else "UNSTABLE"
@@ -169,7 +172,10 @@ def _cmd_plot(args) -> int:
         return _err(f"plotting bags is not available (dcdea_ros.plot_bag could not be imported: {exc})")
     if not Path(args.bag).exists():
         return _err(f"bag {args.bag!r} does not exist")
-    result = plot_bag(args.bag, args.png)
+    try:
+        result = plot_bag(args.bag, args.png)
+    except (ValueError, OSError) as exc:
+        return _err(str(exc))
     print(f"wrote {result if isinstance(result, (str, Path)) else args.png}")
     return 0
 
@@ -220,6 +226,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "bench":  # everything after the verb belongs to sim_core.bench (incl. --help)
+        return _cmd_bench(argparse.Namespace(rest=argv[1:]))
     args = build_parser().parse_args(argv)
     return int(args.func(args) or 0)
 

@@ -401,7 +401,7 @@ def fig6(out_dir: Path | None = DEFAULT_OUT, quick: bool = False, progress: bool
         "force_stroke": {},
     }
     for Lc, c in curves.items():
-        tag = f"L{int(round(Lc * 1e3))}mm"
+        tag = f"rod{int(round(Lc * 1e3))}mm"
         tables["force_stroke"][f"stroke_m_{tag}"] = c[4][0]
         tables["force_stroke"][f"force_n_{tag}"] = c[4][1]
     plt = _pyplot()
