@@ -1,0 +1,643 @@
+"""``dcdea bench``: the speed/accuracy trade of every solver on every scene, measured.
+
+For each scene x solver x step size (fixed-step, compiled) or relative tolerance (scipy
+``solve_ivp`` LSODA / Radau on the same rhs, restarted at every drive edge) one row:
+
+- cost: ``wall_s_per_sim_s`` (best of a few repeats after a compiling run; one thread;
+  the run records nothing, so only stepping and health checks are timed) and
+  ``real_time_factor`` = 1 / wall_s_per_sim_s;
+- ``stroke_error_rel``: RMS of d - d_ref over the last drive period, divided by the
+  reference's peak-to-peak stroke over that period;
+- ``energy_error_rel``: on scenes with a dissipative load (mass_dashpot, the leg)
+  |W_out - W_out,ref| / |W_out,ref|, W_out = eq (17) = the trapezoid of ``p_load_w`` over the
+  last period on the common sample grid (``energy_observable`` = "w_out"); on scenes without
+  one (bare, payload) the RMS error of the strain energy (eq 22) over the last period over the
+  reference's peak-to-peak (``energy_observable`` = "strain_energy");
+- ``stable``: no fatal event (non_finite, unstable); ``events``: every event the solver named.
+
+The reference is ``runs.reference`` at rtol = 1e-11 (LSODA; in ``--full`` runs also checked
+against Radau at 1e-10, ``summary.reference_check``). The same reference samples every
+row's error; a step size that does not divide the sample grid is not used.
+
+Reduced scenes (``rows`` with ``kind`` = "reduced"): a scene with physics dropped (fidelity
+overrides, or the quasi_static scene) against the reference of the full scene on the same
+drive: the error is the cost of dropping that physics, not a solver error.
+
+The sweep (``summary.sweep_wall_s``): the energetic map of Figs 12-15 on a 30 x 30 log grid
+f = 0.1-10 Hz x c = 0.1-100 N s/m, square and half-wave sine (1800 scenarios), via
+``runs.run_batch`` (ros2, Jacobian every 10 steps and at every edge) on 2 threads.
+
+Output: ``bench.csv``, ``work_precision.png`` (stroke error vs cost, log-log, a curve per
+solver, a panel per scene), ``bench.json``; with ``--json`` the same object on stdout.
+Timings on a shared machine are noisy: best of repeats, and the spread is not a claim.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["main", "Row", "bench_rows", "sweep", "SAMPLE_S", "REF_RTOL"]
+
+SAMPLE_S = 1e-3  # error sample grid [s] (coarser steps sample on their own grid)
+REF_RTOL = 1e-11
+REF_METHOD = "LSODA"
+JAC_REUSE = 10  # jac_every of the "/j10" Rosenbrock variants
+FIXED = (("euler", 1), ("heun", 1), ("rk4", 1), ("lie", 1), ("ros2", 1), ("lie", JAC_REUSE), ("ros2", JAC_REUSE))
+DT_FULL = (1e-5, 1e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2)
+DT_QUICK = (1e-4, 1e-3, 1e-2)
+RTOL_FULL = {"LSODA": (1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9), "Radau": (1e-3, 1e-5, 1e-7)}
+RTOL_QUICK = {"LSODA": (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-9)}
+SCENES_FULL = ("bare", "quasi_static", "mass_dashpot", "payload", "leg_squat", "leg_energy_recovery")
+SCENES_QUICK = ("bare", "mass_dashpot", "leg_energy_recovery")
+# (full scene, label, overrides or a scene name) -- what each reduced scene drops
+REDUCTIONS = (
+    ("bare", "quasi_static scene", "quasi_static"),
+    ("bare", "electrical=ideal", {"fidelity.electrical": "ideal"}),
+    ("bare", "electrical=rc", {"fidelity.electrical": "rc"}),
+    ("bare", "material=elastic", {"fidelity.material": "elastic"}),
+    ("bare", "material=viscous", {"fidelity.material": "viscous"}),
+    ("bare", "capacitance=deforming", {"fidelity.capacitance": "deforming"}),
+    ("mass_dashpot", "electrical=ideal", {"fidelity.electrical": "ideal"}),
+    ("mass_dashpot", "material=elastic", {"fidelity.material": "elastic"}),
+    ("mass_dashpot", "material=viscous", {"fidelity.material": "viscous"}),
+    ("leg_energy_recovery", "electrical=ideal", {"fidelity.electrical": "ideal"}),
+    ("leg_energy_recovery", "electrical=rc", {"fidelity.electrical": "rc"}),
+    ("leg_energy_recovery", "material=elastic", {"fidelity.material": "elastic"}),
+    ("leg_energy_recovery", "material=viscous", {"fidelity.material": "viscous"}),
+    ("leg_energy_recovery", "electrical=ideal,material=elastic",
+     {"fidelity.electrical": "ideal", "fidelity.material": "elastic"}),
+)
+REDUCTIONS_QUICK = ("quasi_static scene", "electrical=ideal", "material=elastic", "electrical=ideal,material=elastic")
+REDUCED_SOLVER = ("ros2", JAC_REUSE)
+REDUCED_DT = 1e-3
+SWEEP_N = 30
+SWEEP_CYCLES = 3
+SWEEP_STEPS_PER_CYCLE = 400
+SWEEP_THREADS = 2
+TARGET_RTF = 1000.0
+TARGET_STROKE_ERR = 0.01
+TARGET_SPEEDUP = 20.0
+TARGET_SWEEP_S = 10.0
+CSV_FIELDS = ("kind", "scene", "variant", "solver", "jac_every", "dt_s", "rtol", "wall_s_per_sim_s",
+              "real_time_factor", "stroke_error_rel", "energy_error_rel", "energy_observable", "stable", "events",
+              "n_states", "repeats", "nfev")
+
+
+@dataclass
+class Row:
+    kind: str  # fixed | adaptive | reduced | reference
+    scene: str
+    solver: str
+    wall_s_per_sim_s: float
+    stroke_error_rel: float
+    energy_error_rel: float
+    energy_observable: str
+    stable: bool
+    events: str = ""
+    variant: str = ""
+    jac_every: int | None = None
+    dt_s: float | None = None
+    rtol: float | None = None
+    n_states: int = 0
+    repeats: int = 0
+    nfev: int | None = None
+
+    @property
+    def real_time_factor(self) -> float:
+        return 1.0 / self.wall_s_per_sim_s if self.wall_s_per_sim_s > 0 else float("inf")
+
+    def to_dict(self) -> dict:
+        d = {k: getattr(self, k) for k in CSV_FIELDS if k != "real_time_factor"}
+        d["real_time_factor"] = self.real_time_factor
+        return {k: d[k] for k in CSV_FIELDS}
+
+
+def _log(msg: str, quiet: bool) -> None:
+    if not quiet:
+        print(msg, file=sys.stderr, flush=True)
+
+
+def _best_time(fn, budget_s: float, max_repeats: int = 5) -> tuple[float, int]:
+    """Best wall time of fn() over repeats (at least 2 unless one run exceeds the budget)."""
+    best = math.inf
+    spent = 0.0
+    n = 0
+    while n < max_repeats:
+        t0 = time.perf_counter()
+        fn()
+        dt = time.perf_counter() - t0
+        best = min(best, dt)
+        spent += dt
+        n += 1
+        if spent >= budget_s and n >= (1 if dt > budget_s else 2):
+            break
+    return best, n
+
+
+# ------------------------------------------------------------------------------------ errors
+@dataclass
+class _Truth:
+    """Reference outputs on the last-period sample grid of one scenario."""
+
+    t: np.ndarray  # sample times [s], multiples of SAMPLE_S
+    k: np.ndarray  # integer sample index round(t / SAMPLE_S)
+    stroke: np.ndarray
+    energy: np.ndarray  # p_load_w (w_out) or strain_energy_j
+    observable: str
+    events: tuple
+    wall_s: float
+    run: object
+
+
+def _energy_observable(scene) -> str:
+    kind = scene.params.load.kind
+    return "w_out" if kind in ("mass_dashpot", "leg") else "strain_energy"
+
+
+def _last_period_grid(scene):
+    T = scene.duration_s
+    P = scene.drive.period_s
+    k1 = int(round(T / SAMPLE_S))
+    k0 = int(round((T - P) / SAMPLE_S))
+    k = np.arange(k0, k1 + 1)
+    return k, k * SAMPLE_S
+
+
+def _truth(scene, method=REF_METHOD, rtol=REF_RTOL, observable: str | None = None) -> _Truth:
+    from . import runs
+
+    k, t = _last_period_grid(scene)
+    t_eval = np.concatenate([[0.0], t]) if t[0] > 0 else t
+    t0 = time.perf_counter()
+    ref = runs.reference(scene, t_eval, method=method, rtol=rtol)
+    wall = time.perf_counter() - t0
+    sl = slice(len(t_eval) - len(t), None)
+    obs = observable or _energy_observable(scene)
+    energy = ref["p_load_w"][sl] if obs == "w_out" else ref["strain_energy_j"][sl]
+    return _Truth(t, k, ref["stroke_m"][sl].copy(), energy.copy(), obs, tuple(n for n, _ in ref.events), wall, ref)
+
+
+def _errors(truth: _Truth, t: np.ndarray, stroke: np.ndarray, energy: np.ndarray) -> tuple[float, float]:
+    """(stroke_error_rel, energy_error_rel) of samples (t, ...) against the truth on the
+    common subset of the truth grid; NaN when the run ended before the last period."""
+    kk = np.rint(t / SAMPLE_S).astype(np.int64)
+    on_grid = np.abs(t / SAMPLE_S - kk) < 1e-6
+    pos = {int(v): j for j, v in enumerate(truth.k)}
+    idx_run = [j for j in np.flatnonzero(on_grid) if int(kk[j]) in pos]
+    if len(idx_run) < 2 or t[-1] < truth.t[-1] - 1e-9:  # too few samples, or the run ended early
+        return float("nan"), float("nan")
+    idx_ref = [pos[int(kk[j])] for j in idx_run]
+    d, dr = stroke[idx_run], truth.stroke[idx_ref]
+    pp = float(np.max(dr) - np.min(dr))
+    e_s = float(np.sqrt(np.mean((d - dr) ** 2)) / pp) if pp > 0 else float("nan")
+    e, er = energy[idx_run], truth.energy[idx_ref]
+    tt = truth.t[idx_ref]
+    if truth.observable == "w_out":
+        w = float(np.sum(0.5 * (e[1:] + e[:-1]) * np.diff(tt)))
+        wr = float(np.sum(0.5 * (er[1:] + er[:-1]) * np.diff(tt)))
+        e_e = abs(w - wr) / abs(wr) if wr != 0 else float("nan")
+    else:
+        ppe = float(np.max(er) - np.min(er))
+        e_e = float(np.sqrt(np.mean((e - er) ** 2)) / ppe) if ppe > 0 else float("nan")
+    if not (np.all(np.isfinite(d)) and np.all(np.isfinite(e))):
+        return float("inf"), float("inf")
+    return e_s, e_e
+
+
+def _run_series(run, observable):
+    return run.t_s, run["stroke_m"], (run["p_load_w"] if observable == "w_out" else run["strain_energy_j"])
+
+
+# ------------------------------------------------------------------------------------ rows
+def _fixed_row(scene, solver, jac_every, dt, truth, budget, kind="fixed", variant="") -> Row:
+    from . import health, runs
+
+    n_steps = int(round(scene.duration_s / dt))
+    if abs(n_steps * dt - scene.duration_s) > 1e-9 * scene.duration_s:
+        raise ValueError(f"dt_s: {dt} does not divide the scene duration {scene.duration_s}")
+    rec = max(1, int(round(SAMPLE_S / dt)))
+    run = runs.simulate(scene, solver, dt, record_every=rec, jac_every=jac_every)  # compiles; the error run
+    wall, reps = _best_time(lambda: runs.simulate(scene, solver, dt, record_every=n_steps + 1, jac_every=jac_every),
+                            budget)
+    stable = run.stable
+    e_s, e_e = _errors(truth, *_run_series(run, truth.observable))
+    if not stable:
+        e_s = e_e = float("nan")
+    names = [n for n, _ in run.events]
+    return Row(kind, scene.name, solver, wall / scene.duration_s, e_s, e_e, truth.observable, stable,
+               ";".join(names), variant, jac_every, dt, None, scene.n_states, reps)
+
+
+def _adaptive_row(scene, method, rtol, truth, budget) -> Row:
+    from . import runs
+
+    T = scene.duration_s
+    k, t = _last_period_grid(scene)
+    t_eval = np.concatenate([[0.0], t])
+    run = runs.reference(scene, t_eval, method=method, rtol=rtol)
+    sl = slice(1, None)
+    obs = truth.observable
+    e_s, e_e = _errors(truth, t, run["stroke_m"][sl], (run["p_load_w"] if obs == "w_out" else
+                                                          run["strain_energy_j"])[sl])
+    end = np.array([0.0, T])
+    wall, reps = _best_time(lambda: runs.reference(scene, end, method=method, rtol=rtol), budget, 3)
+    return Row("adaptive", scene.name, f"solve_ivp:{method}", wall / T, e_s, e_e, obs, run.stable,
+               ";".join(n for n, _ in run.events), "", None, None, rtol, scene.n_states, reps, getattr(run, "nfev", None))
+
+
+def bench_rows(scenes, dts, rtols, budget_s, quiet=False, truths=None):
+    """Fixed-step and adaptive rows for every scene (quasi_static rows go to the reduced set)."""
+    from .scene import load_scene
+
+    rows = []
+    truths = {} if truths is None else truths
+    for name in scenes:
+        if name == "quasi_static":
+            continue
+        scene = load_scene(name)
+        if name not in truths:
+            truths[name] = _truth(scene)
+        truth = truths[name]
+        _log(f"[bench] {name}: reference {REF_METHOD} rtol={REF_RTOL:g} in {truth.wall_s:.2f} s", quiet)
+        for solver, je in FIXED:
+            for dt in dts:
+                row = _fixed_row(scene, solver, je, dt, truth, budget_s)
+                rows.append(row)
+                _log(f"  {name:20s} {solver:5s} j{je:<3d} dt={dt:<7g} {row.wall_s_per_sim_s * 1e3:8.3f} ms/s "
+                     f"err_d={row.stroke_error_rel:.2e} err_E={row.energy_error_rel:.2e} {row.events}", quiet)
+        for method, tols in rtols.items():
+            for rtol in tols:
+                row = _adaptive_row(scene, method, rtol, truth, budget_s)
+                rows.append(row)
+                _log(f"  {name:20s} {method:5s} rtol={rtol:<7g} {row.wall_s_per_sim_s * 1e3:8.3f} ms/s "
+                     f"err_d={row.stroke_error_rel:.2e} err_E={row.energy_error_rel:.2e}", quiet)
+    return rows, truths
+
+
+def reduced_rows(labels, budget_s, quiet=False, truths=None):
+    """Each reduction next to its full scene, same solver and step, errors vs the full reference."""
+    from .scene import load_scene
+
+    rows = []
+    truths = {} if truths is None else truths
+    solver, je = REDUCED_SOLVER
+    for full_name, label, spec in REDUCTIONS:
+        if label not in labels:
+            continue
+        full = load_scene(full_name)
+        if isinstance(spec, str):
+            # the shipped quasi_static scene: the bare actuator without gravity; its full twin
+            red = load_scene(spec)
+            full = load_scene(full_name, overrides={"load.gravity_on": red.params.load.gravity_on})
+            key = f"{full_name}[gravity_on={red.params.load.gravity_on}]"
+        else:
+            red = load_scene(full_name, overrides=spec)
+            key = full_name
+        if key not in truths:
+            truths[key] = _truth(full)
+        truth = truths[key]
+        ref_row = _fixed_row(full, solver, je, REDUCED_DT, truth, budget_s, kind="reduced", variant="full")
+        if red.algebraic:
+            row = _fixed_row(red, "ros2", 1, REDUCED_DT, truth, budget_s, kind="reduced", variant=label)
+            row.solver = "newton"
+            row.jac_every = None
+        else:
+            row = _fixed_row(red, solver, je, REDUCED_DT, truth, budget_s, kind="reduced", variant=label)
+        row.scene = full_name
+        ref_row.scene = full_name
+        if not any(r.variant == "full" and r.scene == full_name for r in rows):
+            rows.append(ref_row)
+        rows.append(row)
+        _log(f"  reduced {full_name:20s} {label:36s} {row.wall_s_per_sim_s * 1e3:8.3f} ms/s (full "
+             f"{ref_row.wall_s_per_sim_s * 1e3:.3f}) err_d={row.stroke_error_rel:.2e} "
+             f"err_E={row.energy_error_rel:.2e}", quiet)
+    return rows
+
+
+# ------------------------------------------------------------------------------------ sweep
+def sweep_scenarios(n=SWEEP_N):
+    """The Figs 12-15 map: (f, c) log grid, square and half-wave sine, as (freqs, cs, rows)."""
+    from .waveforms import sine_pair, square_pair
+
+    freqs = np.logspace(-1, 1, n)
+    cs = np.logspace(-1, 2, n)
+    rows = []
+    for f in freqs:
+        for wave in (square_pair(3000.0, f), sine_pair(3000.0, f, "half_wave")):
+            for c in cs:
+                rows.append((f, c, wave))
+    return freqs, cs, rows
+
+
+def sweep(n=SWEEP_N, threads=SWEEP_THREADS, n_cycles=SWEEP_CYCLES, steps_per_cycle=SWEEP_STEPS_PER_CYCLE,
+          jac_every=JAC_REUSE) -> dict:
+    """Time the (f, c) x waveform map through runs.run_batch (one call: every scenario runs
+    n_cycles periods of its own frequency at steps_per_cycle steps). Returns wall time and a
+    few numbers of the map (so that the work is not optimised away and can be checked)."""
+    import numba
+
+    from . import kernels, model, runs
+    from .scene import load_scene
+
+    scene = load_scene("mass_dashpot")
+    freqs, cs, rows = sweep_scenarios(n)
+    P = np.tile(scene.P, (len(rows), 1))
+    P[:, model.P_C] = [c for _, c, _ in rows]
+    waves = [w for _, _, w in rows]
+    old = numba.get_num_threads()
+    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    try:
+        runs.run_batch(scene, P[:2], waves[:2], "ros2", 1, 20, jac_every=jac_every)  # compile
+        t0 = time.perf_counter()
+        R = runs.run_batch(scene, P, waves, "ros2", n_cycles, steps_per_cycle, jac_every=jac_every)
+        wall = time.perf_counter() - t0
+        used = numba.get_num_threads()
+    finally:
+        numba.set_num_threads(old)
+    iw = kernels.BATCH_NAMES.index("w_out_j")
+    power = R[:, iw] * np.array([f for f, _, _ in rows])
+    return {"sweep_wall_s": wall, "threads": used, "n_scenarios": len(rows), "grid": [n, n, 2],
+            "n_cycles": n_cycles, "steps_per_cycle": steps_per_cycle, "solver": "ros2", "jac_every": jac_every,
+            "all_stable": bool(np.all(R[:, kernels.BATCH_NAMES.index("stable")] == 1.0)),
+            "max_power_mw": float(np.nanmax(power) * 1e3), "_R": R, "_rows": rows}
+
+
+def sweep_accuracy(sw: dict, picks=((0, 0), (0, -1), (-1, 0), (-1, -1), (15, 15))) -> float:
+    """Max relative W_out error of the sweep's settings against 4x the steps and 3x the
+    cycles, on a few corner scenarios (square wave)."""
+    from . import kernels, model, runs
+    from .scene import load_scene
+
+    scene = load_scene("mass_dashpot")
+    n = sw["grid"][0]
+    rows = sw["_rows"]
+    iw = kernels.BATCH_NAMES.index("w_out_j")
+    worst = 0.0
+    for jf, jc in picks:
+        jf %= n
+        jc %= n
+        j = jf * 2 * n + jc
+        f, c, wave = rows[j]
+        P = scene.P[None, :].copy()
+        P[0, model.P_C] = c
+        fine = runs.run_batch(scene, P, [wave], "ros2", 3 * sw["n_cycles"], 4 * sw["steps_per_cycle"])[0, iw]
+        worst = max(worst, abs(sw["_R"][j, iw] - fine) / abs(fine))
+    return float(worst)
+
+
+# ------------------------------------------------------------------------------------ summary
+def _lsoda_cost_at(rows, scene, err):
+    """LSODA cost at stroke error ``err`` by log-log interpolation over its tolerance sweep.
+    Returns (cost, status): status 'matched', 'below_range' (err smaller than LSODA's
+    tightest: cost of the tightest = a lower bound) or 'above_range'."""
+    pts = sorted((r.stroke_error_rel, r.wall_s_per_sim_s) for r in rows
+                 if r.kind == "adaptive" and r.scene == scene and r.solver == "solve_ivp:LSODA"
+                 and np.isfinite(r.stroke_error_rel) and r.stroke_error_rel > 0)
+    if not pts or not np.isfinite(err) or err <= 0:
+        return float("nan"), "no_data"
+    e = np.log([p[0] for p in pts])
+    c = np.log([p[1] for p in pts])
+    le = math.log(err)
+    if le < e[0]:
+        return float(math.exp(c[0])), "below_range"
+    if le > e[-1]:
+        return float(math.exp(c[-1])), "above_range"
+    # the sweep's error is not strictly monotone in rtol: use the cheapest point at least as
+    # accurate as the target, interpolated between its neighbours on the sorted curve
+    return float(math.exp(np.interp(le, e, c))), "matched"
+
+
+def summarize(rows, sw, extra) -> dict:
+    scene = "leg_energy_recovery"
+    at_1ms = [r for r in rows if r.kind == "fixed" and r.scene == scene and r.dt_s == 1e-3]
+    speedups = {}
+    for r in at_1ms:
+        key = r.solver + ("" if r.jac_every == 1 else f"/j{r.jac_every}")
+        cost, status = _lsoda_cost_at(rows, scene, r.stroke_error_rel)
+        speedups[key] = {"speedup": cost / r.wall_s_per_sim_s if r.stable else float("nan"),
+                         "lsoda_wall_s_per_sim_s": cost, "match": status,
+                         "wall_s_per_sim_s": r.wall_s_per_sim_s, "real_time_factor": r.real_time_factor,
+                         "stroke_error_rel": r.stroke_error_rel, "energy_error_rel": r.energy_error_rel,
+                         "stable": r.stable}
+    ok = {k: v for k, v in speedups.items() if v["stable"] and v["stroke_error_rel"] <= TARGET_STROKE_ERR}
+    chosen = max(ok, key=lambda k: ok[k]["real_time_factor"]) if ok else None
+    best = max(ok, key=lambda k: ok[k]["speedup"]) if ok else None
+    summary = {
+        "speedup_vs_solve_ivp": speedups[chosen]["speedup"] if chosen else float("nan"),
+        "speedup_solver": chosen,
+        "speedup_best": {"solver": best, "speedup": speedups[best]["speedup"]} if best else None,
+        "speedup_by_solver_1ms": speedups,
+        "sweep_wall_s": sw["sweep_wall_s"] if sw else float("nan"),
+        "sweep": {k: v for k, v in (sw or {}).items() if not k.startswith("_")},
+        "realtime_solver": chosen,
+        "realtime": speedups.get(chosen),
+        "reference": {"method": REF_METHOD, "rtol": REF_RTOL, "sample_s": SAMPLE_S},
+        "one_core": True,
+        "timing": "best of repeats after a compiling run, one numba thread; shared 2-core machine, noisy",
+    }
+    summary.update(extra)
+    reduced = {}
+    for r in rows:
+        if r.kind == "reduced" and r.variant != "full":
+            full = next((f for f in rows if f.kind == "reduced" and f.variant == "full" and f.scene == r.scene), None)
+            reduced[f"{r.scene}:{r.variant}"] = {
+                "speedup_vs_full": full.wall_s_per_sim_s / r.wall_s_per_sim_s if full else float("nan"),
+                "stroke_error_rel_vs_full": r.stroke_error_rel, "energy_error_rel_vs_full": r.energy_error_rel,
+                "energy_observable": r.energy_observable, "n_states": r.n_states,
+                "full_n_states": full.n_states if full else None, "solver": r.solver}
+    summary["reduced"] = reduced
+    best_red = max(reduced.values(), key=lambda v: v["speedup_vs_full"], default=None)
+    rt = speedups.get(chosen) or {}
+    summary["targets"] = {
+        "realtime_1ms": {"target": f"stroke error <= {TARGET_STROKE_ERR} at real-time factor >= {TARGET_RTF:g}",
+                         "solver": chosen, "real_time_factor": rt.get("real_time_factor"),
+                         "stroke_error_rel": rt.get("stroke_error_rel"),
+                         "met": bool(rt and rt["real_time_factor"] >= TARGET_RTF)},
+        "speedup_vs_lsoda": {"target": TARGET_SPEEDUP, "measured": summary["speedup_vs_solve_ivp"],
+                             "best": summary["speedup_best"],
+                             "met": bool(summary["speedup_vs_solve_ivp"] >= TARGET_SPEEDUP)},
+        "sweep": {"target_s": TARGET_SWEEP_S, "measured_s": summary["sweep_wall_s"],
+                  "met": bool(summary["sweep_wall_s"] < TARGET_SWEEP_S)},
+        "reduced_cheaper": {"best_speedup_vs_full": best_red["speedup_vs_full"] if best_red else None,
+                            "met": bool(best_red and best_red["speedup_vs_full"] > 1.2)},
+    }
+    return summary
+
+
+def simulator_cost(dt=1e-3, solver="ros2", jac_every=JAC_REUSE, n=2000) -> float:
+    """Wall seconds per simulated second of the real-time path: Simulator.advance per 1 ms
+    (Python call, labelled Outputs) on leg_energy_recovery."""
+    from .scene import load_scene
+    from .simulator import Simulator
+
+    sim = Simulator(load_scene("leg_energy_recovery"), solver, jac_every=jac_every)
+    sim.advance((3000.0, 0.0), dt)
+
+    def go():
+        for k in range(n):
+            sim.advance((3000.0, 0.0), dt)
+
+    wall, _ = _best_time(go, 0.5, 3)
+    return wall / (n * dt)
+
+
+# ------------------------------------------------------------------------------------ output
+def write_csv(rows, path: Path) -> None:
+    with path.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=CSV_FIELDS)
+        w.writeheader()
+        for r in rows:
+            w.writerow(r.to_dict())
+
+
+def plot(rows, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scenes = []
+    for r in rows:
+        if r.kind in ("fixed", "adaptive") and r.scene not in scenes:
+            scenes.append(r.scene)
+    if not scenes:
+        return
+    ncol = min(3, len(scenes))
+    nrow = int(math.ceil(len(scenes) / ncol))
+    fig, axes = plt.subplots(nrow, ncol, figsize=(5.2 * ncol, 4.2 * nrow), squeeze=False)
+    for ax, scene in zip(axes.flat, scenes):
+        curves = {}
+        for r in rows:
+            if r.scene != scene or r.kind not in ("fixed", "adaptive"):
+                continue
+            key = r.solver if r.kind == "adaptive" else r.solver + ("" if r.jac_every == 1 else f"/j{r.jac_every}")
+            curves.setdefault(key, []).append(r)
+        for key, rs in curves.items():
+            rs = sorted(rs, key=lambda r: r.wall_s_per_sim_s)
+            x = [r.wall_s_per_sim_s for r in rs if r.stable and np.isfinite(r.stroke_error_rel)
+                 and r.stroke_error_rel > 0]
+            y = [r.stroke_error_rel for r in rs if r.stable and np.isfinite(r.stroke_error_rel)
+                 and r.stroke_error_rel > 0]
+            style = "s--" if key.startswith("solve_ivp") else "o-"
+            ax.loglog(x, y, style, ms=4, label=key)
+            for r in rs:
+                if r.stable and r.dt_s == 1e-3:
+                    ax.annotate("1 ms", (r.wall_s_per_sim_s, r.stroke_error_rel), fontsize=6)
+        ax.axhline(TARGET_STROKE_ERR, color="grey", lw=0.6, ls=":")
+        ax.axvline(1.0 / TARGET_RTF, color="grey", lw=0.6, ls=":")
+        ax.set_title(scene)
+        ax.set_xlabel("cost [wall s per simulated s]")
+        ax.set_ylabel("stroke error (RMS / p-p, last period)")
+        ax.legend(fontsize=6)
+        ax.grid(True, which="both", lw=0.3)
+    for ax in list(axes.flat)[len(scenes):]:
+        ax.axis("off")
+    fig.suptitle("work-precision: fixed-step (dt) and solve_ivp (rtol); unstable runs omitted")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def format_table(rows) -> str:
+    head = f"{'kind':8s} {'scene':20s} {'variant':34s} {'solver':16s} {'dt/rtol':>8s} {'ms/sim s':>9s} " \
+           f"{'RTF':>8s} {'err_d':>9s} {'err_E':>9s} stable"
+    lines = [head]
+    for r in rows:
+        solver = r.solver + ("" if r.jac_every in (None, 1) else f"/j{r.jac_every}")
+        step = f"{r.dt_s:g}" if r.dt_s is not None else f"{r.rtol:g}"
+        lines.append(f"{r.kind:8s} {r.scene:20s} {r.variant:34s} {solver:16s} {step:>8s} "
+                     f"{r.wall_s_per_sim_s * 1e3:9.3f} {r.real_time_factor:8.0f} {r.stroke_error_rel:9.2e} "
+                     f"{r.energy_error_rel:9.2e} {'yes' if r.stable else 'NO'}")
+    return "\n".join(lines)
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="dcdea bench", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="3 scenes, 3 step sizes, fewer tolerances (< 1 min)")
+    ap.add_argument("--json", action="store_true", help='print {"rows": [...], "summary": {...}} on stdout')
+    ap.add_argument("--out", default="out/bench", help="output directory (CSV, PNG, JSON)")
+    ap.add_argument("--scenes", nargs="*", default=None, help="scene names (default: all, or the quick set)")
+    ap.add_argument("--no-sweep", action="store_true", help="skip the 30x30x2 batch sweep")
+    ap.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    args = ap.parse_args(argv)
+    import numba
+
+    t_start = time.perf_counter()
+    quiet = args.quiet
+    scenes = tuple(args.scenes) if args.scenes else (SCENES_QUICK if args.quick else SCENES_FULL)
+    dts = DT_QUICK if args.quick else DT_FULL
+    rtols = RTOL_QUICK if args.quick else RTOL_FULL
+    budget = 0.15 if args.quick else 0.6
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    old_threads = numba.get_num_threads()
+    numba.set_num_threads(1)  # per-run timing on one core (kernels.run is serial anyway)
+    try:
+        rows, truths = bench_rows(scenes, dts, rtols, budget, quiet)
+        labels = REDUCTIONS_QUICK if args.quick else tuple(lbl for _, lbl, _ in REDUCTIONS)
+        rows += reduced_rows(labels, budget, quiet, truths)
+        extra = {"mode": "quick" if args.quick else "full", "dts": list(dts), "rtols": rtols}
+        extra["simulator_advance_wall_s_per_sim_s_1ms"] = simulator_cost()
+        if not args.quick and "leg_energy_recovery" in truths:
+            from .scene import load_scene
+
+            leg = load_scene("leg_energy_recovery")
+            radau = _truth(leg, "Radau", 1e-10)
+            tr = truths["leg_energy_recovery"]
+            extra["reference_check"] = {
+                "scene": leg.name, "radau_rtol": 1e-10, "radau_wall_s": radau.wall_s,
+                "stroke_rms_diff_rel": float(np.sqrt(np.mean((radau.stroke - tr.stroke) ** 2))
+                                             / np.ptp(tr.stroke))}
+    finally:
+        numba.set_num_threads(old_threads)
+    sw = None
+    if not args.no_sweep:
+        sw = sweep()
+        sw["w_out_error_rel_vs_finer"] = sweep_accuracy(sw)
+        _log(f"[bench] sweep {sw['n_scenarios']} scenarios on {sw['threads']} threads: {sw['sweep_wall_s']:.2f} s "
+             f"(W_out within {sw['w_out_error_rel_vs_finer']:.1%} of 4x steps / 3x cycles)", quiet)
+    summary = summarize(rows, sw, extra)
+    summary["bench_wall_s"] = time.perf_counter() - t_start
+    obj = _jsonable({"rows": [r.to_dict() for r in rows], "summary": summary})
+    write_csv(rows, out / "bench.csv")
+    (out / "bench.json").write_text(json.dumps(obj, indent=1))
+    try:
+        plot(rows, out / "work_precision.png")
+    except Exception as exc:  # a plotting failure must not lose the measurements
+        _log(f"[bench] plot failed: {exc}", quiet)
+    if args.json:
+        print(json.dumps(obj))
+    else:
+        print(format_table(rows))
+        print(json.dumps(_jsonable({k: summary[k] for k in ("speedup_vs_solve_ivp", "speedup_solver", "sweep_wall_s",
+                                                            "targets", "bench_wall_s")}), indent=1))
+        print(f"wrote {out / 'bench.csv'}, {out / 'work_precision.png'}, {out / 'bench.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
