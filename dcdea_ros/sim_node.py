@@ -74,6 +74,8 @@ SIM_PARAMS: tuple[NodeParam, ...] = (
               "of each required command topic is matched", read_only=True),
     NodeParam("max_lag_s", 0.5, "s", "lag beyond which the clock lock re-anchors (a resync, counted) instead "
               "of catching up", 0.001, 60.0),
+    NodeParam("realtime_priority", 0, "1", "SCHED_FIFO priority of the stepping thread (1-99; needs "
+              "CAP_SYS_NICE); 0 = normal scheduling", 0, 99, read_only=True),
     NodeParam("joint_prefix", "", "", "prefix of the joint names in joint_states and rod_state", read_only=True),
     NodeParam("warn_throttle_s", 1.0, "s", "minimum wall time between two warnings of the same kind",
               0.0, 3600.0),
@@ -267,7 +269,19 @@ class SimNode(Node):
                 next_log += 5.0
             self._stop.wait(0.01)
 
+    def _set_priority(self) -> None:
+        prio = self.cfg["realtime_priority"]
+        if prio <= 0:
+            return
+        try:
+            import os
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))  # 0: this thread (Linux)
+            self.get_logger().info(f"stepping thread: SCHED_FIFO priority {prio}")
+        except (AttributeError, OSError) as exc:
+            self.get_logger().warning(f"realtime_priority {prio} not applied ({exc}); normal scheduling")
+
     def _loop(self) -> None:
+        self._set_priority()
         self._epoch_ns = self.get_clock().now().nanoseconds
         if self.cfg["lockstep"] and self.cfg["lockstep_wait_for_controller"]:
             self._wait_for_controller()

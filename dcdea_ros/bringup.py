@@ -1,0 +1,150 @@
+"""bringup: the README demo — sim_node + controller_node in one process and one executor.
+
+Runs the leg energy-recovery scene on built-in defaults for a few seconds (``--duration-s``),
+listens to every output topic of ``msg_defs`` and prints what was published (count, rate,
+min / max / last of each scalar). ROS arguments after ``--ros-args`` reach both nodes (e.g.
+``-r __ns:=/leg_left``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from typing import Any
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+
+from msg_defs.interface import SCALAR_OUTPUTS, TOPICS, topic
+from msg_defs.qos import qos_for
+
+__all__ = ["TopicSummary", "SummaryNode", "run", "main"]
+
+
+class TopicSummary:
+    def __init__(self, name: str, type_name: str, unit: str):
+        self.name, self.type_name, self.unit = name, type_name, unit
+        self.count = 0
+        self.first_s = self.last_s = None
+        self.lo, self.hi, self.last = math.inf, -math.inf, math.nan
+        self.non_finite = 0
+
+    def add(self, value: float | None) -> None:
+        now = time.monotonic()
+        self.count += 1
+        self.first_s = now if self.first_s is None else self.first_s
+        self.last_s = now
+        if value is not None:
+            if not math.isfinite(value):
+                self.non_finite += 1
+                return
+            self.lo, self.hi, self.last = min(self.lo, value), max(self.hi, value), value
+
+    @property
+    def rate_hz(self) -> float:
+        if self.count < 2:
+            return 0.0
+        return (self.count - 1) / max(self.last_s - self.first_s, 1e-9)
+
+
+class SummaryNode(Node):
+    """Subscribes to every output of the device and keeps a TopicSummary per topic."""
+
+    def __init__(self, **kwargs: Any):
+        super().__init__("dcdea_bringup_summary", **kwargs)
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rosgraph_msgs.msg import Clock
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64, Float64MultiArray
+        types = {"std_msgs/msg/Float64": Float64, "std_msgs/msg/Float64MultiArray": Float64MultiArray,
+                 "sensor_msgs/msg/JointState": JointState, "diagnostic_msgs/msg/DiagnosticArray": DiagnosticArray,
+                 "rosgraph_msgs/msg/Clock": Clock}
+        self.summaries: dict[str, TopicSummary] = {}
+        scalar_keys = {t.key for t in SCALAR_OUTPUTS}
+        self._subs = []
+        for t in TOPICS:
+            if t.direction != "out":
+                continue
+            s = self.summaries[t.key] = TopicSummary(t.name, t.type_name, t.unit)
+            if t.key in scalar_keys:
+                cb = (lambda m, s=s: s.add(m.data))
+            elif t.type_name == "sensor_msgs/msg/JointState":
+                cb = (lambda m, s=s: s.add(m.position[0] if len(m.position) else None))
+            else:
+                cb = (lambda m, s=s: s.add(None))
+            self._subs.append(self.create_subscription(types[t.type_name], t.name, cb, qos_for(t)))
+
+    def table(self) -> str:
+        rows = [f"{'topic':30s} {'type':38s} {'count':>6s} {'rate Hz':>8s} {'min':>11s} {'max':>11s} "
+                f"{'last':>11s} unit"]
+        for key, s in self.summaries.items():
+            has = s.lo <= s.hi
+            fmt = (lambda v: f"{v:11.4g}") if has else (lambda v: f"{'-':>11s}")
+            rows.append(f"{s.name:30s} {s.type_name:38s} {s.count:6d} {s.rate_hz:8.1f} {fmt(s.lo)} {fmt(s.hi)} "
+                        f"{fmt(s.last)} {s.unit}")
+        return "\n".join(rows)
+
+
+def run(duration_s: float, argv: list[str]) -> int:
+    from dcdea_ros.controller_node import ControllerNode
+    from dcdea_ros.sim_node import SimNode
+
+    rclpy.init(args=argv)
+    nodes: list[Node] = []
+    sim = None
+    try:
+        try:
+            sim = SimNode()
+            nodes.append(sim)
+            nodes.append(ControllerNode())
+        except Exception as exc:  # noqa: BLE001 - names the bad field
+            print(f"bringup: error: {exc}", file=sys.stderr)
+            return 2
+        summary = SummaryNode()
+        nodes.append(summary)
+        executor = SingleThreadedExecutor()
+        for n in nodes:
+            executor.add_node(n)
+        sim.start()
+        t_end = time.monotonic() + duration_s
+        try:
+            while time.monotonic() < t_end and rclpy.ok():
+                executor.spin_once(timeout_sec=0.05)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        sim.stop()
+        print(f"\nbringup: scene {sim.scene.name!r}, {duration_s:g} s wall, simulated {sim.sim_time_s():.3f} s, "
+              f"{sim.pacer.steps_done} steps at {sim.cfg['control_rate_hz']:g} Hz, "
+              f"overruns {sim.pacer.overruns}, safe state {sim.sim.safe_state}, "
+              f"solver events {sim.events_by_name or 'none'}")
+        print(summary.table())
+        bad = sum(s.non_finite for s in summary.summaries.values())
+        if bad:
+            print(f"bringup: {bad} non-finite values received", file=sys.stderr)
+            return 1
+        return 0
+    finally:
+        if sim is not None:
+            sim.stop()
+        for n in nodes:
+            n.destroy_node()
+        rclpy.try_shutdown()
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv if argv is None else argv
+    ros_args = []
+    if "--ros-args" in argv:
+        i = argv.index("--ros-args")
+        argv, ros_args = argv[:i], argv[i:]
+    ap = argparse.ArgumentParser(prog="bringup", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--duration-s", type=float, default=4.0, help="wall seconds to run (default 4)")
+    args = ap.parse_args(argv[1:])
+    return run(args.duration_s, [argv[0]] + ros_args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
