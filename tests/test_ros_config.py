@@ -1,0 +1,113 @@
+"""Node parameter files, generated docs, launch files and package metadata, checked without DDS."""
+
+import ast
+import re
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+import yaml
+
+from dcdea_ros.controller_node import CONTROLLER_PARAMS, waveform_from_params, preset_values
+from dcdea_ros.sim_node import SIM_PARAMS
+from sim_core.params import parameter_specs
+from sim_core.waveforms import PRESETS
+
+REPO = Path(__file__).resolve().parents[1]
+SCHEMAS = {"dcdea_sim": SIM_PARAMS, "dcdea_controller": CONTROLLER_PARAMS}
+MODEL = {s.path: s for s in parameter_specs()}
+
+
+def _check(params_yaml: Path):
+    data = yaml.safe_load(params_yaml.read_text())
+    assert isinstance(data, dict) and data, params_yaml
+    for node_key, body in data.items():
+        node = node_key.rsplit("/", 1)[-1]
+        assert node in SCHEMAS, f"{params_yaml.name}: unknown node {node_key}"
+        schema = {p.name: p for p in SCHEMAS[node]}
+        for name, value in body["ros__parameters"].items():
+            if node == "dcdea_sim" and name in MODEL:
+                spec = MODEL[name]
+                assert spec.min is None or value >= spec.min
+                assert spec.max is None or value <= spec.max
+                continue
+            assert name in schema, f"{params_yaml.name}: {node}.{name} is not a parameter"
+            p = schema[name]
+            assert type(value) is type(p.default), f"{params_yaml.name}: {name} has type {type(value).__name__}"
+            if p.min is not None:
+                assert value >= p.min, name
+            if p.max is not None:
+                assert value <= p.max, name
+            if p.choices:
+                assert value in p.choices, name
+
+
+@pytest.mark.parametrize("path", sorted((REPO / "config" / "ros").glob("*.yaml")), ids=lambda p: p.name)
+def test_node_params_files_are_valid(path):
+    _check(path)
+
+
+def test_params_check_catches_an_unknown_key(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("/**/dcdea_sim:\n  ros__parameters:\n    publish_rate: 10.0\n")
+    with pytest.raises(AssertionError):
+        _check(bad)
+
+
+def test_nodes_doc_is_generated():
+    from dcdea_ros.nodes_doc import render
+    assert (REPO / "docs" / "ROS_NODES.md").read_text() == render(), \
+        "docs/ROS_NODES.md is stale: python -m dcdea_ros.nodes_doc --write docs/ROS_NODES.md"
+
+
+def test_parameter_defaults_lie_in_their_ranges():
+    for params in SCHEMAS.values():
+        for p in params:
+            if p.min is not None:
+                assert p.default >= p.min, p.name
+            if p.max is not None:
+                assert p.default <= p.max, p.name
+            if p.choices:
+                assert p.default in p.choices, p.name
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_controller_presets_round_trip(name):
+    assert waveform_from_params(preset_values(name)) == PRESETS[name]
+
+
+def test_launch_files_use_only_plain_launch_ros_nodes_and_installed_files():
+    from setup_entry_points import executables
+    for path in sorted((REPO / "launch").glob("*.launch.py")):
+        tree = ast.parse(path.read_text())
+        imports = {n.module.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+        imports |= {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+        assert imports <= {"launch", "launch_ros", "ament_index_python", "os"}, (path.name, imports)
+        for call in (n for n in ast.walk(tree) if isinstance(n, ast.Call)):
+            for kw in call.keywords:
+                if kw.arg == "executable":
+                    assert kw.value.value in executables(), (path.name, kw.value.value)
+        for cfg in re.findall(r'"(\w+\.yaml)"', path.read_text()):
+            assert (REPO / "config" / "ros" / cfg).exists(), (path.name, cfg)
+
+
+def test_package_xml_format_3_ament_python_with_run_deps():
+    root = ET.parse(REPO / "package.xml").getroot()
+    assert root.tag == "package" and root.get("format") == "3"
+    assert root.findtext("name") == "dcdea_ros"
+    assert root.find("export/build_type").text == "ament_python"
+    deps = {e.text for e in root.findall("exec_depend")}
+    for needed in ("rclpy", "std_msgs", "sensor_msgs", "rosgraph_msgs", "diagnostic_msgs", "std_srvs",
+                   "python3-numpy", "python3-scipy", "python3-yaml"):
+        assert needed in deps, needed
+    # every ROS message package the interface uses is a run dependency
+    from msg_defs.interface import SERVICES, TOPICS
+    for t in list(TOPICS) + list(SERVICES):
+        assert t.type_name.split("/")[0] in deps, t.type_name
+
+
+def test_ros_requirements_list_every_wheel_the_nodes_import():
+    from setup_entry_points import ros_extra
+    req = ros_extra()  # setup.py's extra 'ros' is read from this same file
+    assert set(req) >= {"ros-rclpy", "ros-std-msgs", "ros-sensor-msgs", "ros-rmw-fastrtps-cpp",
+                        "ros-rosgraph-msgs", "ros-diagnostic-msgs", "ros-std-srvs"}
