@@ -99,7 +99,7 @@ def check(x, u, P, F, hist, flags):
     half = 0.5 * P[model.P_L]
     if abs(d) >= 0.95 * half:
         flags[EV_STROKE] = 1
-        return
+    # the membrane limits are checked beyond the stroke range too: never a silent crossing
     for k in range(2):
         lam1, sigma, E = model.membrane_health(k, x, u, P, F, v)
         if lam1 > STRETCH_LIMIT:

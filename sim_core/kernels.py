@@ -45,6 +45,14 @@ def equilibrium(x, u, P, F):
 
 
 @_jit
+def _all_finite(y):
+    for k in range(y.shape[0]):
+        if not math.isfinite(y[k]):
+            return False
+    return True
+
+
+@_jit
 def _one_step(kind, A, w, C, gamma, x, u, P, F, h, xn, algebraic, J, refresh, ws):
     if algebraic:
         for q in range(x.shape[0]):
@@ -126,6 +134,10 @@ def run(kind, A, w, C, gamma, x0, P, F, wp, t0, n_steps, h, rec_every, algebraic
         if (n + 1) % rec_every == 0 and row < Y.shape[0]:
             wave_value(wp, tn, u)
             model.outputs(x, u, P, F, Y[row])
+            if not _all_finite(Y[row]):  # a finite state whose observables overflow: non_finite, row dropped
+                flags[health.EV_NON_FINITE] = 1
+                ev_time[health.EV_NON_FINITE] = tn
+                return row, x
             T[row] = tn
             row += 1
         if flags[health.EV_UNSTABLE]:  # fatal: the numerical solution is meaningless from here on
@@ -180,6 +192,11 @@ def _cycle_metrics(kind, A, w, C, gamma, x0, P, F, wp, n_cycles, steps_per_cycle
         wave_value(wp, t, u)
         if n >= first:
             model.outputs(x, u, P, F, y)
+            if not _all_finite(y):
+                for k in range(res.shape[0]):
+                    res[k] = np.nan
+                res[10] = 0.0
+                return
             p_top = u[0] * y[model.O_CURRENT_TOP_A]
             p_bot = u[1] * y[model.O_CURRENT_BOTTOM_A]
             pw = max(p_top, 0.0) + max(p_bot, 0.0)
