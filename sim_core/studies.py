@@ -248,7 +248,7 @@ def fig5(out_dir: Path | None = DEFAULT_OUT, quick: bool = False, progress: bool
     F = scene.F.copy()
     speed = 1e-5  # 0.01 mm/s
     z_max = 0.020
-    n = 81 if quick else 401
+    n = 201 if quick else 401
     z = np.linspace(0.0, z_max, n)
     u0 = np.zeros(2)
     nx = scene.n_states
@@ -295,7 +295,9 @@ def fig5(out_dir: Path | None = DEFAULT_OUT, quick: bool = False, progress: bool
     v_path = np.where(sol.t <= t_out, speed, -speed)
     full = np.array([force_top(state(max(d, 0.0), v, xi), P, F) for d, v, xi in zip(d_path, v_path, sol.y[0])])
     loading = sol.t <= t_out
-    hyst = float(np.trapezoid(full[loading], d_path[loading]) + np.trapezoid(full[~loading], d_path[~loading]))
+    unloading = sol.t >= t_out  # both branches include the turning point
+    hyst = float(np.trapezoid(full[loading], d_path[loading]) + np.trapezoid(full[unloading], d_path[unloading]))
+    w_load = float(np.trapezoid(full[loading], d_path[loading]))
     slope = np.polyfit(z, elastic, 1)
     lin_resid = float(np.max(np.abs(np.polyval(slope, z) - elastic)) / np.max(elastic))
     summary = {
@@ -307,6 +309,7 @@ def fig5(out_dir: Path | None = DEFAULT_OUT, quick: bool = False, progress: bool
         "secant_stiffness_n_per_m": float(elastic[-1] / z_max),
         "linearity_max_residual_fraction": lin_resid,
         "hysteresis_loop_work_j": hyst,
+        "loading_work_j": w_load,
         "speed_mm_per_s": speed * 1e3,
     }
     tables = {

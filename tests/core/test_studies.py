@@ -63,7 +63,9 @@ def test_fig5_single_cone(results):
     assert s["linearity_max_residual_fraction"] < 0.05  # the paper: 'close to a linear relationship'
     # eq 7 takes the stress at r = a, virtual work at the mean radius: ratio exactly (a+b)/(2a) = 2.5
     np.testing.assert_allclose(el["force_virtual_work_n"][1:] / f[1:], 2.5, rtol=1e-9)
-    assert s["hysteresis_loop_work_j"] > 0  # the viscous branches only dissipate over a closed loop
+    # the viscous branches only dissipate over a closed loop; at 0.01 mm/s their stresses are ~1e-4 of the
+    # elastic stress (eta2 lam_dot/lam ~ 60 Pa, Maxwell ~ 4 mu3 (eta1/mu3) lam_dot/lam ~ 100 Pa vs ~1 MPa)
+    assert 0 < s["hysteresis_loop_work_j"] < 2e-3 * s["loading_work_j"]
     assert s["max_displacement_mm"] == -20.0
 
 
