@@ -61,6 +61,7 @@ class ChannelGuard:
     timeouts: int = 0
     floods: int = 0
     superseded: int = 0  # commands replaced by a newer one before a control step used them
+    dropped_by_queue: int = 0  # older commands the keep-last-1 queue replaced before we took them
     last_raw: float = 0.0
     _timed_out: bool = False
     _unused: bool = False
@@ -69,11 +70,17 @@ class ChannelGuard:
     flooding: bool = False
     arrival_rate_hz: float = 0.0
 
-    def submit(self, raw: float, t_s: float) -> str:
-        """Apply the rules to one received command; return the verdict."""
+    def submit(self, raw: float, t_s: float, published: int = 1) -> str:
+        """Apply the rules to one received command; return the verdict.
+
+        ``published``: commands the sender published since the previous one we took (from the
+        publication sequence number; > 1 when the keep-last-1 queue dropped older ones).
+        """
+        published = max(1, int(published))
         self.received += 1
+        self.dropped_by_queue += published - 1
         self.last_raw = raw
-        self._count_arrival(t_s)
+        self._count_arrival(t_s, published)
         if not math.isfinite(raw):
             self.rejected_non_finite += 1
             return Verdict.REJECTED_NON_FINITE
@@ -95,7 +102,7 @@ class ChannelGuard:
         self._timed_out = False
         return verdict
 
-    def _count_arrival(self, t_s: float) -> None:
+    def _count_arrival(self, t_s: float, n: int = 1) -> None:
         if t_s - self._window_start_t_s >= self.rules.flood_window_s or t_s < self._window_start_t_s:
             span = max(t_s - self._window_start_t_s, self.rules.flood_window_s)
             self.arrival_rate_hz = self._window_count / span if span > 0 else 0.0
@@ -105,11 +112,12 @@ class ChannelGuard:
                 self.floods += 1
             self._window_start_t_s = t_s
             self._window_count = 0
-        self._window_count += 1
+        self._window_count += n
         # a flood shows within its first window, before the window closes
         if (not self.flooding and self._window_count > self.rules.flood_rate_hz * self.rules.flood_window_s):
             self.flooding = True
             self.floods += 1
+            self.arrival_rate_hz = self._window_count / max(t_s - self._window_start_t_s, self.rules.flood_window_s * 1e-3)
 
     def value(self, t_s: float) -> tuple[float, bool]:
         """The value to apply at simulated time ``t_s`` and whether a timeout began just now."""
@@ -138,7 +146,7 @@ class ChannelGuard:
             "rejected_non_finite": self.rejected_non_finite,
             "clamped_negative": self.clamped_negative, "clamped_over_limit": self.clamped_over_limit,
             "timeouts": self.timeouts, "timed_out": self._timed_out, "floods": self.floods,
-            "flooding": self.flooding, "superseded": self.superseded,
+            "flooding": self.flooding, "superseded": self.superseded, "dropped_by_queue": self.dropped_by_queue,
             "arrival_rate_hz": round(self.arrival_rate_hz, 1), "held_v": self.held_v,
             "last_raw": self.last_raw,
         }
@@ -159,8 +167,8 @@ class CommandGuard:
             ch.rules = rules
             ch.held_v = min(ch.held_v, rules.max_voltage_v)
 
-    def submit(self, index: int, raw: float, t_s: float) -> str:
-        return self.channels[index].submit(raw, t_s)
+    def submit(self, index: int, raw: float, t_s: float, published: int = 1) -> str:
+        return self.channels[index].submit(raw, t_s, published)
 
     def values(self, t_s: float) -> tuple[tuple[float, float], list[str]]:
         """(top, bottom) to apply at ``t_s`` and the names of channels whose timeout began now."""

@@ -130,6 +130,7 @@ class SimNode(Node):
         self._lock = threading.Condition()
         self.guard = CommandGuard(self._rules())
         self._cmd_seq = [0, 0]
+        self._last_psn: list[int | None] = [None, None]
         self._stop = threading.Event()
         self._reset_requested = False
         self._throttle = _Throttle(self.get_logger(), self.cfg["warn_throttle_s"])
@@ -165,7 +166,8 @@ class SimNode(Node):
                            if self.cfg["publish_clock"] else None)
         self._cmd_topics = [topic(f"{ch}_voltage_cmd") for ch in CHANNELS]
         self._subs = [
-            self.create_subscription(Float64, t.name, (lambda msg, i=i: self._on_command(i, msg)), qos_for(t))
+            self.create_subscription(Float64, t.name, (lambda msg, info, i=i: self._on_command(i, msg, info)),
+                                     qos_for(t))
             for i, t in enumerate(self._cmd_topics)
         ]
         self._reset_srv = self.create_service(Trigger, service("reset").name, self._on_reset)
@@ -200,10 +202,23 @@ class SimNode(Node):
             self._lock.notify_all()
 
     # ---------------------------------------------------------------- inputs
-    def _on_command(self, index: int, msg: Float64) -> None:
+    def _on_command(self, index: int, msg: Float64, info=None) -> None:
+        try:
+            self._take_command(index, msg, info)
+        except Exception:  # noqa: BLE001 - a bug here must not take the device down
+            self._throttle("error", "command_callback", "command handling failed:\n" + traceback.format_exc())
+
+    def _take_command(self, index: int, msg: Float64, info) -> None:
         raw = convert.command_value(msg)
+        # publication sequence numbers tell how many commands were sent (keep-last-1 drops the
+        # rest in the middleware); a jump back or a huge jump is another publisher: count 1
+        psn = (info or {}).get("publication_sequence_number")
+        published = 1
+        if psn is not None and self._last_psn[index] is not None and 0 < psn - self._last_psn[index] < 1_000_000:
+            published = psn - self._last_psn[index]
+        self._last_psn[index] = psn
         with self._lock:
-            verdict = self.guard.submit(index, raw, self._k * self._dt_s)
+            verdict = self.guard.submit(index, raw, self._k * self._dt_s, published)
             self._cmd_seq[index] += 1
             flooding = self.guard.channels[index].flooding
             self._lock.notify_all()

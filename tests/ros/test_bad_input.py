@@ -1,0 +1,108 @@
+"""Every bad-input rule over DDS, in simulated time: reject non-finite and hold, clamp, ramp to
+0 V after the timeout, survive a 10 kHz flood (latest wins); ranges refused by rclpy; never a
+non-finite output; clean exit afterwards."""
+
+from __future__ import annotations
+
+import math
+import signal
+import time
+
+import pytest
+
+from conftest import diag_status, diag_value
+
+pytestmark = pytest.mark.ros
+
+DT = 1e-3
+TIMEOUT_S, RAMP = 0.3, 10000.0
+
+
+def _set_params(graph, params):
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+    client = AsyncParameterClient(graph.node, "/dcdea_sim")
+    graph.spin_until(client.services_are_ready, 30, "the parameter services")
+    future = client.set_parameters([Parameter(k, value=v) for k, v in params.items()])
+    graph.spin_until(future.done, 30, "set_parameters")
+    return [r.successful for r in future.result().results]
+
+
+def test_bad_input_rules(launch, graph):
+    sim = launch("dcdea_ros.sim_node", "-p", "scene:=bare", "-p", "publish_rate_hz:=1000.0",
+                 "-p", "max_voltage_v:=3000.0", "-p", f"command_timeout_s:={TIMEOUT_S}",
+                 "-p", f"timeout_ramp_v_per_s:={RAMP}", "-p", "diagnostics_rate_hz:=20.0")
+    log = graph.state_log()
+    diag = graph.diagnostics()
+    top, bottom = graph.command_publishers()
+    graph.wait_for_device(log, (top, bottom))
+
+    def top_applied(v):
+        graph.spin_until(lambda: log.last("top_supply_voltage_v") == v, 30, f"top supply {v} V")
+
+    def diag_count(ch, key):
+        v = diag_value(diag, f": {ch} command", key)
+        return None if v is None else float(v)
+
+    # non-finite: rejected, last good value held (and keep refreshing to avoid the timeout)
+    graph.publish(top, 2000.0)
+    top_applied(2000.0)
+    graph.spin_until(lambda: diag_count("top", "received") is not None, 30, "diagnostics")
+    for bad in (math.nan, math.inf, -math.inf):  # one at a time: commands are keep-last-1
+        before = diag_count("top", "received")
+        graph.publish(top, bad)
+        graph.spin_until(lambda: diag_count("top", "received") > before, 30, f"command {bad} received")
+    graph.spin_until(lambda: diag_count("top", "rejected_non_finite") == 3, 30, "3 rejections in diagnostics")
+    t_mark = log.t()
+    graph.spin_for_sim_time(log, t_mark + 0.05)
+    assert all(r["top_supply_voltage_v"] == 2000.0 for r in log.rows if r["t_s"] > t_mark - 0.05)
+
+    # clamping, with the live limit rclpy enforces
+    graph.publish(top, -100.0)
+    top_applied(0.0)
+    graph.publish(top, 5000.0)
+    top_applied(3000.0)
+    assert _set_params(graph, {"max_voltage_v": 2500.0}) == [True]
+    top_applied(2500.0)  # lowering the limit clamps the held value at once
+    assert _set_params(graph, {"publish_rate_hz": 1e9}) == [False]  # out of range: refused
+    assert _set_params(graph, {"electrical.series_resistance_ohm": 1e6}) == [False]  # read-only
+    assert _set_params(graph, {"control_rate_hz": 500.0}) == [False]  # read-only
+    graph.publish(top, 5000.0)
+    top_applied(2500.0)
+    graph.spin_until(lambda: diag_count("top", "clamped_over_limit") == 2
+                     and diag_count("top", "clamped_negative") == 1, 30, "clamp counters")
+
+    # timeout: hold for TIMEOUT_S of simulated time, then a linear ramp to 0 V
+    graph.publish(top, 1500.0)
+    top_applied(1500.0)
+    t_first = next(r["t_s"] for r in log.rows if r["top_supply_voltage_v"] == 1500.0)
+    top_applied(0.0)
+    graph.spin_until(lambda: diag_count("top", "timeouts") == 1, 30, "the timeout in diagnostics")
+    for r in log.rows:
+        if r["t_s"] >= t_first:
+            expected = max(0.0, min(1500.0, 1500.0 - RAMP * (r["t_s"] - t_first - TIMEOUT_S)))
+            assert abs(r["top_supply_voltage_v"] - expected) <= RAMP * DT + 1e-9, (r["t_s"] - t_first, r)
+    assert any(0 < r["top_supply_voltage_v"] < 1500.0 for r in log.rows), "a ramp, not a step"
+
+    # flood: 10 kHz for 1 s wall on the bottom channel (catch-up bursts every ms); the last value wins
+    start, i = time.monotonic(), 0
+    while (elapsed := time.monotonic() - start) < 1.0:
+        while i < 10000 * elapsed:
+            graph.publish(bottom, float(i % 2000))
+            i += 1
+        time.sleep(0.001)
+    graph.publish(bottom, 1234.0)
+    graph.spin_until(lambda: log.last("bottom_supply_voltage_v") == 1234.0, 30, "the last flood value applied")
+    graph.spin_until(lambda: (diag_count("bottom", "floods") or 0) >= 1, 30, f"the flood in diagnostics ({i} sent; {diag_status(diag, ': bottom command')})")
+    assert i > 9000, f"the flood only reached {i} messages"
+
+    # the device kept running and never published a non-finite value
+    t_mark = log.t()
+    graph.spin_for_sim_time(log, t_mark + 0.1)
+    assert all(math.isfinite(v) for r in log.rows for v in r.values())
+    level, message, values = diag_status(diag, ": simulator")
+    assert values["non_finite_outputs"] == "0" and values["step_errors"] == "0"
+    assert sim.stop(signal.SIGTERM) == 0, sim.output()
+    out = sim.output()
+    for needle in ("rejected (non-finite)", "clamped", "ramping to 0 V", "flood"):
+        assert needle in out, f"no warning containing {needle!r} in the log"
