@@ -138,7 +138,8 @@ def _notes(r: dict, s: dict, quick: bool) -> dict:
     tau = r["electrical_time_constant_ms"]
     notes["electrical_time_constant_ms"] = (
         f"differs from the printed value by 1000x by construction: we read C = 0.9 nF (eps0 eps_r A/H of this "
-        f"membrane is ~0.9 nF; 0.9 pF could not carry Fig 8's currents). Ours is fitted to the simulated charging "
+        f"membrane is 0.9 nF flat after pre-stretch, 1.5 nF as coned; with 0.9 pF the sine current would be nA and "
+        f"each square pulse 30 us long). Ours is fitted to the simulated charging "
         f"transient (Fig 9): {tau:.1f} ms, {100 * (1 - tau / s['fig9']['summary']['rs_times_c_ms']):.1f} % below "
         f"R_s C = {s['fig9']['summary']['rs_times_c_ms']:.1f} ms because the field-dependent leakage conducts in "
         f"parallel")
