@@ -18,6 +18,9 @@ Parameters (all read at start):
 - ``use_sim_time``: log times come from ``/clock`` (messages are stamped with their receive time
   on the node's clock, as ``ros2 bag record`` does).
 
+Prints ``recorder: matched <topic>`` on stdout when a topic's subscription first matches a
+publisher (tools wait on it rather than sleeping).
+
 SIGINT / SIGTERM: stop subscribing, take every message already delivered, close the bag, exit 0.
 An unwritable ``output`` or a full disk: an error naming the path and the OS error, exit 1; the
 device, a separate node, is not affected.
@@ -107,6 +110,7 @@ class Recorder(Node):
 
         self.failed: BagWriteError | None = None
         self.received = 0
+        self.matched: set[str] = set()  # topics whose subscription has matched a publisher
         self._subs: dict[str, Any] = {}
         self.writer = BagWriter(output, storage=storage,
                                 chunk_interval_s=float(self.get_parameter("chunk_interval_s").value),
@@ -197,7 +201,11 @@ class Recorder(Node):
             self._subs.clear()
 
     def tick(self) -> None:
-        """Flush when the chunk interval has elapsed (called from the spin loop)."""
+        """Report newly matched topics; flush when the chunk interval has elapsed (from the spin loop)."""
+        for name, sub in self._subs.items():
+            if name not in self.matched and sub.get_publisher_count() > 0:
+                self.matched.add(name)
+                print(f"recorder: matched {name}", flush=True)  # tools (dcdea_ros.testing) wait on it
         if self.failed is None and self.writer.is_open:
             try:
                 self.writer.maybe_flush()

@@ -34,6 +34,11 @@ from pathlib import Path
 from typing import Any
 
 __all__ = [
+    "VirtualDevice",
+    "DeviceRun",
+    "ESSENTIAL_TOPICS",
+    "virtual_device",
+    "dcdea_device",
     "claim_domain_id",
     "DomainClaim",
     "ros_env",
@@ -207,3 +212,355 @@ def ros_context(domain_id: int, node_name: str = "dcdea_test") -> Iterator[Any]:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown(context=ctx)
+
+
+# ---------------------------------------------------------------------------------------------
+# The virtual device in lockstep
+
+
+#: What the harness records by default: ``dcdea/state`` carries every output, so the scalar
+#: topics would only multiply the recorder's load (a Python recorder takes a few thousand
+#: messages per second; beyond that the device's keep-last history drops samples).
+ESSENTIAL_TOPICS = ("state", "rod_state", "joint_states", "top_voltage_cmd", "bottom_voltage_cmd",
+                    "diagnostics", "clock")
+
+
+class DeviceRun(dict):
+    """What :meth:`VirtualDevice.run` returns: ``{label: np.ndarray}`` over simulated time.
+
+    Keys are the labels of ``msg_defs.STATE_FIELDS`` (``t_s``, ``stroke_m``, ``top_current_a``,
+    ``knee_angle_rad``, ...): every ``dcdea/state`` sample the harness received, sorted by
+    simulated time.  ``bag`` is the recorded bag (the same samples, checked value by value;
+    ``bag_missing`` counts samples the recorder missed -- at most the first few, see below),
+    ``stats`` the simulator's lockstep counters (handshakes, timeouts) from ``diagnostics``.
+
+    The recorder can miss the very first samples: a volatile DDS reader only gets what is
+    published after the *writer* matched it, which the harness cannot observe from outside the
+    simulator.  The harness's own subscription cannot miss them (the simulator waits for its
+    answer to every handshake).
+    """
+
+    bag: Path
+    bag_missing: int
+    stats: dict
+
+
+class VirtualDevice:
+    """A ``sim_node`` in lockstep in a private domain, recorded to a bag, driven by the test.
+
+    Parameters: ``scene`` (name or YAML path), ``overrides`` (``{"section.field": value}``),
+    ``control_rate_hz`` (model steps per simulated second), ``controller_rate_hz`` (one
+    command handshake per controller period; must divide the control rate),
+    ``publish_rate_hz`` (outputs; a multiple of the controller rate, default the largest one up to
+    250 Hz, the device's default), ``bag`` (directory; default a temporary one), ``record``
+    (``"essential"``: ``ESSENTIAL_TOPICS``, or ``"all"`` device topics), ``storage``, ``solver``, ``real_time_factor``
+    (0 = as fast as possible), ``lockstep_timeout_s`` (wall time before the simulator advances
+    without commands; counted in ``stats``), ``sim_params`` (extra sim_node parameters).
+
+    Drive it with :meth:`drive` (a function ``(t_s, state) -> (top_v, bottom_v)``, a
+    ``sim_core`` ``Waveform`` or a constant pair), evaluated in this process once per controller
+    period on the state published at that instant, or attach our ``controller_node`` with
+    :meth:`attach_controller`; then :meth:`run` for a simulated duration.
+    """
+
+    def __init__(self, scene: str = "leg_energy_recovery", *, overrides: dict[str, Any] | None = None,
+                 control_rate_hz: float = 1000.0, controller_rate_hz: float = 100.0,
+                 publish_rate_hz: float | None = None, bag: str | os.PathLike | None = None,
+                 storage: str = "mcap", solver: str = "ros2", real_time_factor: float = 0.0,
+                 lockstep_timeout_s: float = 10.0, sim_params: dict[str, Any] | None = None,
+                 record: str = "essential",
+                 startup_timeout_s: float = 120.0) -> None:
+        steps = control_rate_hz / controller_rate_hz
+        if abs(steps - round(steps)) > 1e-9 or round(steps) < 1:
+            raise ValueError(f"controller_rate_hz {controller_rate_hz:g} must divide control_rate_hz "
+                             f"{control_rate_hz:g}")
+        if publish_rate_hz is None:  # the largest multiple of the controller rate <= 250 Hz
+            publish_rate_hz = controller_rate_hz * max(1, int(250.0 // controller_rate_hz + 1e-9))
+        self.publish_rate_hz = float(publish_rate_hz)
+        ratio = self.publish_rate_hz / controller_rate_hz
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ValueError(f"publish_rate_hz {self.publish_rate_hz:g} must be a multiple of controller_rate_hz "
+                             f"{controller_rate_hz:g} (the driver answers the state of each handshake)")
+        self.scene = scene
+        self.overrides = dict(overrides or {})
+        self.control_rate_hz = float(control_rate_hz)
+        self.controller_rate_hz = float(controller_rate_hz)
+        self.period_steps = int(round(steps))
+        self.storage = storage
+        self.solver = solver
+        self.real_time_factor = float(real_time_factor)
+        self.lockstep_timeout_s = float(lockstep_timeout_s)
+        self.sim_params = dict(sim_params or {})
+        if record not in ("essential", "all"):
+            raise ValueError(f"record must be 'essential' or 'all', got {record!r}")
+        self.record = record
+        self.startup_timeout_s = float(startup_timeout_s)
+        self._tmp: tempfile.TemporaryDirectory | None = None
+        self.bag = Path(bag) if bag is not None else None
+        self._driver: Callable[[float, dict], tuple[float, float]] | None = None
+        self._controller_params: dict[str, Any] | None = None
+        self._claim: DomainClaim | None = None
+        self._procs: list[RosProcess] = []
+        self.domain_id: int | None = None
+
+    # -- configuration --
+    def drive(self, law: Any) -> "VirtualDevice":
+        """Command law: ``f(t_s, state) -> (top_v, bottom_v)``, a Waveform (``.value(t)``) or a pair."""
+        if hasattr(law, "value") and callable(law.value):
+            waveform = law
+            self._driver = lambda t, _state: tuple(waveform.value(t))
+        elif callable(law):
+            self._driver = law
+        else:
+            top, bottom = (float(v) for v in law)
+            self._driver = lambda t, _state: (top, bottom)
+        self._controller_params = None
+        return self
+
+    def attach_controller(self, **params: Any) -> "VirtualDevice":
+        """Use ``dcdea_ros.controller_node`` (its ROS parameters as keywords) instead of :meth:`drive`."""
+        self._controller_params = dict(params)
+        self._driver = None
+        return self
+
+    # -- lifecycle --
+    def __enter__(self) -> "VirtualDevice":
+        self._claim = claim_domain_id()
+        self.domain_id = self._claim.domain_id
+        if self.bag is None:
+            self._tmp = tempfile.TemporaryDirectory(prefix="dcdea_device_")
+            self.bag = Path(self._tmp.name) / "bag"
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        for proc in reversed(self._procs):
+            if proc.alive:
+                proc.stop(signal.SIGINT, timeout_s=20)
+        self._procs.clear()
+        if self._claim is not None:
+            self._claim.release()
+            self._claim = None
+
+    def _record_topics(self, outputs_only: bool = False) -> list[str]:
+        from msg_defs import interface as api
+
+        keys = None if self.record == "all" else set(ESSENTIAL_TOPICS)
+        names = []
+        for t in api.TOPICS:
+            if keys is not None and t.key not in keys:
+                continue
+            if outputs_only and (t.direction != "out" or t.key in ("joint_states", "diagnostics")):
+                continue  # joint_states: only with a leg; diagnostics: first published after start
+            names.append(t.name if t.name.startswith("/") else "/" + t.name)
+        return names
+
+    def _sim_args(self) -> list[str]:
+        params = {
+            "scene": self.scene, "solver": self.solver, "control_rate_hz": self.control_rate_hz,
+            "publish_rate_hz": self.publish_rate_hz, "publish_clock": True, "use_sim_time": False,
+            "lockstep": True, "lockstep_period_steps": self.period_steps, "lockstep_channels": "both",
+            "lockstep_timeout_s": self.lockstep_timeout_s, "real_time_factor": self.real_time_factor,
+            "command_timeout_s": 0.0, "diagnostics_rate_hz": 1.0,
+        }
+        params.update(self.overrides)
+        params.update(self.sim_params)
+        return _ros_args(params)
+
+    def run(self, duration_s: float) -> DeviceRun:
+        """Run for ``duration_s`` simulated seconds; the recorded time series as arrays."""
+        if self.domain_id is None:
+            raise RuntimeError("use VirtualDevice as a context manager (with ... as dev:)")
+        if self._driver is None and self._controller_params is None:
+            raise RuntimeError("call drive(...) or attach_controller(...) before run()")
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from std_msgs.msg import Float64, Float64MultiArray
+
+        from msg_defs import interface as api
+        from msg_defs.qos import qos_for
+
+        state_topic = "/" + api.topic("state").name
+        cmd_specs = [api.topic(f"{ch}_voltage_cmd") for ch in api.CHANNELS]
+        labels = [label for label, _ in api.STATE_FIELDS]
+        handshake_ns = int(round(1e9 / self.controller_rate_hz))
+        done = threading.Event()
+        end_ns = int(round(duration_s * 1e9))
+        seen: dict[int, tuple[float, ...]] = {}
+
+        with ros_context(self.domain_id, "dcdea_testing_driver") as node:
+            cmd_pubs: list[Any] = []
+            first: list[Float64MultiArray] = []  # state(0): answered once the recorder is matched
+
+            def respond(msg: Float64MultiArray) -> None:
+                top, bottom = self._driver(msg.data[0], dict(zip(labels, msg.data)))
+                cmd_pubs[0].publish(Float64(data=float(top)))
+                cmd_pubs[1].publish(Float64(data=float(bottom)))
+
+            def on_state(msg: Float64MultiArray) -> None:
+                t_ns = int(round(msg.data[0] * 1e9))
+                seen[t_ns] = tuple(msg.data)
+                if t_ns >= end_ns:
+                    done.set()
+                    return
+                if self._driver is not None and t_ns % handshake_ns == 0:
+                    if t_ns == 0:
+                        first.append(msg)
+                    else:
+                        respond(msg)
+
+            node.create_subscription(Float64MultiArray, state_topic, on_state,
+                                     QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+            rec_topics = {"topics": self._record_topics()} if self.record != "all" else {}
+            rec = RosProcess.python_module(
+                "dcdea_ros.recorder", self.domain_id, "--ros-args",
+                *_ros_args({"output": str(self.bag), "storage": self.storage, "use_sim_time": True,
+                            "namespaces": ["/"], "discover": False, **rec_topics}))
+            self._procs.append(rec)
+            sim = RosProcess.python_module("dcdea_ros.sim_node", self.domain_id, "--ros-args", *self._sim_args())
+            self._procs.append(sim)
+
+            # Start-up without losing a sample.  Volatile readers only get what is published after
+            # *they* matched the writer, so: (1) the recorder reports its subscriptions to the
+            # simulator's outputs matched; (2) only then do we create the command publishers the
+            # simulator waits for (lockstep_wait_for_controller); (3) the simulator publishes
+            # state(0) and waits for our answer, which we hold until the recorder has matched
+            # our command publishers too.
+            sim_topics = [n for n in self._record_topics(outputs_only=True)]
+
+            def recorder_matched(names: Sequence[str]) -> bool:
+                out = rec.output
+                return all(f"recorder: matched {n}" in out for n in names)
+
+            _spin_until(node, lambda: node.count_publishers(state_topic) >= 1 and recorder_matched(sim_topics),
+                        self.startup_timeout_s, "the recorder to match the simulator's outputs", [sim, rec])
+            cmd_names = ["/" + s.name for s in cmd_specs]
+            if self._driver is not None:
+                cmd_pubs.extend(node.create_publisher(Float64, n, qos_for(s)) for n, s in zip(cmd_names, cmd_specs))
+                _spin_until(node, lambda: bool(first) and recorder_matched(cmd_names)
+                            and all(p.get_subscription_count() >= 2 for p in cmd_pubs),
+                            self.startup_timeout_s, "the first lockstep handshake", [sim, rec])
+                respond(first[0])
+            else:
+                ctl = RosProcess.python_module(
+                    "dcdea_ros.controller_node", self.domain_id, "--ros-args",
+                    *_ros_args({"use_sim_time": True, **self._controller_params}))
+                self._procs.append(ctl)
+            _spin_until(node, done.is_set, max(60.0, duration_s * 600.0), f"simulated time {duration_s:g} s",
+                        self._procs)
+            sim.stop(signal.SIGINT)
+            if self._driver is None:
+                self._procs[-1].stop(signal.SIGINT)
+        rc = rec.stop(signal.SIGINT)
+        if rc != 0:
+            raise RuntimeError(f"recorder failed ({rc}):\n{rec.output}")
+        return self._read(duration_s, seen, labels)
+
+    def _read(self, duration_s: float, seen: dict[int, tuple[float, ...]], labels: list[str]) -> DeviceRun:
+        """Arrays of the states this process received (every one: the simulator waits for us), checked
+        against the bag; ``bag_missing`` counts samples the recorder did not get."""
+        from dcdea_ros.bag_io import read_series
+        from msg_defs import interface as api
+
+        import numpy as np
+
+        end_ns = int(round(duration_s * 1e9))
+        keys = sorted(k for k in seen if k <= end_ns)
+        data = np.array([seen[k] for k in keys], dtype=float).reshape(len(keys), len(labels))
+        run = DeviceRun({label: data[:, i] for i, label in enumerate(labels)})
+        series = read_series(self.bag, topics=["/" + api.topic("state").name, "/diagnostics"], keep_messages=True)
+        state = series.get("/" + api.topic("state").name)
+        in_bag = set()
+        if state is not None and len(state):
+            for i, t in enumerate(state["t_s"]):
+                k = int(round(t * 1e9))
+                if k in seen:
+                    if tuple(state[label][i] for label in labels) != seen[k]:
+                        raise AssertionError(f"bag {self.bag}: state at t={t:.6f} s differs from what was published")
+                    in_bag.add(k)
+        run.bag = self.bag
+        run.bag_missing = sum(1 for k in keys if k not in in_bag)
+        run.stats = _lockstep_stats(series.get("/diagnostics"))
+        return run
+
+
+def _lockstep_stats(diag) -> dict:
+    stats: dict[str, float] = {}
+    if diag is None:
+        return stats
+    for msg in diag.messages:
+        for status in msg.status:
+            for kv in status.values:
+                if kv.key in ("lockstep_handshakes", "lockstep_timeouts", "achieved_real_time_factor"):
+                    try:
+                        stats[kv.key] = float(kv.value)
+                    except ValueError:
+                        pass
+    return stats
+
+
+def _ros_args(params: dict[str, Any]) -> list[str]:
+    out = []
+    for name, value in params.items():
+        if isinstance(value, bool):
+            text = "true" if value else "false"
+        elif isinstance(value, (list, tuple)):
+            text = "[" + ",".join(f"'{v}'" if isinstance(v, str) else repr(v) for v in value) + "]"
+        elif isinstance(value, float):
+            text = repr(value)
+        else:
+            text = str(value)
+        out += ["-p", f"{name}:={text}"]
+    return out
+
+
+def _spin_until(node: Any, predicate: Callable[[], bool], timeout_s: float, what: str,
+                procs: Sequence[RosProcess] = ()) -> None:
+    import rclpy
+
+    executor = rclpy.executors.SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    try:
+        deadline = time.monotonic() + timeout_s
+        while not predicate():
+            for p in procs:
+                if not p.alive:
+                    raise RuntimeError(f"{p.argv[2] if len(p.argv) > 2 else p.argv} exited "
+                                       f"({p.proc.returncode}) while waiting for {what}:\n{p.output}")
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"timed out after {timeout_s:g} s waiting for {what}")
+            executor.spin_once(timeout_sec=0.01)
+    finally:
+        executor.remove_node(node)
+        executor.shutdown()
+
+
+@contextlib.contextmanager
+def virtual_device(scene: str = "leg_energy_recovery", **kwargs: Any) -> Iterator[VirtualDevice]:
+    """``with virtual_device("leg_energy_recovery") as dev: dev.drive(...); run = dev.run(4.0)``."""
+    dev = VirtualDevice(scene, **kwargs)
+    with dev:
+        yield dev
+
+
+try:  # a pytest fixture for users who `pytest_plugins = ["dcdea_ros.testing"]` or import it
+    import pytest as _pytest
+
+    @_pytest.fixture
+    def dcdea_device(tmp_path):
+        """Factory fixture: ``dev = dcdea_device("leg_energy_recovery", controller_rate_hz=100)``;
+        every device is closed at teardown and recorded under ``tmp_path``."""
+        made: list[VirtualDevice] = []
+
+        def factory(scene: str = "leg_energy_recovery", **kwargs: Any) -> VirtualDevice:
+            kwargs.setdefault("bag", tmp_path / f"device_{len(made)}")
+            dev = VirtualDevice(scene, **kwargs).__enter__()
+            made.append(dev)
+            return dev
+
+        yield factory
+        for dev in made:
+            dev.close()
+except ImportError:  # pytest is optional at run time
+    pass

@@ -47,19 +47,19 @@ def publishers(node, namespace):
     from msg_defs import interface as api
     from msg_defs.qos import qos_for
 
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    # Reliable like the device, but deep enough for the whole burst: what is under test is the
+    # recorder, not the device's keep-last-50 history (msg_defs.OUTPUT_QOS).
+    qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
     ns = namespace.rstrip("/")
-    stroke = node.create_publisher(Float64, f"{ns}/{api.topic('stroke').name}", qos_for(api.topic("stroke")))
-    joints = node.create_publisher(JointState, f"{ns}/{api.topic('joint_states').name}",
-                                   qos_for(api.topic("joint_states")))
+    stroke = node.create_publisher(Float64, f"{ns}/{api.topic('stroke').name}", qos)
+    joints = node.create_publisher(JointState, f"{ns}/{api.topic('joint_states').name}", qos)
     return stroke, joints
 
 
 def publish_all(node, pubs, n):
-    """Publish n samples on each publisher and wait until the recorder has acknowledged them.
-
-    In batches of 20: the device offers keep-last 50 (msg_defs.OUTPUT_QOS), so, like the device at
-    250 Hz, we never run more than the history depth ahead of the reader.
-    """
+    """Publish n samples on each publisher and wait until the recorder has acknowledged them."""
     from rclpy.duration import Duration
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64
@@ -70,9 +70,6 @@ def publish_all(node, pubs, n):
                 pub.publish(Float64(data=float(i)))
             else:
                 pub.publish(JointState(name=["knee_joint"], position=[float(i)], velocity=[0.0], effort=[]))
-        if i % 20 == 19:
-            for pub in pubs:
-                assert pub.wait_for_all_acked(Duration(seconds=20)), "recorder did not acknowledge"
     for pub in pubs:
         assert pub.wait_for_all_acked(Duration(seconds=20)), "recorder did not acknowledge every sample"
 

@@ -1,0 +1,112 @@
+"""dcdea_ros.testing: the lockstep controller-in-the-loop harness, and the paper's energy-recovery
+claim tested through it (real DDS, separate processes, private domains)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dcdea_ros.testing import VirtualDevice, virtual_device
+from sim_core.runs import simulate
+from sim_core.scene import load_scene
+from sim_core.waveforms import PRESETS, reduced_duty_pair
+
+pytestmark = pytest.mark.ros
+
+SCENE = "leg_energy_recovery"
+
+
+def test_lockstep_run_equals_the_offline_core_run(tmp_path):
+    """In lockstep the device computes exactly what sim_core computes offline for the same drive."""
+    drive = reduced_duty_pair(3000.0, 0.5, 0.4)  # edges on multiples of the 10 ms controller period
+    with virtual_device(SCENE, controller_rate_hz=100.0, publish_rate_hz=1000.0, bag=tmp_path / "bag") as dev:
+        run = dev.drive(drive).run(2.0)
+    ref = simulate(load_scene(SCENE), "ros2", 1e-3, 2.0, drive=drive)
+    np.testing.assert_allclose(run["t_s"], ref.t_s, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(run["stroke_m"], ref["stroke_m"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(run["knee_angle_rad"], ref["knee_angle_rad"], rtol=0, atol=1e-12)
+    # Currents are algebraic in the input: at a switching instant the device reports the value
+    # under the command held over the step just finished, the offline run the one under the new
+    # command (it samples at step starts). Everywhere else they agree exactly.
+    edge = np.array([drive.value(t)[0] != v for t, v in zip(ref.t_s, run["top_supply_voltage_v"])])
+    assert 1 <= edge.sum() <= 3
+    np.testing.assert_allclose(run["top_current_a"][~edge], ref["current_top_a"][~edge], rtol=0, atol=1e-15)
+    assert run.stats.get("lockstep_timeouts", 0) == 0
+    assert (tmp_path / "bag" / "metadata.yaml").exists()
+    # the bag holds the same samples, value for value (checked by the harness); under heavy load
+    # the recorder may miss some (the device's keep-last history), never most
+    assert run.bag_missing < len(run["t_s"]) // 2
+
+
+def test_feedback_controller_in_the_loop_is_deterministic(tmp_path):
+    """A bang-bang stroke controller closed over DDS: the same arrays on every run."""
+    target_m = 4.0e-3
+
+    def bang_bang(t_s, state):
+        return (3000.0, 0.0) if state["stroke_m"] < target_m else (0.0, 3000.0)
+
+    runs = []
+    for k in range(2):
+        with VirtualDevice(SCENE, controller_rate_hz=50.0, bag=tmp_path / f"bag{k}") as dev:
+            runs.append(dev.drive(bang_bang).run(3.0))
+    a, b = runs
+    assert set(a) == set(b)
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    late = a["t_s"] > 1.5
+    assert abs(np.mean(a["stroke_m"][late]) - target_m) < 0.5e-3  # it regulates
+    # commands change only on the 20 ms controller grid; a sample's supply voltage is the one held
+    # over the step that ended at it, so a change shows in the first sample after a handshake
+    # (published at 250 Hz: 4 ms later)
+    switches = np.flatnonzero(np.diff(a["top_supply_voltage_v"]) != 0) + 1
+    assert switches.size > 2
+    ms = np.round(a["t_s"][switches] * 1e3).astype(int)
+    assert np.all((ms - 4) % 20 == 0), ms
+
+
+def _passive_share(run, damping_n_m_s: float, period_s: float) -> tuple[float, float]:
+    """(passive share of the knee's dissipated work, knee travel in the gaps [rad]) over the last cycle."""
+    t = run["t_s"]
+    last = t >= t[-1] - period_s - 1e-9
+    p_load = damping_n_m_s * run["knee_velocity_rad_per_s"] ** 2  # the leg's load: knee friction
+    passive = (run["top_supply_voltage_v"] == 0) & (run["bottom_supply_voltage_v"] == 0)
+    seg = last[1:] & last[:-1]
+    dw = 0.5 * (p_load[1:] + p_load[:-1]) * np.diff(t)
+    both = passive[1:] & passive[:-1] & seg
+    travel = np.sum(np.abs(np.diff(run["knee_angle_rad"]))[both])
+    return float(dw[both].sum() / dw[seg].sum()), float(travel)
+
+
+def test_paper_claim_passive_gap_recovers_elastic_energy(tmp_path):
+    """Fig 21 / Fig 18 for the leg: during the passive gap (both membranes off) the knee keeps
+    moving on the stored strain energy, and the share of the cycle's work done in the gaps grows
+    as the duty ratio falls (0.5 -> 0.4 -> 0.3)."""
+    scene = load_scene(SCENE)
+    damping = scene.params.leg.knee_damping_n_m_s
+    assert damping > 0
+    period = 2.0
+    shares, travels = [], []
+    for dr in (0.5, 0.4, 0.3):
+        with virtual_device(SCENE, controller_rate_hz=125.0, publish_rate_hz=250.0, bag=tmp_path / f"dr{dr}") as dev:
+            run = dev.drive(reduced_duty_pair(3000.0, 1.0 / period, dr)).run(2 * period)
+        share, travel = _passive_share(run, damping, period)
+        shares.append(share)
+        travels.append(travel)
+    assert shares[0] == 0.0 and travels[0] == 0.0  # duty ratio 0.5: no gap
+    assert travels[1] > np.radians(1.0) and travels[2] > np.radians(1.0)  # the knee moves in the gaps
+    assert shares[0] < shares[1] < shares[2]
+
+    # the leg's own 2 s cycle (top 0-1 s, gap 1-1.2 s, bottom 1.2-2 s): the knee extends in the gap
+    with virtual_device(SCENE, controller_rate_hz=100.0, bag=tmp_path / "preset") as dev:
+        run = dev.drive(PRESETS["leg_energy_recovery"]).run(4.0)
+    t, q = run["t_s"], run["knee_angle_rad"]
+    in_gap = (t >= 3.0) & (t <= 3.2)
+    assert q[in_gap][-1] - q[in_gap][0] < -np.radians(3.0)  # the paper: ~6.5 deg of passive travel
+    assert np.all(run["top_supply_voltage_v"][(t > 3.0) & (t < 3.2)] == 0)
+
+
+def test_harness_refuses_bad_rates():
+    with pytest.raises(ValueError, match="must divide"):
+        VirtualDevice(SCENE, control_rate_hz=1000.0, controller_rate_hz=300.0)
+    with pytest.raises(ValueError, match="multiple of controller_rate_hz"):
+        VirtualDevice(SCENE, controller_rate_hz=100.0, publish_rate_hz=250.0)
