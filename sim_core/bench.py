@@ -394,6 +394,51 @@ def sweep_accuracy(sw: dict, picks=((0, 0), (0, -1), (-1, 0), (-1, -1), (15, 15)
     return float(worst)
 
 
+# ------------------------------------------------------------------------------------ stability regions
+REGION_DTS = tuple(float(f"{10 ** (-5 + k / 6):.3g}") for k in range(0, 25))  # 1e-5 .. 1e-1, 6 per decade
+REGION_SCENARIOS = (  # (label, scene, overrides, drive or None = the scene's, horizon [s])
+    ("mass_dashpot c=0.1 M=0.5g", "mass_dashpot", {"load.damping_n_s_per_m": 0.1, "load.mass_kg": 0.5e-3}),
+    ("mass_dashpot c=0.1 M=200g", "mass_dashpot", {"load.damping_n_s_per_m": 0.1, "load.mass_kg": 0.2}),
+    ("mass_dashpot c=100 M=0.5g", "mass_dashpot", {"load.damping_n_s_per_m": 100.0, "load.mass_kg": 0.5e-3}),
+    ("mass_dashpot c=100 M=200g", "mass_dashpot", {"load.damping_n_s_per_m": 100.0, "load.mass_kg": 0.2}),
+    ("mass_dashpot (c=10, M=10g)", "mass_dashpot", {}),
+    ("mass_dashpot c=100 M=10g", "mass_dashpot", {"load.damping_n_s_per_m": 100.0}),
+    ("bare", "bare", {}),
+    ("payload", "payload", {}),
+    ("leg_squat", "leg_squat", {}),
+    ("leg_energy_recovery", "leg_energy_recovery", {}),
+)
+REGION_HORIZON_S = 2.0
+
+
+def stability_regions(solvers=("euler", "heun", "rk4", "lie", "ros2"), dts=REGION_DTS, quiet=False) -> list[dict]:
+    """Largest step (on a 6-per-decade grid from 10 us to 100 ms) up to which every step is
+    free of fatal events over the first REGION_HORIZON_S of the scene's drive (3 kV), per
+    solver and scenario. Also the first failing step and the event it raised."""
+    from . import runs
+    from .scene import load_scene
+
+    out = []
+    for label, name, ov in REGION_SCENARIOS:
+        scene = load_scene(name, overrides=ov)
+        horizon = min(REGION_HORIZON_S, scene.duration_s)
+        for solver in solvers:
+            last_ok, first_bad, event = None, None, ""
+            for dt in dts:
+                n = max(1, int(round(horizon / dt)))
+                run = runs.simulate(scene, solver, dt, duration_s=n * dt, record_every=n + 1)
+                if run.stable:
+                    last_ok = dt
+                else:
+                    first_bad = dt
+                    event = next((e for e, _ in run.events if e in ("non_finite", "unstable")), "")
+                    break
+            out.append({"scenario": label, "solver": solver, "max_stable_dt_s": last_ok,
+                        "first_unstable_dt_s": first_bad, "event": event})
+            _log(f"  region {label:28s} {solver:5s} stable up to {last_ok} (fails at {first_bad} {event})", quiet)
+    return out
+
+
 # ------------------------------------------------------------------------------------ summary
 def _lsoda_cost_at(rows, scene, err):
     """LSODA cost at stroke error ``err`` by log-log interpolation over its tolerance sweep.
@@ -583,6 +628,9 @@ def main(argv=None) -> int:
     ap.add_argument("--scenes", nargs="*", default=None, help="scene names (default: all, or the quick set)")
     ap.add_argument("--no-sweep", action="store_true", help="skip the 30x30x2 batch sweep")
     ap.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    ap.add_argument("--regions", action="store_true", help="also measure each solver's stable step-size region "
+                    "(default in full mode)")
+    ap.add_argument("--no-regions", action="store_true", help="skip the stability regions")
     args = ap.parse_args(argv)
     import numba
 
@@ -620,6 +668,8 @@ def main(argv=None) -> int:
         sw["w_out_error_rel_vs_finer"] = sweep_accuracy(sw)
         _log(f"[bench] sweep {sw['n_scenarios']} scenarios on {sw['threads']} threads: {sw['sweep_wall_s']:.2f} s "
              f"(W_out within {sw['w_out_error_rel_vs_finer']:.1%} of 4x steps / 3x cycles)", quiet)
+    if (args.regions or not args.quick) and not args.no_regions:
+        extra["stability_regions"] = stability_regions(quiet=quiet)
     summary = summarize(rows, sw, extra)
     summary["bench_wall_s"] = time.perf_counter() - t_start
     obj = _jsonable({"rows": [r.to_dict() for r in rows], "summary": summary})
