@@ -658,7 +658,8 @@ def figs12_15(out_dir: Path | None = DEFAULT_OUT, quick: bool = False, progress:
     items = [(wname, f) for wname in waves for f in freqs]
     for wname in waves:
         grids[wname] = {"p": np.empty((len(cs), len(freqs))), "s": np.empty((len(cs), len(freqs))),
-                        "eta": np.empty((len(cs), len(freqs))), "stable": np.empty((len(cs), len(freqs)))}
+                        "eta": np.empty((len(cs), len(freqs))), "stable": np.empty((len(cs), len(freqs))),
+                        "eta_rec": np.empty((len(cs), len(freqs)))}
     for wname, f in _progress(items, "figs12-15 (f, waveform)", progress):
         j = int(np.flatnonzero(freqs == f)[0])
         R = batch_grid(scene, [({model.P_C: c}, waves[wname](f)) for c in cs], quick)
@@ -667,6 +668,7 @@ def figs12_15(out_dir: Path | None = DEFAULT_OUT, quick: bool = False, progress:
         g["s"][:, j] = R[:, istr]
         g["eta"][:, j] = R[:, iw] / R[:, ie]
         g["stable"][:, j] = R[:, _col("stable")]
+        g["eta_rec"][:, j] = R[:, iw] / R[:, _col("e_in_recovery_j")]
     fine = {}
     waves_1hz = {**waves, "sine_offset": lambda f: _sine(f, "offset")}
     for wname in _progress(list(waves_1hz), "fig13 (c at 1 Hz)", progress):
@@ -690,6 +692,9 @@ def figs12_15(out_dir: Path | None = DEFAULT_OUT, quick: bool = False, progress:
             "max_efficiency_percent": float(np.nanmax(g["eta"]) * 100),
             "max_efficiency_at": {"f_hz": float(freqs[ke[1]]), "c_ns_per_m": float(cs[ke[0]])},
             "stroke_ratio_10hz_to_0p1hz_at_min_c": float(g["s"][0, -1] / g["s"][0, 0]),
+            # eq 18 with recovery (net Phi_in i): a square supply sits at 0 V while its membrane discharges, so
+            # it recovers nothing under this accounting; the sine supply takes charge back while it falls
+            "max_efficiency_recovery_percent": float(np.nanmax(g["eta_rec"]) * 100),
             "all_stable": bool(np.all(g["stable"] == 1.0)),
         }
         for key, arr in (("power_w", g["p"]), ("stroke_pp_m", g["s"]), ("efficiency", g["eta"])):
