@@ -25,7 +25,8 @@ drive: the error is the cost of dropping that physics, not a solver error.
 
 The sweep (``summary.sweep_wall_s``): the energetic map of Figs 12-15 on a 30 x 30 log grid
 f = 0.1-10 Hz x c = 0.1-100 N s/m, square and half-wave sine (1800 scenarios), via
-``runs.run_batch`` (ros2, Jacobian every 10 steps and at every edge) on 2 threads.
+``runs.run_batch`` (ros2, Jacobian every 10 steps and at every edge) on 2 threads, one
+batch call per frequency with a step <= 5 ms and >= 1 s of settling (``sweep_plan``).
 
 Output: ``bench.csv``, ``work_precision.png`` (stroke error vs cost, log-log, a curve per
 solver, a panel per scene), ``bench.json``; with ``--json`` the same object on stdout.
@@ -80,8 +81,9 @@ REDUCTIONS_QUICK = ("quasi_static scene", "electrical=ideal", "material=elastic"
 REDUCED_SOLVER = ("ros2", JAC_REUSE)
 REDUCED_DT = 1e-3
 SWEEP_N = 30
-SWEEP_CYCLES = 3
-SWEEP_STEPS_PER_CYCLE = 400
+SWEEP_DT_MAX_S = 5e-3
+SWEEP_SETTLE_S = 1.0
+SWEEP_MIN_CYCLES = 3
 SWEEP_THREADS = 2
 TARGET_RTF = 1000.0
 TARGET_STROKE_ERR = 0.01
@@ -338,11 +340,20 @@ def sweep_scenarios(n=SWEEP_N):
     return freqs, cs, rows
 
 
-def sweep(n=SWEEP_N, threads=SWEEP_THREADS, n_cycles=SWEEP_CYCLES, steps_per_cycle=SWEEP_STEPS_PER_CYCLE,
-          jac_every=JAC_REUSE) -> dict:
-    """Time the (f, c) x waveform map through runs.run_batch (one call: every scenario runs
-    n_cycles periods of its own frequency at steps_per_cycle steps). Returns wall time and a
-    few numbers of the map (so that the work is not optimised away and can be checked)."""
+def sweep_plan(f):
+    """(n_cycles, steps_per_cycle) of the map at frequency f: a step of at most SWEEP_DT_MAX_S
+    (and at least 200 per cycle), and SWEEP_SETTLE_S of settling before the reported last
+    cycle (at least 3 cycles). Checked against 4x the steps and 3x the cycles
+    (``sweep_accuracy``)."""
+    n_cycles = max(SWEEP_MIN_CYCLES, int(math.ceil(SWEEP_SETTLE_S * f)) + 1)
+    steps = max(200, int(math.ceil(1.0 / (f * SWEEP_DT_MAX_S))))
+    return n_cycles, steps
+
+
+def sweep(n=SWEEP_N, threads=SWEEP_THREADS, jac_every=JAC_REUSE) -> dict:
+    """Time the (f, c) x waveform map through runs.run_batch: one batch call per frequency
+    (2 n scenarios: every c, both waveforms), with ``sweep_plan(f)``. Returns the wall time
+    and a few numbers of the map (so that the work is checked, not optimised away)."""
     import numba
 
     from . import kernels, model, runs
@@ -350,15 +361,21 @@ def sweep(n=SWEEP_N, threads=SWEEP_THREADS, n_cycles=SWEEP_CYCLES, steps_per_cyc
 
     scene = load_scene("mass_dashpot")
     freqs, cs, rows = sweep_scenarios(n)
-    P = np.tile(scene.P, (len(rows), 1))
-    P[:, model.P_C] = [c for _, c, _ in rows]
-    waves = [w for _, _, w in rows]
     old = numba.get_num_threads()
     numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    R = np.full((len(rows), len(kernels.BATCH_NAMES)), np.nan)
+    total_steps = 0
     try:
-        runs.run_batch(scene, P[:2], waves[:2], "ros2", 1, 20, jac_every=jac_every)  # compile
+        P2 = np.tile(scene.P, (2, 1))
+        runs.run_batch(scene, P2, [rows[0][2], rows[n][2]], "ros2", 1, 20, jac_every=jac_every)  # compile
         t0 = time.perf_counter()
-        R = runs.run_batch(scene, P, waves, "ros2", n_cycles, steps_per_cycle, jac_every=jac_every)
+        for jf, f in enumerate(freqs):
+            idx = np.arange(jf * 2 * n, (jf + 1) * 2 * n)
+            P = np.tile(scene.P, (len(idx), 1))
+            P[:, model.P_C] = [rows[j][1] for j in idx]
+            n_cycles, spc = sweep_plan(f)
+            R[idx] = runs.run_batch(scene, P, [rows[j][2] for j in idx], "ros2", n_cycles, spc, jac_every=jac_every)
+            total_steps += len(idx) * n_cycles * spc
         wall = time.perf_counter() - t0
         used = numba.get_num_threads()
     finally:
@@ -366,14 +383,16 @@ def sweep(n=SWEEP_N, threads=SWEEP_THREADS, n_cycles=SWEEP_CYCLES, steps_per_cyc
     iw = kernels.BATCH_NAMES.index("w_out_j")
     power = R[:, iw] * np.array([f for f, _, _ in rows])
     return {"sweep_wall_s": wall, "threads": used, "n_scenarios": len(rows), "grid": [n, n, 2],
-            "n_cycles": n_cycles, "steps_per_cycle": steps_per_cycle, "solver": "ros2", "jac_every": jac_every,
+            "plan": {"dt_max_s": SWEEP_DT_MAX_S, "settle_s": SWEEP_SETTLE_S, "min_cycles": SWEEP_MIN_CYCLES},
+            "total_steps": total_steps, "solver": "ros2", "jac_every": jac_every,
+            "wall_s_per_step_per_thread": wall * used / total_steps,
             "all_stable": bool(np.all(R[:, kernels.BATCH_NAMES.index("stable")] == 1.0)),
             "max_power_mw": float(np.nanmax(power) * 1e3), "_R": R, "_rows": rows}
 
 
 def sweep_accuracy(sw: dict, picks=((0, 0), (0, -1), (-1, 0), (-1, -1), (15, 15))) -> float:
-    """Max relative W_out error of the sweep's settings against 4x the steps and 3x the
-    cycles, on a few corner scenarios (square wave)."""
+    """Max relative W_out error of the sweep's plan against 4x the steps and 3x the cycles,
+    on the corners and the centre of the grid (square wave)."""
     from . import kernels, model, runs
     from .scene import load_scene
 
@@ -389,7 +408,8 @@ def sweep_accuracy(sw: dict, picks=((0, 0), (0, -1), (-1, 0), (-1, -1), (15, 15)
         f, c, wave = rows[j]
         P = scene.P[None, :].copy()
         P[0, model.P_C] = c
-        fine = runs.run_batch(scene, P, [wave], "ros2", 3 * sw["n_cycles"], 4 * sw["steps_per_cycle"])[0, iw]
+        n_cycles, spc = sweep_plan(f)
+        fine = runs.run_batch(scene, P, [wave], "ros2", 3 * n_cycles, 4 * spc)[0, iw]
         worst = max(worst, abs(sw["_R"][j, iw] - fine) / abs(fine))
     return float(worst)
 
@@ -635,6 +655,7 @@ def main(argv=None) -> int:
     import numba
 
     t_start = time.perf_counter()
+    load_start = os.getloadavg()
     quiet = args.quiet
     scenes = tuple(args.scenes) if args.scenes else (SCENES_QUICK if args.quick else SCENES_FULL)
     dts = DT_QUICK if args.quick else DT_FULL
@@ -672,6 +693,7 @@ def main(argv=None) -> int:
         extra["stability_regions"] = stability_regions(quiet=quiet)
     summary = summarize(rows, sw, extra)
     summary["bench_wall_s"] = time.perf_counter() - t_start
+    summary["load_average_1min"] = {"start": load_start[0], "end": os.getloadavg()[0], "cores": os.cpu_count()}
     obj = _jsonable({"rows": [r.to_dict() for r in rows], "summary": summary})
     write_csv(rows, out / "bench.csv")
     (out / "bench.json").write_text(json.dumps(obj, indent=1))
@@ -684,7 +706,8 @@ def main(argv=None) -> int:
     else:
         print(format_table(rows))
         print(json.dumps(_jsonable({k: summary[k] for k in ("speedup_vs_solve_ivp", "speedup_solver", "sweep_wall_s",
-                                                            "targets", "bench_wall_s")}), indent=1))
+                                                            "targets", "bench_wall_s", "load_average_1min")}),
+                         indent=1))
         print(f"wrote {out / 'bench.csv'}, {out / 'work_precision.png'}, {out / 'bench.json'}")
     return 0
 
