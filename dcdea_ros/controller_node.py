@@ -97,6 +97,7 @@ class ControllerNode(Node):
         self._anchor_tick = 0  # tick at which the current waveform's cycle started
         self._last_tick: int | None = None
         self._finished = False
+        self._last_values: tuple[float, float] | None = None
         self.published = 0
         self._sim_time = bool(self.get_parameter("use_sim_time").value)
         self._period_ns = self._period()
@@ -166,7 +167,13 @@ class ControllerNode(Node):
         return self.waveform.value(t_s)
 
     def _tick(self, tick: int) -> None:
-        if self._finished or (self._last_tick is not None and tick <= self._last_tick):
+        if self._finished:
+            return
+        if self._last_tick is not None and tick <= self._last_tick:
+            if tick == self._last_tick and self._last_values is not None:
+                # a repeated /clock: the simulator (lockstep) did not get our answer; repeat it
+                self._pubs[0].publish(Float64(data=self._last_values[0]))
+                self._pubs[1].publish(Float64(data=self._last_values[1]))
             return
         self._last_tick = tick
         t_s = tick * self._period_ns * 1e-9
@@ -181,6 +188,7 @@ class ControllerNode(Node):
             top, bottom = self.value_at_tick(tick)
         self._pubs[0].publish(Float64(data=top))
         self._pubs[1].publish(Float64(data=bottom))
+        self._last_values = (top, bottom)
         self.published += 1
 
     @property

@@ -71,7 +71,8 @@ SIM_PARAMS: tuple[NodeParam, ...] = (
     NodeParam("lockstep_channels", "both", "", "which fresh commands complete a handshake",
               choices=("both", "any")),
     NodeParam("lockstep_wait_for_controller", True, "", "in lockstep, do not start stepping until a publisher "
-              "of each required command topic is matched", read_only=True),
+              "of each required command topic is matched and the first handshake is answered (no timeout)",
+              read_only=True),
     NodeParam("max_lag_s", 0.5, "s", "lag beyond which the clock lock re-anchors (a resync, counted) instead "
               "of catching up", 0.001, 60.0),
     NodeParam("realtime_priority", 0, "1", "SCHED_FIFO priority of the stepping thread (1-99; needs "
@@ -277,7 +278,8 @@ class SimNode(Node):
         next_log = time.monotonic() + 5.0
         while not self._stop.is_set():
             counts = [self.count_publishers(t.name) for t in self._cmd_topics]
-            if (need == "both" and all(counts)) or (need == "any" and any(counts)):
+            clock_ok = self._clock_pub is None or self._clock_pub.get_subscription_count() > 0
+            if clock_ok and ((need == "both" and all(counts)) or (need == "any" and any(counts))):
                 return
             if time.monotonic() > next_log:
                 self.get_logger().info(f"lockstep: waiting for command publishers (matched {counts})")
@@ -340,8 +342,14 @@ class SimNode(Node):
                 time.sleep(0)  # let the executor thread take commands and parameter sets
 
     def _await_commands(self, seq_at_tick: list[int]) -> bool:
-        """Lockstep handshake: fresh commands since the last /clock, or the timeout (counted)."""
-        deadline = time.monotonic() + self.cfg["lockstep_timeout_s"]
+        """Lockstep handshake: fresh commands since the last /clock, or the timeout (counted).
+
+        The very first handshake has no timeout when ``lockstep_wait_for_controller`` is set: the
+        controller is still being discovered (its /clock subscription may match after its
+        publishers), so the node keeps repeating /clock until the first answer arrives.
+        """
+        first = self._k == 0 and self.cfg["lockstep_wait_for_controller"]
+        deadline = math.inf if first else time.monotonic() + self.cfg["lockstep_timeout_s"]
         with self._lock:
             while not self._stop.is_set():
                 fresh = [self._cmd_seq[i] > seq_at_tick[i] for i in range(2)]
@@ -352,7 +360,10 @@ class SimNode(Node):
                 if left <= 0:
                     self.stats["lockstep_timeouts"] += 1
                     break
-                self._lock.wait(left)
+                if not self._lock.wait(min(left, 0.05 if self._k else 0.2)) and self._clock_pub is not None:
+                    # the controller may have missed this /clock (discovery race): say it again;
+                    # a controller that already answered this tick answers again with the same values
+                    self._clock_pub.publish(convert.clock_message(self._stamp_ns(self._k)))
         if self._stop.is_set():
             return False
         self._throttle("warning", "lockstep_timeout",

@@ -1,0 +1,79 @@
+"""The controller node over DDS (antagonistic square waves, live parameters), and the sim-time
+hooks: /clock ownership and lockstep runs that repeat exactly."""
+
+from __future__ import annotations
+
+import signal
+
+import pytest
+
+from conftest import diag_value
+
+pytestmark = pytest.mark.ros
+
+
+def _set(graph, node_name, params):
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+    client = AsyncParameterClient(graph.node, node_name)
+    graph.spin_until(client.services_are_ready, 30, f"{node_name} parameter services")
+    future = client.set_parameters([Parameter(k, value=v) for k, v in params.items()])
+    graph.spin_until(future.done, 30, "set_parameters")
+    return [r.successful for r in future.result().results]
+
+
+def test_controller_drives_antagonistic_square_waves_with_live_parameters(launch, graph):
+    sim = launch("dcdea_ros.sim_node", "-p", "scene:=bare", "-p", "publish_rate_hz:=1000.0")
+    ctl = launch("dcdea_ros.controller_node", "-p", "preset:=energetic_1hz", "-p", "publish_rate_hz:=500.0")
+    log = graph.state_log()
+    graph.wait_for_device(log)
+    graph.spin_until(lambda: log.last("top_supply_voltage_v") == 3000.0, 60, "the controller's top phase")
+    t0 = log.t()
+    graph.spin_for_sim_time(log, t0 + 2.1)
+    rows = [r for r in log.rows if r["t_s"] >= t0]
+    levels = {(r["top_supply_voltage_v"], r["bottom_supply_voltage_v"]) for r in rows}
+    assert levels <= {(3000.0, 0.0), (0.0, 3000.0), (3000.0, 3000.0), (0.0, 0.0)}
+    both = sum(1 for r in rows if r["top_supply_voltage_v"] and r["bottom_supply_voltage_v"])
+    assert both < 0.05 * len(rows), "antagonistic: both on only while an edge crosses the two topics"
+    # duty ratio 0.5 each (the wall-timed controller vs the clock-locked simulator: loose bounds)
+    for key in ("top_supply_voltage_v", "bottom_supply_voltage_v"):
+        share = sum(1 for r in rows if r[key] == 3000.0) / len(rows)
+        assert 0.3 < share < 0.7, (key, share)
+
+    assert _set(graph, "/dcdea_controller", {"amplitude_v": 1500.0}) == [True]
+    assert _set(graph, "/dcdea_controller", {"duty_ratio_top": 1.5}) == [False]
+    graph.spin_until(lambda: log.last("top_supply_voltage_v") == 1500.0
+                     or log.last("bottom_supply_voltage_v") == 1500.0, 30, "the new amplitude")
+    assert ctl.stop(signal.SIGINT) == 0, ctl.output()
+    assert sim.stop(signal.SIGINT) == 0, sim.output()
+
+
+def _lockstep_run(launch, graph, run: int, t_end: float):
+    sim = launch("dcdea_ros.sim_node", "-p", "scene:=leg_energy_recovery", "-p", "publish_clock:=true",
+                 "-p", "lockstep:=true", "-p", "real_time_factor:=0.0", "-p", "publish_rate_hz:=1000.0",
+                 "-p", "diagnostics_rate_hz:=5.0", name=f"sim{run}")
+    ctl = launch("dcdea_ros.controller_node", "-p", "use_sim_time:=true", "-p", "preset:=energetic_1hz",
+                 "-p", "publish_rate_hz:=1000.0", name=f"ctl{run}")
+    log = graph.state_log()
+    diag = graph.diagnostics()
+    graph.spin_for_sim_time(log, t_end, timeout_s=120)
+    graph.spin_until(lambda: diag_value(diag, ": clock", "lockstep_handshakes") not in (None, "0"), 30, "diag")
+    assert ctl.stop() == 0 and sim.stop() == 0
+    return {round(r["t_s"], 6): r for r in log.rows}, diag
+
+
+def test_lockstep_runs_repeat_exactly_and_own_the_clock(launch, graph, domain_id):
+    from rosgraph_msgs.msg import Clock
+    clocks = []
+    graph.node.create_subscription(Clock, "/clock", clocks.append, 10)
+    first, diag1 = _lockstep_run(launch, graph, 1, 1.5)
+    assert clocks, "/clock was not published"
+    assert int(diag_value(diag1, ": clock", "lockstep_timeouts")) == 0
+    second, diag2 = _lockstep_run(launch, graph, 2, 1.5)
+    assert int(diag_value(diag2, ": clock", "lockstep_timeouts")) == 0
+    common = sorted(set(first) & set(second))
+    assert len(common) > 1000, len(common)
+    assert any(first[t]["top_supply_voltage_v"] == 3000.0 for t in common)
+    assert any(first[t]["bottom_supply_voltage_v"] == 3000.0 for t in common)
+    for t in common:
+        assert first[t] == second[t], t
