@@ -1,0 +1,75 @@
+"""The installed layout after a non-editable ``pip install .`` into a temporary prefix:
+the ament index marker, share/dcdea_ros/{package.xml, config, launch}, executables in
+lib/dcdea_ros/ that run, console scripts, and ament_index_python resolving the package."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import stat
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from setup_entry_points import executables
+
+REPO = Path(__file__).resolve().parents[1]
+# about 12 s here (an isolated build from the configured index); not in the `slow` tier
+
+
+@pytest.fixture(scope="module")
+def prefix(tmp_path_factory):
+    src = tmp_path_factory.mktemp("src") / "dcdea_ros"
+    shutil.copytree(REPO, src, ignore=shutil.ignore_patterns(".git", "out", "build", "*.egg-info", "__pycache__",
+                                                             ".pytest_cache", ".hypothesis", "install", "log"))
+    prefix = tmp_path_factory.mktemp("prefix")
+    # an ordinary non-editable install (isolated build with setuptools + wheel from the index)
+    r = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--prefix", str(prefix), str(src)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+    return prefix
+
+
+def _site_packages(prefix: Path) -> Path:
+    return prefix / "lib" / f"python{sys.version_info.major}.{sys.version_info.minor}" / "site-packages"
+
+
+def _env(prefix: Path) -> dict:
+    env = dict(os.environ, AMENT_PREFIX_PATH=str(prefix), PYTHONPATH=str(_site_packages(prefix)))
+    env.pop("DCDEA_CONFIG_DIR", None)
+    return env
+
+
+def test_ament_index_marker_and_share_files(prefix):
+    marker = prefix / "share" / "ament_index" / "resource_index" / "packages" / "dcdea_ros"
+    assert marker.is_file()
+    share = prefix / "share" / "dcdea_ros"
+    assert (share / "package.xml").read_text() == (REPO / "package.xml").read_text()
+    for sub, pattern in (("config/scenes", "*.yaml"), ("config/ros", "*.yaml"), ("launch", "*.launch.py")):
+        shipped = sorted(p.name for p in (REPO / sub).glob(pattern))
+        assert shipped and sorted(p.name for p in (share / sub).glob(pattern)) == shipped, sub
+
+
+def test_lib_executables_are_executable_shims_for_every_console_script(prefix):
+    for exe in executables():
+        shim = prefix / "lib" / "dcdea_ros" / exe
+        assert shim.is_file() and shim.stat().st_mode & stat.S_IXUSR, exe
+        assert (prefix / "bin" / exe).is_file(), exe
+
+
+def test_lib_executable_runs_from_the_install_and_finds_installed_config(prefix, tmp_path):
+    """ros2 run execs lib/dcdea_ros/<exe>: it must reach the installed code and scenes."""
+    env = _env(prefix)
+    r = subprocess.run([str(prefix / "lib" / "dcdea_ros" / "sim_node"), "--ros-args", "-p", "scene:=nope"],
+                       capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "nope" in r.stderr and "leg_energy_recovery" in r.stderr  # listed from the installed scenes
+    code = ("import dcdea_ros, sim_core.scene as s; from ament_index_python.packages import "
+            "get_package_share_directory as g; print(dcdea_ros.__file__); print(s.config_dir()); print(g('dcdea_ros'))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    module, config, share = r.stdout.split()
+    assert module.startswith(str(prefix)) and Path(share) == prefix / "share" / "dcdea_ros"
+    assert Path(config) == prefix / "share" / "dcdea_ros" / "config"
