@@ -318,8 +318,12 @@ class VirtualDevice:
         return self
 
     def attach_controller(self, **params: Any) -> "VirtualDevice":
-        """Use ``dcdea_ros.controller_node`` (its ROS parameters as keywords) instead of :meth:`drive`."""
-        self._controller_params = dict(params)
+        """Use ``dcdea_ros.controller_node`` (its ROS parameters as keywords, e.g. ``preset=...``,
+        ``duty_ratio_top=0.4``) instead of :meth:`drive`; it runs on ``/clock`` and publishes at the
+        controller rate, so each lockstep handshake gets one command pair."""
+        params = dict(params)
+        params.setdefault("publish_rate_hz", self.controller_rate_hz)
+        self._controller_params = params
         self._driver = None
         return self
 

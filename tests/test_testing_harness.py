@@ -110,3 +110,38 @@ def test_harness_refuses_bad_rates():
         VirtualDevice(SCENE, control_rate_hz=1000.0, controller_rate_hz=300.0)
     with pytest.raises(ValueError, match="multiple of controller_rate_hz"):
         VirtualDevice(SCENE, controller_rate_hz=100.0, publish_rate_hz=250.0)
+
+
+def _controller_runs(tmp_path, rate_hz: float, duration_s: float):
+    runs = []
+    for k in range(2):
+        with virtual_device(SCENE, controller_rate_hz=rate_hz, bag=tmp_path / f"bag{rate_hz:g}_{k}") as dev:
+            runs.append(dev.attach_controller(preset="leg_energy_recovery").run(duration_s))
+    return runs
+
+
+def _check_preset_cycle(run, rate_hz: float) -> None:
+    wave = PRESETS["leg_energy_recovery"]
+    # a sample's supply is the command held over the 1 ms step ending at it, i.e. the preset at the
+    # last handshake at or before t - 1 ms
+    for tk, top, bottom in zip(run["t_s"][1:], run["top_supply_voltage_v"][1:], run["bottom_supply_voltage_v"][1:]):
+        grid = np.floor((tk - 1e-3) * rate_hz + 1e-6) / rate_hz
+        assert (top, bottom) == tuple(wave.value(grid)), tk
+
+
+def test_attached_controller_node_at_1khz_is_deterministic(tmp_path):
+    """Our controller_node in the loop (on /clock, lockstep every step): the preset, twice the same."""
+    a, b = _controller_runs(tmp_path, 1000.0, 1.5)
+    np.testing.assert_array_equal(a["knee_angle_rad"], b["knee_angle_rad"])
+    _check_preset_cycle(a, 1000.0)
+
+
+@pytest.mark.xfail(reason="controller_node re-publishes its last command on every /clock within a tick; "
+                          "with lockstep_period_steps > 1 a late re-publish completes the next handshake "
+                          "(one period of lag, timing-dependent). Fix in controller_node/sim_node.",
+                   strict=False)
+def test_attached_controller_node_at_100hz_is_deterministic(tmp_path):
+    a, b = _controller_runs(tmp_path, 100.0, 1.5)
+    _check_preset_cycle(a, 100.0)
+    _check_preset_cycle(b, 100.0)
+    np.testing.assert_array_equal(a["knee_angle_rad"], b["knee_angle_rad"])
