@@ -56,6 +56,10 @@ def _cmd_headline(args) -> int:
 
     table = headline.compute(quick=args.quick, out_dir=Path(args.out) if args.out else None,
                              progress=not args.no_progress and not args.json)
+    if args.out:
+        out = Path(args.out)
+        (out / "headline.json").write_text(json.dumps(table, indent=2) + "\n")
+        (out / "headline.md").write_text(headline.markdown_table(table) + "\n")
     if args.json:
         print(json.dumps(table, indent=2))
     else:
@@ -197,7 +201,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     h = sub.add_parser("headline", help="the paper's stated results next to ours")
     h.add_argument("--json", action="store_true", help="one JSON object on stdout")
-    h.add_argument("--out", default=None, help="also write the studies' PNG/CSV/JSON here")
+    h.add_argument("--out", default=None, help="also write the studies' PNG/CSV/JSON and headline.json/.md here")
     h.add_argument("--quick", action="store_true", help="quick grids (what the regression test runs)")
     h.add_argument("--no-progress", action="store_true", help="no progress bars")
     h.set_defaults(func=_cmd_headline)
