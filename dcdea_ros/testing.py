@@ -241,6 +241,7 @@ class DeviceRun(dict):
     """
 
     bag: Path
+    wall_s: float  # wall time from the first handshake to the end of the run
     bag_missing: int
     stats: dict
 
@@ -451,8 +452,10 @@ class VirtualDevice:
                     "dcdea_ros.controller_node", self.domain_id, "--ros-args",
                     *_ros_args({"use_sim_time": True, **self._controller_params}))
                 self._procs.append(ctl)
+            wall_start = time.perf_counter()
             _spin_until(node, done.is_set, max(60.0, duration_s * 600.0), f"simulated time {duration_s:g} s",
                         self._procs)
+            self.last_wall_s = time.perf_counter() - wall_start
             sim.stop(signal.SIGINT)
             if self._driver is None:
                 self._procs[-1].stop(signal.SIGINT)
@@ -484,6 +487,7 @@ class VirtualDevice:
                         raise AssertionError(f"bag {self.bag}: state at t={t:.6f} s differs from what was published")
                     in_bag.add(k)
         run.bag = self.bag
+        run.wall_s = getattr(self, "last_wall_s", float("nan"))
         run.bag_missing = sum(1 for k in keys if k not in in_bag)
         run.stats = _lockstep_stats(series.get("/diagnostics"))
         return run

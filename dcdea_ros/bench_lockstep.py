@@ -1,0 +1,237 @@
+"""Benchmark (a program, not a test): lockstep real-time factors, bag sizes and write rates.
+
+    python -m dcdea_ros.bench_lockstep [--out out/bench_lockstep] [--sim-s 5] [--quick]
+
+1. Lockstep: ``sim_node`` (1 kHz control, ros2 solver, leg scene) with ``controller_node`` on
+   ``/clock`` at 100 Hz and at 1 kHz, recorded by the recorder; and with the in-process Python
+   driver of ``dcdea_ros.testing``.  Real-time factor = simulated seconds / wall seconds.
+2. Bag writing without DDS: ``BagWriter`` raw throughput (std_msgs/Float64, mcap / sqlite3,
+   with and without fsync) and ``write_offline_bag`` of the leg scene (the device's topics at
+   250 Hz), messages/s, MB/s and bytes per simulated second.
+3. Live recording: free-running ``sim_node`` (real time, 250 Hz, every topic) for N s recorded
+   by the recorder: bag size, messages per second, samples missed, recorder CPU.
+
+Prints tables; writes ``results.json`` and one CSV per table under ``--out`` (gitignored).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import platform
+import shutil
+import signal
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+__all__ = ["main"]
+
+
+def _table(title: str, rows: list[dict[str, Any]]) -> str:
+    if not rows:
+        return f"{title}: (no rows)"
+    cols = list(rows[0])
+    fmt = {c: max(len(c), *(len(_fmt(r[c])) for r in rows)) for c in cols}
+    lines = [title, "  ".join(c.rjust(fmt[c]) for c in cols), "  ".join("-" * fmt[c] for c in cols)]
+    lines += ["  ".join(_fmt(r[c]).rjust(fmt[c]) for c in cols) for r in rows]
+    return "\n".join(lines)
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}" if abs(v) < 1e5 else f"{v:.3e}"
+    return str(v)
+
+
+def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+    if not rows:
+        return
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+
+
+def _dir_bytes(path: Path) -> int:
+    return sum(p.stat().st_size for p in Path(path).iterdir() if p.is_file())
+
+
+def _cpu_s(pid: int) -> float:
+    """utime + stime of a live process [s] (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+# ------------------------------------------------------------------------------- lockstep
+
+def bench_lockstep(sim_s: float, tmp: Path) -> list[dict[str, Any]]:
+    from dcdea_ros.bag_io import bag_summary
+    from dcdea_ros.testing import VirtualDevice
+    from sim_core.waveforms import PRESETS
+
+    rows = []
+    cases = [("controller_node", 100.0), ("controller_node", 1000.0), ("python driver", 100.0),
+             ("python driver", 1000.0)]
+    for who, rate in cases:
+        bag = tmp / f"lockstep_{who.replace(' ', '_')}_{rate:g}"
+        dev = VirtualDevice("leg_energy_recovery", controller_rate_hz=rate, publish_rate_hz=None, bag=bag)
+        with dev:
+            if who == "controller_node":
+                dev.attach_controller(preset="leg_energy_recovery")
+            else:
+                dev.drive(PRESETS["leg_energy_recovery"])
+            run = dev.run(sim_s)
+        summary = bag_summary(bag)
+        rows.append({
+            "driver": who, "control_hz": 1000.0, "controller_hz": rate, "publish_hz": dev.publish_rate_hz,
+            "sim_s": sim_s, "wall_s": run.wall_s, "rtf": sim_s / run.wall_s,
+            "sim_reported_rtf": run.stats.get("achieved_real_time_factor", float("nan")),
+            "lockstep_timeouts": run.stats.get("lockstep_timeouts", float("nan")),
+            "bag_msgs": summary["messages"], "bag_bytes": summary["bytes"], "bag_missing_states": run.bag_missing,
+        })
+        print(f"  lockstep {who} {rate:g} Hz: rtf {sim_s / run.wall_s:.3f}", flush=True)
+    return rows
+
+
+# ------------------------------------------------------------------------- bag writing
+
+def bench_writer(n: int, tmp: Path) -> list[dict[str, Any]]:
+    from dcdea_ros.bag_io import BagWriter, typestore
+
+    store = typestore()
+    f64 = store.types["std_msgs/msg/Float64"]
+    raw = bytes(store.serialize_cdr(f64(data=1.0), "std_msgs/msg/Float64"))
+    rows = []
+    for storage in ("mcap", "sqlite3"):
+        for fsync in (False, True):
+            for mode in ("write(msg)", "write_raw(cdr)"):
+                path = tmp / f"writer_{storage}_{fsync}_{mode[:5]}"
+                t0 = time.perf_counter()
+                with BagWriter(path, storage=storage, chunk_interval_s=0.1, fsync=fsync) as w:
+                    w.add_topic("/x", "std_msgs/msg/Float64")
+                    for i in range(n):
+                        if mode == "write(msg)":
+                            w.write("/x", i * 1000, f64(data=float(i)))
+                        else:
+                            w.write_raw("/x", i * 1000, raw)
+                    flushes = w.flush_count
+                dt = time.perf_counter() - t0
+                size = _dir_bytes(path)
+                rows.append({"storage": storage, "fsync": fsync, "call": mode, "messages": n,
+                             "msgs_per_s": n / dt, "MB_per_s": size / dt / 1e6, "bytes": size,
+                             "bytes_per_msg": size / n, "flushes": flushes})
+                shutil.rmtree(path)
+    return rows
+
+
+def bench_offline(sim_s: float, tmp: Path) -> list[dict[str, Any]]:
+    import numpy as np
+
+    from dcdea_ros.bag_io import write_offline_bag
+    from sim_core.model import OUT_NAMES
+    from sim_core.runs import simulate
+    from sim_core.scene import load_scene
+    from sim_core.simulator import outputs_from_vector
+
+    scene = load_scene("leg_energy_recovery")
+    run = simulate(scene, "ros2", 1e-3, sim_s)
+    Y = np.stack([run[n] for n in OUT_NAMES], axis=1)
+    outs = [outputs_from_vector(run.t_s[j], Y[j], scene.drive.value(run.t_s[j]), True)
+            for j in range(0, len(run.t_s), 4)]  # 250 Hz, as the live device publishes
+    rows = []
+    for storage in ("mcap", "sqlite3"):
+        path = tmp / f"offline_{storage}"
+        t0 = time.perf_counter()
+        counts = write_offline_bag(path, scene, outs, storage=storage)
+        dt = time.perf_counter() - t0
+        n = sum(counts.values())
+        size = _dir_bytes(path)
+        rows.append({"storage": storage, "sim_s": sim_s, "topics": len(counts), "messages": n,
+                     "wall_s": dt, "x_real_time": sim_s / dt, "msgs_per_s": n / dt, "MB_per_s": size / dt / 1e6,
+                     "bytes": size, "bytes_per_sim_s": size / sim_s})
+        shutil.rmtree(path)
+    return rows
+
+
+# ------------------------------------------------------------------------ live recording
+
+def bench_live(sim_s: float, tmp: Path) -> list[dict[str, Any]]:
+    from dcdea_ros.bag_io import bag_summary, read_series
+    from dcdea_ros.testing import RosProcess, claim_domain_id, wait_until
+
+    rows = []
+    for storage in ("mcap", "sqlite3"):
+        bag = tmp / f"live_{storage}"
+        with claim_domain_id() as claim:
+            d = claim.domain_id
+            rec = RosProcess.python_module("dcdea_ros.recorder", d, "--ros-args", "-p", f"output:={bag}",
+                                           "-p", f"storage:={storage}", "-p", "namespaces:=['/']",
+                                           "-p", "discover:=false")
+            wait_until(lambda: "recording to" in rec.output, 60, "the recorder")
+            sim = RosProcess.python_module("dcdea_ros.sim_node", d, "--ros-args", "-p",
+                                           "scene:=leg_energy_recovery")
+            rec.wait_for_line("recorder: matched /dcdea/state", 60)
+            cpu0, t0 = _cpu_s(rec.proc.pid), time.perf_counter()
+            time.sleep(sim_s)  # the benchmark's measuring window, real time
+            cpu1, t1 = _cpu_s(rec.proc.pid), time.perf_counter()
+            sim.stop(signal.SIGINT)
+            rec.stop(signal.SIGINT)
+        summary = bag_summary(bag)
+        st = read_series(bag, topics=["/dcdea/state"])["/dcdea/state"]
+        t = st["t_s"]
+        expected = int(round((t.max() - t.min()) * 250.0)) + 1 if len(t) else 0
+        rows.append({"storage": storage, "window_s": t1 - t0, "bag_s": summary["duration_s"],
+                     "messages": summary["messages"], "msgs_per_s": summary["messages"] / summary["duration_s"],
+                     "bytes": summary["bytes"], "bytes_per_s": summary["bytes"] / summary["duration_s"],
+                     "state_samples": len(t), "state_expected": expected,
+                     "recorder_cpu_share": (cpu1 - cpu0) / (t1 - t0)})
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="out/bench_lockstep")
+    ap.add_argument("--sim-s", type=float, default=5.0, help="simulated seconds per lockstep case")
+    ap.add_argument("--live-s", type=float, default=10.0, help="wall seconds of live recording")
+    ap.add_argument("--writer-n", type=int, default=50_000, help="messages per BagWriter case")
+    ap.add_argument("--quick", action="store_true", help="1 s lockstep, 3 s live, 10k writes")
+    ap.add_argument("--only", choices=("lockstep", "writer", "offline", "live"), action="append")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.sim_s, args.live_s, args.writer_n = 1.0, 3.0, 10_000
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    only = set(args.only or ("lockstep", "writer", "offline", "live"))
+    results: dict[str, Any] = {"machine": {"python": sys.version.split()[0], "cpus": os.cpu_count(),
+                                           "platform": platform.platform(),
+                                           "load_avg_1m": os.getloadavg()[0]}}
+    with tempfile.TemporaryDirectory(prefix="dcdea_bench_") as tmpdir:
+        tmp = Path(tmpdir)
+        stages = [("writer", "BagWriter throughput (no DDS)", lambda: bench_writer(args.writer_n, tmp)),
+                  ("offline", "Offline bag (dcdea simulate --bag): leg scene at 250 Hz",
+                   lambda: bench_offline(max(args.sim_s, 10.0), tmp)),
+                  ("lockstep", "Lockstep real-time factor (1 kHz control, leg scene, recorder on)",
+                   lambda: bench_lockstep(args.sim_s, tmp)),
+                  ("live", "Live recording of a free-running device (250 Hz, every topic)",
+                   lambda: bench_live(args.live_s, tmp))]
+        for key, title, fn in stages:
+            if key not in only:
+                continue
+            print(f"running {key} ...", flush=True)
+            rows = fn()
+            results[key] = rows
+            _write_csv(out / f"{key}.csv", rows)
+            print(_table(title, rows) + "\n", flush=True)
+    results["machine"]["load_avg_1m_end"] = os.getloadavg()[0]
+    (out / "results.json").write_text(json.dumps(results, indent=2))
+    print(f"wrote {out}/results.json")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
