@@ -74,6 +74,13 @@ class Pacer:
         self.lateness_window = Histogram()  # same, since the last diagnostics report
         self.period_error = Histogram()  # |wake-to-wake interval - period| when one step was due
 
+    def reset_statistics(self) -> None:
+        """Zero the counters and histograms (not the schedule)."""
+        self.overruns = self.overrun_steps = self.resyncs = 0
+        for h in (self.lateness, self.lateness_window, self.period_error):
+            h.reset()
+        self._last_wake = None
+
     def start(self, now_s: float) -> None:
         self._anchor_wall = now_s
         self._anchor_step = self.steps_done
@@ -97,9 +104,11 @@ class Pacer:
         """Number of steps due at ``now_s`` (>= 0); counts overruns and resyncs."""
         if self.real_time_factor <= 0:
             return 1
-        if now_s < self.next_due():
+        # a step due within a millionth of a period counts as due (float rounding of the schedule)
+        tol = 1e-6 * self.period_s / self.real_time_factor
+        if now_s < self.next_due() - tol:
             return 0
-        n = int(math.floor((now_s - self._anchor_wall) * self.real_time_factor / self.period_s)) \
+        n = int(math.floor((now_s - self._anchor_wall) * self.real_time_factor / self.period_s + 1e-6)) \
             - (self.steps_done - self._anchor_step)
         n = max(n, 1)
         lag = now_s - self.next_due()

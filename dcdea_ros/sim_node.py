@@ -134,6 +134,7 @@ class SimNode(Node):
         self._last_psn: list[int | None] = [None, None]
         self._stop = threading.Event()
         self._reset_requested = False
+        self._reset_stats_requested = False
         self._throttle = _Throttle(self.get_logger(), self.cfg["warn_throttle_s"])
         self.pacer = Pacer(self._dt_s, self.cfg["real_time_factor"], self.cfg["max_lag_s"])
         self._epoch_ns = 0
@@ -172,6 +173,7 @@ class SimNode(Node):
             for i, t in enumerate(self._cmd_topics)
         ]
         self._reset_srv = self.create_service(Trigger, service("reset").name, self._on_reset)
+        self._stats_srv = self.create_service(Trigger, service("reset_statistics").name, self._on_reset_statistics)
         self._thread = threading.Thread(target=self._run, name="dcdea_stepping", daemon=True)
         self.get_logger().info(
             f"scene {self.scene.name!r} ({', '.join(self.scene.state_labels)}), solver {self.cfg['solver']}, "
@@ -245,6 +247,13 @@ class SimNode(Node):
             self._lock.notify_all()
         response.success = True
         response.message = "model reset to the scene's initial state at the next control step"
+        return response
+
+    def _on_reset_statistics(self, request, response):
+        with self._lock:
+            self._reset_stats_requested = True
+        response.success = True
+        response.message = "timing statistics zeroed at the next control step"
         return response
 
     # ---------------------------------------------------------------- time
@@ -389,6 +398,9 @@ class SimNode(Node):
                 self.sim.reset()
                 self.stats["resets"] += 1
                 self.get_logger().info(f"model reset at t={t_s:.6f} s")
+            if self._reset_stats_requested:
+                self._reset_stats_requested = False
+                self.pacer.reset_statistics()
             u, started = self.guard.values(t_s)
         for ch in started:
             self._throttle("warning", f"{ch}_timeout",

@@ -181,6 +181,9 @@ SERVICES: tuple[ServiceSpec, ...] = (
     ServiceSpec("reset", "dcdea/reset", "std_srvs/srv/Trigger",
                 "Re-initialise the model to the scene's initial state and leave the safe state; "
                 "simulated time keeps running."),
+    ServiceSpec("reset_statistics", "dcdea/reset_statistics", "std_srvs/srv/Trigger",
+                "Zero the timing statistics (overruns, resyncs, jitter histograms) reported in diagnostics, "
+                "e.g. after start-up; the model is untouched."),
 )
 
 _TOPICS_BY_KEY = {t.key: t for t in TOPICS}

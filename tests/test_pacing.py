@@ -55,7 +55,7 @@ def test_large_lag_resyncs_instead_of_bursting():
     p.start(0.0)
     run(p, [0.001, 10.0])
     assert p.resyncs == 1 and p.steps_done == 2
-    run(p, [10.0015])
+    run(p, [10.001])
     assert p.steps_done == 3
 
 

@@ -1,0 +1,216 @@
+"""bench_ros: real-time figures of sim_node across processes (a program, not a test).
+
+Starts ``sim_node`` as a separate process in a private ROS domain, drives it from this process
+with top-voltage commands that change every ``--command-period-s`` (alternating two levels, so
+every change is visible in the published ``top_supply_voltage_v``), and reports over
+``--duration-s`` (default 60 s) at ``--control-rate-hz`` (default 1000):
+
+* achieved control rate (steps per wall second) and publish rate (state messages received);
+* step jitter: lateness of each step against the clock-locked schedule, and the error of the
+  wake-to-wake period (p50 / p99 / max, from the node's own histograms in diagnostics);
+* overruns (wakes that found more than one step due), overrun steps and resyncs;
+* CPU share of the sim_node process (/proc utime + stime over wall time; 1.0 = one core);
+* command-to-state latency across processes: (a) to the simulated instant that first reflects
+  the command (node stamp epoch + t_s - send time), (b) end to end, until this process receives
+  the first published state carrying it (includes waiting for the next publish instant).
+
+Prints a table and writes ``bench_ros.csv`` and ``bench_ros.json`` under ``--out`` (default
+``out/bench_ros``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import fcntl
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["main", "run_bench"]
+
+
+def _claim_domain():
+    lock_dir = Path(tempfile.gettempdir()) / "dcdea_ros_domain_locks"
+    lock_dir.mkdir(exist_ok=True)
+    ids = list(range(1, 101))
+    random.shuffle(ids)
+    for d in ids:
+        f = open(lock_dir / f"{d}.lock", "w")
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return d, f
+        except BlockingIOError:
+            f.close()
+    raise RuntimeError("no free ROS_DOMAIN_ID in 1..100")
+
+
+def _cpu_seconds(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _pct(values, q):
+    return float(np.percentile(values, q)) if len(values) else float("nan")
+
+
+def run_bench(args) -> dict:
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.executors import SingleThreadedExecutor
+    from std_msgs.msg import Float64, Float64MultiArray
+
+    from msg_defs.interface import QosSpec, topic
+    from msg_defs.qos import qos_for, to_qos_profile
+
+    domain, lock = _claim_domain()
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    log = open(out_dir / "sim_node.log", "w")
+    cmd = [sys.executable, "-m", "dcdea_ros.sim_node", "--ros-args", "-p", f"scene:={args.scene}",
+           "-p", f"control_rate_hz:={float(args.control_rate_hz)}", "-p", f"publish_rate_hz:={float(args.publish_rate_hz)}",
+           "-p", "command_timeout_s:=0.0", "-p", f"realtime_priority:={int(args.realtime_priority)}",
+           "-p", "diagnostics_rate_hz:=1.0"]
+    proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    node = rclpy.create_node("dcdea_bench", context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    received = []  # (wall_ns receive, t_s, top_supply)
+    diags = []  # (wall monotonic, {key: value})
+
+    def on_state(msg):
+        received.append((time.time_ns(), msg.data[0], msg.data[3]))
+
+    def on_diag(msg):
+        values = {}
+        for st in msg.status:
+            values.update({kv.key: kv.value for kv in st.values})
+        diags.append((time.monotonic(), values))
+
+    node.create_subscription(Float64MultiArray, topic("state").name, on_state, to_qos_profile(QosSpec("reliable", 20000)))
+    node.create_subscription(DiagnosticArray, topic("diagnostics").name, on_diag, qos_for(topic("diagnostics")))
+    pub = node.create_publisher(Float64, topic("top_voltage_cmd").name, qos_for(topic("top_voltage_cmd")))
+    try:
+        deadline = time.monotonic() + 120
+        while not (received and pub.get_subscription_count() and diags):
+            if time.monotonic() > deadline or proc.poll() is not None:
+                raise RuntimeError(f"sim_node did not come up; see {out_dir / 'sim_node.log'}")
+            ex.spin_once(timeout_sec=0.05)
+        t_settle = time.monotonic() + 2.0  # let the first diagnostics window pass
+        while time.monotonic() < t_settle:
+            ex.spin_once(timeout_sec=0.05)
+        epoch_ns = int(diags[-1][1]["stamp_epoch_ns"])
+        cpu0, wall0 = _cpu_seconds(proc.pid), time.monotonic()
+        n_diag0, n_recv0 = len(diags), len(received)
+        d0 = diags[-1][1]
+        sends = []  # (send wall ns, value)
+        levels = (1000.0, 2000.0)
+        next_cmd = time.monotonic()
+        end = wall0 + args.duration_s
+        while time.monotonic() < end:
+            now = time.monotonic()
+            if now >= next_cmd:
+                value = levels[len(sends) % 2]
+                sends.append((time.time_ns(), value))
+                pub.publish(Float64(data=value))
+                next_cmd += args.command_period_s
+            ex.spin_once(timeout_sec=max(0.0, min(next_cmd, end) - time.monotonic()))
+        wall1, cpu1 = time.monotonic(), _cpu_seconds(proc.pid)
+        t_wait = time.monotonic() + 2.5  # one more diagnostics report after the run
+        n_now = len(diags)
+        while time.monotonic() < t_wait and len(diags) <= n_now:
+            ex.spin_once(timeout_sec=0.05)
+        d1 = diags[-1][1]
+        recv_run = [r for r in received[n_recv0:]]
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            rc = proc.wait(20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            rc = proc.wait()
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+        lock.close()
+
+    # latency: for each send, the first received state (after it) carrying that value
+    lat_state, lat_e2e = [], []
+    j = 0
+    recv = sorted(recv_run, key=lambda r: r[1])
+    by_arrival = sorted(recv_run, key=lambda r: r[0])
+    for send_ns, value in sends[1:]:  # the first send may find the value already held
+        while j < len(recv) and epoch_ns + int(round(recv[j][1] * 1e9)) < send_ns:
+            j += 1
+        k = next((i for i in range(j, min(j + 2000, len(recv))) if recv[i][2] == value), None)
+        if k is None:
+            continue
+        lat_state.append((epoch_ns + int(round(recv[k][1] * 1e9)) - send_ns) * 1e-6)
+        first_rx = next((r[0] for r in by_arrival if r[0] >= send_ns and r[2] == value), None)
+        if first_rx is not None:
+            lat_e2e.append((first_rx - send_ns) * 1e-6)
+    span = wall1 - wall0
+    steps = int(d1["steps"]) - int(d0["steps"])
+    res = {
+        "duration_s": round(span, 2), "control_rate_hz_set": args.control_rate_hz,
+        "publish_rate_hz_set": args.publish_rate_hz, "realtime_priority": args.realtime_priority,
+        "achieved_control_rate_hz": round(steps / span, 2),
+        "achieved_publish_rate_hz": round(len(recv_run) / span, 2),
+        "lateness_p50_ms": float(d1["lateness_p50_ms"]), "lateness_p99_ms": float(d1["lateness_p99_ms"]),
+        "lateness_max_ms": float(d1["lateness_max_ms"]),
+        "period_error_p50_ms": float(d1["period_error_p50_ms"]), "period_error_p99_ms": float(d1["period_error_p99_ms"]),
+        "period_error_max_ms": float(d1["period_error_max_ms"]),
+        "overruns": int(d1["overruns"]) - int(d0["overruns"]),
+        "overrun_steps": int(d1["overrun_steps"]) - int(d0["overrun_steps"]),
+        "resyncs": int(d1["resyncs"]) - int(d0["resyncs"]),
+        "cpu_share_of_one_core": round((cpu1 - cpu0) / span, 4),
+        "commands_sent": len(sends), "latency_samples": len(lat_state),
+        "latency_to_state_p50_ms": round(_pct(lat_state, 50), 3), "latency_to_state_p99_ms": round(_pct(lat_state, 99), 3),
+        "latency_to_state_max_ms": round(max(lat_state), 3) if lat_state else float("nan"),
+        "latency_end_to_end_p50_ms": round(_pct(lat_e2e, 50), 3), "latency_end_to_end_p99_ms": round(_pct(lat_e2e, 99), 3),
+        "latency_end_to_end_max_ms": round(max(lat_e2e), 3) if lat_e2e else float("nan"),
+        "sim_node_exit_status": rc, "load_average_1min": round(os.getloadavg()[0], 2), "cpus": os.cpu_count(),
+        "note_lateness": "cumulative over the node's life (includes the 2 s settle before the run)",
+    }
+    return res
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="bench_ros", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--duration-s", type=float, default=60.0)
+    ap.add_argument("--control-rate-hz", type=float, default=1000.0)
+    ap.add_argument("--publish-rate-hz", type=float, default=250.0)
+    ap.add_argument("--command-period-s", type=float, default=0.05)
+    ap.add_argument("--realtime-priority", type=int, default=0, help="SCHED_FIFO priority for the stepping thread")
+    ap.add_argument("--scene", default="leg_energy_recovery")
+    ap.add_argument("--out", default="out/bench_ros")
+    args = ap.parse_args(argv)
+    res = run_bench(args)
+    out = Path(args.out)
+    (out / "bench_ros.json").write_text(json.dumps(res, indent=2))
+    with open(out / "bench_ros.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["metric", "value"])
+        for k, v in res.items():
+            w.writerow([k, v])
+    width = max(len(k) for k in res)
+    print(f"{'metric':{width}s}  value")
+    for k, v in res.items():
+        print(f"{k:{width}s}  {v}")
+    print(f"\nwritten: {out / 'bench_ros.csv'}, {out / 'bench_ros.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
