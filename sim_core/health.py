@@ -49,7 +49,7 @@ RESIDUAL_FLOOR_M = 1e-9
 HIST_SIZE = 5  # detector state: previous v, previous dv, alternation count, previous residual, residual count
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", inline="always")
 def check_step(x_old, x, h, u, P, F, hist, flags):
     """``check`` at the end of a step of size h from x_old to x, plus the kinematic-residual
     detector of ``unstable`` (used when hist has HIST_SIZE entries; a 3-entry hist gives
@@ -75,7 +75,7 @@ def check_step(x_old, x, h, u, P, F, hist, flags):
     check(x, u, P, F, hist, flags)
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", inline="always")
 def check(x, u, P, F, hist, flags):
     """Set flags[k] = 1 for every event condition that holds at x. hist: alternation detector
     state (previous velocity, previous increment, count, ...), updated in place."""

@@ -111,7 +111,7 @@ def _lu_solve_inplace(M, bvec):
         bvec[r] = acc / M[r, r]
 
 
-@_jit
+@nb.njit(cache=True, error_model="numpy", inline="always")
 def _lu_factor_inplace(M, piv):
     """LINPACK-style LU with partial pivoting of M in place (multipliers below the diagonal,
     never swapped afterwards; piv[k] = row swapped with k at step k).
@@ -142,7 +142,7 @@ def _lu_factor_inplace(M, piv):
             M[r, col] = fac
 
 
-@_jit
+@nb.njit(cache=True, error_model="numpy", inline="always")
 def _lu_apply(M, piv, bvec):
     """Solve with the factors of ``_lu_factor_inplace``; bvec is overwritten by the solution."""
     n = bvec.shape[0]
@@ -163,7 +163,7 @@ def _lu_apply(M, piv, bvec):
         bvec[r] = acc / M[r, r]
 
 
-@_jit
+@nb.njit(cache=True, error_model="numpy", inline="always")
 def jacobian_fd_ws(x, u, P, F, f0, J, xp, fp):
     """Forward-difference Jacobian of model.rhs at x (f0 = rhs(x)) into J; xp, fp: work [n]."""
     n = x.shape[0]
@@ -214,7 +214,7 @@ def step_w(kind, A, w, C, gamma, x, u, P, F, h, x_new, J, refresh):
     step_ws(kind, A, w, C, gamma, x, u, P, F, h, x_new, J, refresh, K, xs, f0, xp, fp, LU, piv, lu_key)
 
 
-@_jit
+@nb.njit(cache=True, error_model="numpy", inline="always")
 def step_ws(kind, A, w, C, gamma, x, u, P, F, h, x_new, J, refresh, K, xs, f0, xp, fp, LU, piv, lu_key):
     """``step_w`` on preallocated buffers (see ``workspace``). For Rosenbrock methods
     W = I - gamma h J is factorised once and reused while J, h and gamma stay the same

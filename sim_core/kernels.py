@@ -52,7 +52,7 @@ def _all_finite(y):
     return True
 
 
-@_jit
+@nb.njit(cache=True, error_model="numpy", inline="always")
 def _one_step(kind, A, w, C, gamma, x, u, P, F, h, xn, algebraic, J, refresh, ws):
     if algebraic:
         for q in range(x.shape[0]):
