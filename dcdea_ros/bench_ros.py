@@ -111,9 +111,20 @@ def run_bench(args) -> dict:
         while time.monotonic() < t_settle:
             ex.spin_once(timeout_sec=0.05)
         epoch_ns = int(diags[-1][1]["stamp_epoch_ns"])
+        from std_srvs.srv import Trigger
+        from msg_defs.interface import service
+        client = node.create_client(Trigger, service("reset_statistics").name)
+        while not client.wait_for_service(timeout_sec=0.1):
+            ex.spin_once(timeout_sec=0.05)
+        future = client.call_async(Trigger.Request())
+        while not future.done():
+            ex.spin_once(timeout_sec=0.05)
+        n_diag = len(diags)
+        while len(diags) <= n_diag:  # the first report after the reset starts the window
+            ex.spin_once(timeout_sec=0.05)
         cpu0, wall0 = _cpu_seconds(proc.pid), time.monotonic()
-        n_diag0, n_recv0 = len(diags), len(received)
-        d0 = diags[-1][1]
+        n_recv0 = len(received)
+        t_d0, d0 = diags[-1]
         sends = []  # (send wall ns, value)
         levels = (1000.0, 2000.0)
         next_cmd = time.monotonic()
@@ -131,7 +142,7 @@ def run_bench(args) -> dict:
         n_now = len(diags)
         while time.monotonic() < t_wait and len(diags) <= n_now:
             ex.spin_once(timeout_sec=0.05)
-        d1 = diags[-1][1]
+        t_d1, d1 = diags[-1]
         recv_run = [r for r in received[n_recv0:]]
     finally:
         proc.send_signal(signal.SIGINT)
@@ -162,10 +173,11 @@ def run_bench(args) -> dict:
             lat_e2e.append((first_rx - send_ns) * 1e-6)
     span = wall1 - wall0
     steps = int(d1["steps"]) - int(d0["steps"])
+    diag_span = t_d1 - t_d0  # between the receptions of the two reports
     res = {
         "duration_s": round(span, 2), "control_rate_hz_set": args.control_rate_hz,
         "publish_rate_hz_set": args.publish_rate_hz, "realtime_priority": args.realtime_priority,
-        "achieved_control_rate_hz": round(steps / span, 2),
+        "achieved_control_rate_hz": round(steps / diag_span, 2),
         "achieved_publish_rate_hz": round(len(recv_run) / span, 2),
         "lateness_p50_ms": float(d1["lateness_p50_ms"]), "lateness_p99_ms": float(d1["lateness_p99_ms"]),
         "lateness_max_ms": float(d1["lateness_max_ms"]),
@@ -181,7 +193,7 @@ def run_bench(args) -> dict:
         "latency_end_to_end_p50_ms": round(_pct(lat_e2e, 50), 3), "latency_end_to_end_p99_ms": round(_pct(lat_e2e, 99), 3),
         "latency_end_to_end_max_ms": round(max(lat_e2e), 3) if lat_e2e else float("nan"),
         "sim_node_exit_status": rc, "load_average_1min": round(os.getloadavg()[0], 2), "cpus": os.cpu_count(),
-        "note_lateness": "cumulative over the node's life (includes the 2 s settle before the run)",
+        "note": "jitter and overruns: from a statistics reset at the start of the window to the report after it",
     }
     return res
 

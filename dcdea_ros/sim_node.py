@@ -11,6 +11,7 @@ controller. Parameters are documented in docs/ROS_NODES.md (generated from ``SIM
 
 from __future__ import annotations
 
+import gc
 import math
 import sys
 import threading
@@ -339,7 +340,7 @@ class SimNode(Node):
             if n == 0:
                 wait = min(self.pacer.next_due(), diag_next) - time.monotonic()
                 if wait > 0:
-                    self._stop.wait(wait)
+                    time.sleep(min(wait, 0.05))  # clock_nanosleep: cheaper than Event.wait; stop is polled
                 continue
             batch = n if self.cfg["real_time_factor"] > 0 else 200
             for _ in range(batch):
@@ -549,6 +550,10 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         executor = SingleThreadedExecutor()
         executor.add_node(node)
+        # start-up objects (numba, rclpy, message types) never need collecting again: keep the
+        # collector's full passes short while the clock lock runs
+        gc.collect()
+        gc.freeze()
         node.start()
         try:
             executor.spin()
