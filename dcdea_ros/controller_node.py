@@ -214,6 +214,10 @@ def main(argv: list[str] | None = None) -> int:
             rclpy.spin(node)
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
+        except Exception:  # noqa: BLE001
+            if rclpy.ok():
+                raise
+            # a take racing the shutdown a signal started (rclpy raises RuntimeError): a clean exit
         return 0
     finally:
         if node is not None:
