@@ -3,7 +3,8 @@
 One column per device (namespace) found in the bag; rows: supply and membrane voltages [kV],
 supply currents [uA], stroke [mm], strain energy [mJ], knee angle [deg] (when the device has a
 leg) against time [s], and the energy per drive cycle [mJ]: the electrical input energy
-(integral of the positive part of ``input_power_w``) and the strain-energy swing (max - min).
+(integral of the positive part of ``input_power_w``, from the samples: its accuracy is that of
+the publish rate against the ~30 ms electrical time constant) and the strain-energy swing.
 ``energy_per_cycle`` also returns the net input (with recovery, the signed integral), which
 equals the input whenever the supply is switched to 0 V rather than absorbing charge.  Cycles start at the rising
 edges of the top supply voltage; without two such edges the whole record is one "cycle".
@@ -108,6 +109,10 @@ def energy_per_cycle(dev: DeviceSeries) -> dict[str, np.ndarray]:
     es = dev.values.get("strain_energy_j")
     starts = _cycle_starts(t, dev.values.get("top_supply_voltage_v"))
     bounds = list(starts) if len(starts) >= 2 else [0, len(t) - 1]
+    if len(starts) >= 2:  # a last cycle that runs to the end of the record without a closing edge
+        period = float(np.median(np.diff(t[starts])))
+        if t[-1] - t[starts[-1]] >= period - 1.5 * float(np.median(np.diff(t))):
+            bounds.append(len(t) - 1)
     out = {"t_start_s": [], "e_in_j": [], "e_in_recovery_j": [], "es_swing_j": []}
     for a, b in zip(bounds[:-1], bounds[1:]):
         sl = slice(a, b + 1)

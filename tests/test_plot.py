@@ -57,6 +57,7 @@ def test_energy_per_cycle_matches_the_core_energetics():
                                 {k: np.array([s[k] for s in state]) for k in state[0]}, True)
     e = plot_bag.energy_per_cycle(dev)
     # rising edges of the top supply at 0, 2, 4 and 6 s (the last sample): cycles 0-2, 2-4, 4-6
+    # (a record ending one period after the last edge closes that cycle too, see the next assert)
     assert e["t_start_s"].tolist() == pytest.approx([0.0, 2.0, 4.0])
     ref = cycle_energetics(run, scene.drive)  # the last period, 4..6 s
     assert e["e_in_j"][-1] == pytest.approx(ref.e_in_j, rel=2e-2)
@@ -80,3 +81,16 @@ def test_dcdea_plot_command(tmp_path):
     assert main(["simulate", "--scene", "leg_energy_recovery", "--duration-s", "2", "--bag", str(bag)]) == 0
     assert main(["plot", str(bag), "--png", str(tmp_path / "p.png")]) == 0
     assert (tmp_path / "p.png").stat().st_size > 10_000
+
+
+def test_last_cycle_without_closing_edge_counts_when_complete():
+    t = np.arange(0, 6.0 + 1e-9, 0.004)
+    top = np.where((t % 2.0) < 1.0, 3000.0, 0.0)
+    top[-1] = 0.0  # the record ends just before the next rising edge
+    dev = plot_bag.DeviceSeries("", t, {"top_supply_voltage_v": top, "input_power_w": top * 1e-3,
+                                        "strain_energy_j": np.sin(t)}, False)
+    e = plot_bag.energy_per_cycle(dev)
+    assert e["t_start_s"].tolist() == pytest.approx([0.0, 2.0, 4.0])
+    np.testing.assert_allclose(e["e_in_j"], 3.0, rtol=1e-2)  # 3 W for 1 s per cycle
+    short = plot_bag.DeviceSeries("", t[t < 5.0], {k: v[t < 5.0] for k, v in dev.values.items()}, False)
+    assert plot_bag.energy_per_cycle(short)["t_start_s"].tolist() == pytest.approx([0.0, 2.0])
