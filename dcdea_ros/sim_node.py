@@ -102,8 +102,14 @@ class _Throttle:
             return
         n = self._suppressed.pop(kind, 0)
         self._last[kind] = now
-        suffix = f" ({n} similar suppressed)" if n else ""
-        getattr(self.logger, level)(f"[{kind}] {message}{suffix}")
+        text = f"[{kind}] {message}" + (f" ({n} similar suppressed)" if n else "")
+        # one call site per severity: rclpy caches the severity per call site
+        if level == "error":
+            self.logger.error(text)
+        elif level == "warning":
+            self.logger.warning(text)
+        else:
+            self.logger.info(text)
 
 
 class SimNode(Node):
@@ -415,13 +421,20 @@ class SimNode(Node):
             self._throttle("error", "step_error", f"advance failed at t={t_s:.6f} s: {exc!r}; state held")
             out = None
         self._k += 1
-        if out is not None and out.events:
-            self._on_events(out.events)
-        seq = self._tick_clock()
-        pr = min(self.cfg["publish_rate_hz"], self.cfg["control_rate_hz"])
-        cr = self.cfg["control_rate_hz"]
-        if math.floor(self._k * pr / cr + 1e-9) > math.floor((self._k - 1) * pr / cr + 1e-9):
-            self._publish_outputs(out if out is not None else self.sim.outputs())
+        seq = list(self._cmd_seq)
+        try:
+            if out is not None and out.events:
+                self._on_events(out.events)
+            seq = self._tick_clock()
+            pr = min(self.cfg["publish_rate_hz"], self.cfg["control_rate_hz"])
+            cr = self.cfg["control_rate_hz"]
+            if math.floor(self._k * pr / cr + 1e-9) > math.floor((self._k - 1) * pr / cr + 1e-9):
+                self._publish_outputs(out if out is not None else self.sim.outputs())
+        except Exception:  # noqa: BLE001 - a publish after shutdown ends the loop; anything else is logged
+            if self._stop.is_set() or not self.context.ok():
+                raise
+            self.stats["step_errors"] += 1
+            self._throttle("error", "step_error", "publishing failed:\n" + traceback.format_exc())
         return seq
 
     def _on_events(self, events) -> None:
