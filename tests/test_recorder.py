@@ -7,6 +7,7 @@ import signal
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -215,3 +216,46 @@ def test_unwritable_output_is_a_clear_error(tmp_path, domain):
     rec = recorder(domain, tmp_path / "b", "storage:=rosbag1")
     assert rec.wait(60) == 1
     assert "storage" in rec.output and "rosbag1" in rec.output, rec.output
+
+
+def test_two_real_devices_side_by_side_are_recorded_and_plotted(tmp_path, domain):
+    """The real sim_node twice (namespaced, real time) and one recorder on defaults: both devices in
+    one bag, each complete from the moment it was matched, and a two-column plot."""
+    from std_msgs.msg import Float64MultiArray
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from dcdea_ros.plot_bag import device_series, plot_bag
+
+    bag = tmp_path / "bag"
+    rec = recorder(domain, bag, "chunk_interval_s:=0.5")
+    sims = []
+    for ns in ("/leg_left", "/leg_right"):
+        sims.append(RosProcess.python_module("dcdea_ros.sim_node", domain, "--ros-args", "-r", f"__ns:={ns}"))
+        _STARTED.append(sims[-1])
+    for ns in ("/leg_left", "/leg_right"):
+        rec.wait_for_line(f"recorder: matched {ns}/dcdea/state", 120)
+    counts = {"/leg_left": 0, "/leg_right": 0}
+    with ros_context(domain) as node:
+        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        for ns in counts:
+            node.create_subscription(Float64MultiArray, f"{ns}/dcdea/state",
+                                     lambda m, ns=ns: counts.__setitem__(ns, counts[ns] + 1), qos)
+        from dcdea_ros.testing import _spin_until
+
+        _spin_until(node, lambda: min(counts.values()) >= 250, 120, "a second of both devices", sims + [rec])
+    for sim in sims:
+        assert sim.stop(signal.SIGINT) == 0, sim.output
+    assert rec.stop(signal.SIGINT) == 0, rec.output
+    series = bag_io.read_series(bag)
+    for ns in counts:
+        state = series[f"{ns}/dcdea/state"]
+        assert len(state) >= 200
+        t = np.sort(state["t_s"])
+        # complete from the first recorded sample: one every 4 ms of simulated time (250 Hz)
+        np.testing.assert_allclose(np.diff(t), 0.004, atol=1e-6)
+        joints = series[f"{ns}/joint_states"]  # matched on its own, so it may start a little later
+        assert len(joints) >= 200
+        np.testing.assert_allclose(np.diff(np.sort(joints["stamp_s"])), 0.004, atol=1e-6)
+    devices = device_series(series)
+    assert [d.namespace for d in devices] == ["/leg_left", "/leg_right"]
+    assert plot_bag(bag, tmp_path / "two.png").stat().st_size > 20_000
