@@ -10,6 +10,8 @@ every change is visible in the published ``top_supply_voltage_v``), and reports 
   wake-to-wake period (p50 / p99 / max, from the node's own histograms in diagnostics);
 * overruns (wakes that found more than one step due), overrun steps and resyncs;
 * CPU share of the sim_node process (/proc utime + stime over wall time; 1.0 = one core);
+* the machine's own jitter in the same window: a bare Python 1 kHz sleep loop (no ROS) run
+  alongside, so that a loaded machine is told apart from the node;
 * command-to-state latency across processes: (a) to the simulated instant that first reflects
   the command (node stamp epoch + t_s - send time), (b) end to end, until this process receives
   the first published state carrying it (includes waiting for the next publish instant).
@@ -56,6 +58,23 @@ def _claim_domain():
 def _cpu_seconds(pid: int) -> float:
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+_BASELINE = '''
+import json, sys, time
+period, duration = float(sys.argv[1]), float(sys.argv[2])
+late = []
+t0 = nxt = time.monotonic()
+while nxt - t0 < duration:
+    nxt += period
+    d = nxt - time.monotonic()
+    if d > 0:
+        time.sleep(d)
+    late.append(time.monotonic() - nxt)
+late.sort()
+n = len(late)
+print(json.dumps({"p50_ms": late[n // 2] * 1e3, "p99_ms": late[int(0.99 * (n - 1))] * 1e3, "max_ms": late[-1] * 1e3}))
+'''
 
 
 def _pct(values, q):
@@ -122,6 +141,9 @@ def run_bench(args) -> dict:
         n_diag = len(diags)
         while len(diags) <= n_diag:  # the first report after the reset starts the window
             ex.spin_once(timeout_sec=0.05)
+        # the machine's own jitter over the same window: a bare Python 1 kHz sleep loop, no ROS
+        baseline = subprocess.Popen([sys.executable, "-c", _BASELINE, str(1.0 / args.control_rate_hz),
+                                     str(args.duration_s)], stdout=subprocess.PIPE, text=True)
         cpu0, wall0 = _cpu_seconds(proc.pid), time.monotonic()
         n_recv0 = len(received)
         t_d0, d0 = diags[-1]
@@ -143,6 +165,7 @@ def run_bench(args) -> dict:
         while time.monotonic() < t_wait and len(diags) <= n_now:
             ex.spin_once(timeout_sec=0.05)
         t_d1, d1 = diags[-1]
+        base = json.loads(baseline.communicate(timeout=60)[0])
         recv_run = [r for r in received[n_recv0:]]
     finally:
         proc.send_signal(signal.SIGINT)
@@ -192,6 +215,9 @@ def run_bench(args) -> dict:
         "latency_to_state_max_ms": round(max(lat_state), 3) if lat_state else float("nan"),
         "latency_end_to_end_p50_ms": round(_pct(lat_e2e, 50), 3), "latency_end_to_end_p99_ms": round(_pct(lat_e2e, 99), 3),
         "latency_end_to_end_max_ms": round(max(lat_e2e), 3) if lat_e2e else float("nan"),
+        "baseline_sleep_loop_lateness_p50_ms": round(base["p50_ms"], 3),
+        "baseline_sleep_loop_lateness_p99_ms": round(base["p99_ms"], 3),
+        "baseline_sleep_loop_lateness_max_ms": round(base["max_ms"], 3),
         "sim_node_exit_status": rc, "load_average_1min": round(os.getloadavg()[0], 2), "cpus": os.cpu_count(),
         "note": "jitter and overruns: from a statistics reset at the start of the window to the report after it",
     }
