@@ -157,6 +157,7 @@ class SimNode(Node):
         self._window = {"wall": time.monotonic(), "steps": 0, "published": 0, "cpu": time.process_time(),
                         "verdicts": {}}
         self._last_good_values: dict[str, float] | None = None
+        self._out_msgs = convert.OutputMessages(self.scene.has_leg, self.cfg["joint_prefix"])
 
         self._pubs = {t.key: self.create_publisher(Float64, t.name, qos_for(t)) for t in SCALAR_OUTPUTS}
         from diagnostic_msgs.msg import DiagnosticArray
@@ -461,7 +462,7 @@ class SimNode(Node):
         else:
             self._last_good_values = values
         stamp = self._stamp_ns(self._k)
-        for key, msg in convert.output_messages(values, stamp, self.scene.has_leg, self.cfg["joint_prefix"]).items():
+        for key, msg in self._out_msgs.fill(values, stamp).items():
             self._pubs[key].publish(msg)
         self.stats["published"] += 1
 

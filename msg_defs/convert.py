@@ -39,6 +39,7 @@ __all__ = [
     "joint_state_message",
     "state_message",
     "output_messages",
+    "OutputMessages",
     "clock_message",
     "diagnostic_array",
     "command_value",
@@ -139,6 +140,41 @@ def output_messages(values: Mapping[str, float], stamp_ns: int, has_leg: bool,
     if has_leg:
         msgs["joint_states"] = joint_state_message(values, stamp_ns, joint_prefix)
     return msgs
+
+
+class OutputMessages:
+    """The same messages as ``output_messages``, built once and refilled for every publish.
+
+    For a publisher loop: rclpy serializes on ``publish``, so reusing the objects is safe, and it
+    saves most of the per-message construction cost. ``fill`` returns {topic key: message}.
+    """
+
+    def __init__(self, has_leg: bool, joint_prefix: str = ""):
+        proto = {label: 0.0 for label, _ in STATE_FIELDS}
+        self._msgs = output_messages(proto, 0, has_leg, joint_prefix)
+        self._scalars = [(self._msgs[key], label) for key, label in SCALAR_LABELS.items()]
+        self._labels = [label for label, _ in STATE_FIELDS]
+        self._stamped = [self._msgs["rod_state"]] + ([self._msgs["joint_states"]] if has_leg else [])
+        self.has_leg = has_leg
+
+    def fill(self, values: Mapping[str, float], stamp_ns: int) -> dict[str, Any]:
+        for msg, label in self._scalars:
+            msg.data = float(values[label])
+        sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+        for msg in self._stamped:
+            msg.header.stamp.sec = sec
+            msg.header.stamp.nanosec = nsec
+        rod = self._msgs["rod_state"]
+        rod.position[0] = float(values["stroke_m"])
+        rod.velocity[0] = float(values["velocity_m_per_s"])
+        rod.effort[0] = float(values["actuator_force_n"])
+        if self.has_leg:
+            js = self._msgs["joint_states"]
+            js.position[0] = float(values["knee_angle_rad"])
+            js.velocity[0] = float(values["knee_velocity_rad_per_s"])
+            js.effort[0] = float(values["knee_torque_nm"])
+        self._msgs["state"].data = [float(values[label]) for label in self._labels]
+        return self._msgs
 
 
 def clock_message(t_ns: int) -> Clock:

@@ -164,3 +164,15 @@ def test_qos_profiles_build():
     assert qos_for(topic("stroke")).reliability == ReliabilityPolicy.RELIABLE
     assert qos_for(topic("top_voltage_cmd")).depth == 1
     assert sensor_subscriber_qos().reliability == ReliabilityPolicy.BEST_EFFORT
+
+
+def test_reused_output_messages_equal_fresh_ones_every_time():
+    from msg_defs.convert import OutputMessages, output_messages, output_values
+    reuse = OutputMessages(has_leg=True, joint_prefix="r_")
+    for out, stamp in ((FakeOutputs(), 7), (FakeOutputs(stroke_m=-2e-3, knee_angle_rad=1.1, t_s=2.0), 3_000_000_001)):
+        values = output_values(out)
+        filled = reuse.fill(values, stamp)
+        fresh = output_messages(values, stamp, has_leg=True, joint_prefix="r_")
+        assert set(filled) == set(fresh)
+        for key in fresh:
+            assert filled[key] == fresh[key], key
