@@ -66,7 +66,7 @@ REDUCTIONS = (
     ("bare", "electrical=rc", {"fidelity.electrical": "rc"}),
     ("bare", "material=elastic", {"fidelity.material": "elastic"}),
     ("bare", "material=viscous", {"fidelity.material": "viscous"}),
-    ("bare", "capacitance=deforming", {"fidelity.capacitance": "deforming"}),
+    ("bare", "capacitance=deforming (adds physics)", {"fidelity.capacitance": "deforming"}),
     ("mass_dashpot", "electrical=ideal", {"fidelity.electrical": "ideal"}),
     ("mass_dashpot", "material=elastic", {"fidelity.material": "elastic"}),
     ("mass_dashpot", "material=viscous", {"fidelity.material": "viscous"}),
@@ -91,7 +91,7 @@ TARGET_SPEEDUP = 20.0
 TARGET_SWEEP_S = 10.0
 CSV_FIELDS = ("kind", "scene", "variant", "solver", "jac_every", "dt_s", "rtol", "wall_s_per_sim_s",
               "real_time_factor", "stroke_error_rel", "energy_error_rel", "energy_observable", "stable", "events",
-              "n_states", "repeats", "nfev")
+              "n_states", "repeats", "nfev", "speedup_vs_full")
 
 
 @dataclass
@@ -112,6 +112,7 @@ class Row:
     n_states: int = 0
     repeats: int = 0
     nfev: int | None = None
+    speedup_vs_full: float | None = None  # reduced rows: alternating-timing ratio full / reduced
 
     @property
     def real_time_factor(self) -> float:
@@ -128,8 +129,9 @@ def _log(msg: str, quiet: bool) -> None:
         print(msg, file=sys.stderr, flush=True)
 
 
-def _best_time(fn, budget_s: float, max_repeats: int = 5) -> tuple[float, int]:
-    """Best wall time of fn() over repeats (at least 2 unless one run exceeds the budget)."""
+def _best_time(fn, budget_s: float, max_repeats: int = 25) -> tuple[float, int]:
+    """Best wall time of fn() over repeats: at least 3 (1 if a single run exceeds the budget),
+    more while the budget lasts. The minimum is the least contaminated by other load."""
     best = math.inf
     spent = 0.0
     n = 0
@@ -140,9 +142,26 @@ def _best_time(fn, budget_s: float, max_repeats: int = 5) -> tuple[float, int]:
         best = min(best, dt)
         spent += dt
         n += 1
-        if spent >= budget_s and n >= (1 if dt > budget_s else 2):
+        if spent >= budget_s and n >= (1 if dt > budget_s else 3):
             break
     return best, n
+
+
+def _best_time_pair(fa, fb, budget_s: float, rounds: int = 15) -> tuple[float, float]:
+    """Best times of fa and fb measured alternately, so that both see the same load."""
+    ba = bb = math.inf
+    spent = 0.0
+    for k in range(rounds):
+        t0 = time.perf_counter()
+        fa()
+        t1 = time.perf_counter()
+        fb()
+        t2 = time.perf_counter()
+        ba, bb = min(ba, t1 - t0), min(bb, t2 - t1)
+        spent += t2 - t0
+        if spent >= 2 * budget_s and k >= 2:
+            break
+    return ba, bb
 
 
 # ------------------------------------------------------------------------------------ errors
@@ -286,7 +305,9 @@ def bench_rows(scenes, dts, rtols, budget_s, quiet=False, truths=None):
 
 
 def reduced_rows(labels, budget_s, quiet=False, truths=None):
-    """Each reduction next to its full scene, same solver and step, errors vs the full reference."""
+    """Each reduction next to its full scene, same solver and step, errors vs the full reference;
+    the speed-up from alternating timings of the two."""
+    from . import runs
     from .scene import load_scene
 
     rows = []
@@ -308,19 +329,29 @@ def reduced_rows(labels, budget_s, quiet=False, truths=None):
             truths[key] = _truth(full)
         truth = truths[key]
         ref_row = _fixed_row(full, solver, je, REDUCED_DT, truth, budget_s, kind="reduced", variant="full")
+        rsolver, rje = ("ros2", 1) if red.algebraic else (solver, je)
+        row = _fixed_row(red, rsolver, rje, REDUCED_DT, truth, budget_s, kind="reduced", variant=label)
         if red.algebraic:
-            row = _fixed_row(red, "ros2", 1, REDUCED_DT, truth, budget_s, kind="reduced", variant=label)
             row.solver = "newton"
             row.jac_every = None
-        else:
-            row = _fixed_row(red, solver, je, REDUCED_DT, truth, budget_s, kind="reduced", variant=label)
+        # the speed-up is a ratio: time the pair alternately so that both see the same load
+        n_steps = int(round(full.duration_s / REDUCED_DT))
+        t_full, t_red = _best_time_pair(
+            lambda: runs.simulate(full, solver, REDUCED_DT, record_every=n_steps + 1, jac_every=je),
+            lambda: runs.simulate(red, rsolver, REDUCED_DT, record_every=n_steps + 1, jac_every=rje), budget_s)
+        row.wall_s_per_sim_s = min(row.wall_s_per_sim_s, t_red / red.duration_s)
+        ref_row.wall_s_per_sim_s = min(ref_row.wall_s_per_sim_s, t_full / full.duration_s)
+        row.speedup_vs_full = t_full / full.duration_s / (t_red / red.duration_s)
         row.scene = full_name
         ref_row.scene = full_name
-        if not any(r.variant == "full" and r.scene == full_name for r in rows):
+        full_row = next((r for r in rows if r.variant == "full" and r.scene == full_name), None)
+        if full_row is None:
             rows.append(ref_row)
+        else:
+            full_row.wall_s_per_sim_s = min(full_row.wall_s_per_sim_s, ref_row.wall_s_per_sim_s)
         rows.append(row)
-        _log(f"  reduced {full_name:20s} {label:36s} {row.wall_s_per_sim_s * 1e3:8.3f} ms/s (full "
-             f"{ref_row.wall_s_per_sim_s * 1e3:.3f}) err_d={row.stroke_error_rel:.2e} "
+        _log(f"  reduced {full_name:20s} {label:36s} {row.wall_s_per_sim_s * 1e3:8.3f} ms/s (x{row.speedup_vs_full:.2f} "
+             f"vs full) err_d={row.stroke_error_rel:.2e} "
              f"err_E={row.energy_error_rel:.2e}", quiet)
     return rows
 
@@ -493,6 +524,13 @@ def summarize(rows, sw, extra) -> dict:
                          "wall_s_per_sim_s": r.wall_s_per_sim_s, "real_time_factor": r.real_time_factor,
                          "stroke_error_rel": r.stroke_error_rel, "energy_error_rel": r.energy_error_rel,
                          "stable": r.stable}
+    any_dt = []
+    for r in rows:
+        if r.kind == "fixed" and r.scene == scene and r.stable and np.isfinite(r.stroke_error_rel):
+            cost, status = _lsoda_cost_at(rows, scene, r.stroke_error_rel)
+            if status == "matched":
+                any_dt.append({"solver": r.solver + ("" if r.jac_every == 1 else f"/j{r.jac_every}"), "dt_s": r.dt_s,
+                               "stroke_error_rel": r.stroke_error_rel, "speedup": cost / r.wall_s_per_sim_s})
     ok = {k: v for k, v in speedups.items() if v["stable"] and v["stroke_error_rel"] <= TARGET_STROKE_ERR}
     chosen = max(ok, key=lambda k: ok[k]["real_time_factor"]) if ok else None
     best = max(ok, key=lambda k: ok[k]["speedup"]) if ok else None
@@ -501,6 +539,7 @@ def summarize(rows, sw, extra) -> dict:
         "speedup_solver": chosen,
         "speedup_best": {"solver": best, "speedup": speedups[best]["speedup"]} if best else None,
         "speedup_by_solver_1ms": speedups,
+        "speedup_best_any_dt": max(any_dt, key=lambda v: v["speedup"]) if any_dt else None,
         "sweep_wall_s": sw["sweep_wall_s"] if sw else float("nan"),
         "sweep": {k: v for k, v in (sw or {}).items() if not k.startswith("_")},
         "realtime_solver": chosen,
@@ -515,12 +554,13 @@ def summarize(rows, sw, extra) -> dict:
         if r.kind == "reduced" and r.variant != "full":
             full = next((f for f in rows if f.kind == "reduced" and f.variant == "full" and f.scene == r.scene), None)
             reduced[f"{r.scene}:{r.variant}"] = {
-                "speedup_vs_full": full.wall_s_per_sim_s / r.wall_s_per_sim_s if full else float("nan"),
+                "speedup_vs_full": r.speedup_vs_full,
                 "stroke_error_rel_vs_full": r.stroke_error_rel, "energy_error_rel_vs_full": r.energy_error_rel,
                 "energy_observable": r.energy_observable, "n_states": r.n_states,
                 "full_n_states": full.n_states if full else None, "solver": r.solver}
     summary["reduced"] = reduced
-    best_red = max(reduced.values(), key=lambda v: v["speedup_vs_full"], default=None)
+    best_red = max((v for k, v in reduced.items() if "adds physics" not in k and v["speedup_vs_full"]),
+                   key=lambda v: v["speedup_vs_full"], default=None)
     rt = speedups.get(chosen) or {}
     summary["targets"] = {
         "realtime_1ms": {"target": f"stroke error <= {TARGET_STROKE_ERR} at real-time factor >= {TARGET_RTF:g}",
