@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from conftest import diag_status, diag_value
+from ros_harness import diag_status, diag_value
 
 pytestmark = pytest.mark.ros
 

@@ -9,7 +9,7 @@ import signal
 import numpy as np
 import pytest
 
-from conftest import diag_value
+from ros_harness import diag_value
 
 pytestmark = pytest.mark.ros
 

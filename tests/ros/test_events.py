@@ -8,7 +8,7 @@ import signal
 
 import pytest
 
-from conftest import diag_status
+from ros_harness import diag_status
 
 pytestmark = pytest.mark.ros
 

@@ -7,7 +7,7 @@ import signal
 
 import pytest
 
-from conftest import diag_value
+from ros_harness import diag_value
 
 pytestmark = pytest.mark.ros
 
