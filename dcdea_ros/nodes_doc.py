@@ -52,6 +52,14 @@ README's interface table (from `msg_defs`).
   `lockstep_timeout_s` of wall time (a counted **lockstep timeout**), then advances. With the
   controller node on `use_sim_time` (it publishes once per new tick of `/clock`) the run is
   deterministic. Set `lockstep_period_steps = control_rate_hz / controller rate`.
+* **Diagnostics** (`diagnostics`, 1 Hz and at every solver event): `<node>: simulator` (achieved
+  rates, real-time factor, overruns, resyncs, step lateness and period-error p50/p99/max, CPU share,
+  safe state), `<node>: solver events`, `<node>: top command` / `bottom command` (every input
+  rule's counters, flood state, commands dropped by the keep-last-1 queue), `<node>: clock`
+  (lockstep handshakes and timeouts, stamp epoch). `dcdea/reset_statistics` zeroes the timing
+  statistics (e.g. after start-up).
+* **Real-time priority.** `realtime_priority` > 0 runs the stepping thread under SCHED_FIFO
+  (needs CAP_SYS_NICE); the executor thread stays at normal priority.
 * **Shutdown.** SIGINT or SIGTERM: the stepping thread stops, the node is destroyed, exit 0.
 
 """
