@@ -304,3 +304,32 @@ def test_offline_messages_equal_the_live_converters():
         typename = bag_io.ros_type_name(msg)
         assert bytes(store.serialize_cdr(ours[key], typename)) == bag_io.canonical_cdr(
             serialize_message(msg), typename), key
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.floats(min_value=0.0, max_value=1.0))
+def test_recovery_from_a_file_cut_anywhere_yields_a_prefix(tmp_path_factory, cut_fraction):
+    """A power cut may leave any byte length: recovery gives the messages of the complete chunks,
+    in order, never garbage and never an exception."""
+    tmp = tmp_path_factory.mktemp("cut")
+    clock = FakeClock()
+    bag = tmp / "bag"
+    with bag_io.BagWriter(bag, chunk_interval_s=0.05, clock=clock) as w:
+        w.add_topic("/x", "std_msgs/msg/Float64")
+        for i in range(200):
+            clock.t = i * 0.01
+            w.write("/x", i, Float64(data=float(i)))
+    (file,) = bag.glob("*.mcap")
+    data = file.read_bytes()
+    cut = tmp / "cut"
+    cut.mkdir()
+    (cut / file.name).write_bytes(data[: int(len(data) * cut_fraction)])
+    try:
+        recovered = bag_io.recover_bag(cut, tmp / "recovered")
+    except bag_io.BagWriteError:
+        pytest.fail("recovery raised")
+    series = bag_io.read_series(recovered)
+    got = series["/x"]["data"].tolist() if "/x" in series else []
+    assert got == [float(i) for i in range(len(got))]
+    if cut_fraction == 1.0:
+        assert len(got) == 200
