@@ -300,6 +300,7 @@ class VirtualDevice:
         self.bag = Path(bag) if bag is not None else None
         self._driver: Callable[[float, dict], tuple[float, float]] | None = None
         self._controller_params: dict[str, Any] | None = None
+        self._controller_command: list[str] | None = None
         self._claim: DomainClaim | None = None
         self._procs: list[RosProcess] = []
         self.domain_id: int | None = None
@@ -318,12 +319,19 @@ class VirtualDevice:
         self._controller_params = None
         return self
 
-    def attach_controller(self, **params: Any) -> "VirtualDevice":
-        """Use ``dcdea_ros.controller_node`` (its ROS parameters as keywords, e.g. ``preset=...``,
-        ``duty_ratio_top=0.4``) instead of :meth:`drive`; it runs on ``/clock`` and publishes at the
-        controller rate, so each lockstep handshake gets one command pair."""
+    def attach_controller(self, command: Sequence[str] | None = None, **params: Any) -> "VirtualDevice":
+        """Put a controller process in the loop instead of :meth:`drive`.
+
+        Default: our ``dcdea_ros.controller_node`` (its ROS parameters as keywords, e.g.
+        ``preset=...``, ``duty_ratio_top=0.4``), on ``/clock`` at the controller rate, so each
+        lockstep handshake gets one command pair.  ``command``: your own ROS program (argv list);
+        it gets ``--ros-args -p use_sim_time:=true`` and ``params`` appended, runs in the device's
+        domain, and must answer every ``/clock`` tick of a handshake with both voltage commands.
+        """
         params = dict(params)
-        params.setdefault("publish_rate_hz", self.controller_rate_hz)
+        if command is None:
+            params.setdefault("publish_rate_hz", self.controller_rate_hz)
+        self._controller_command = list(command) if command is not None else None
         self._controller_params = params
         self._driver = None
         return self
@@ -448,9 +456,9 @@ class VirtualDevice:
                             self.startup_timeout_s, "the first lockstep handshake", [sim, rec])
                 respond(first[0])
             else:
-                ctl = RosProcess.python_module(
-                    "dcdea_ros.controller_node", self.domain_id, "--ros-args",
-                    *_ros_args({"use_sim_time": True, **self._controller_params}))
+                argv = self._controller_command or [sys.executable, "-m", "dcdea_ros.controller_node"]
+                ctl = RosProcess([*argv, "--ros-args", *_ros_args({"use_sim_time": True, **self._controller_params})],
+                                 self.domain_id)
                 self._procs.append(ctl)
             wall_start = time.perf_counter()
             _spin_until(node, done.is_set, max(60.0, duration_s * 600.0), f"simulated time {duration_s:g} s",
@@ -517,10 +525,22 @@ def _ros_args(params: dict[str, Any]) -> list[str]:
             text = "[" + ",".join(f"'{v}'" if isinstance(v, str) else repr(v) for v in value) + "]"
         elif isinstance(value, float):
             text = repr(value)
+        elif isinstance(value, str):
+            text = value if value and _yaml_is_str(value) else "'" + value.replace("'", "''") + "'"
         else:
             text = str(value)
         out += ["-p", f"{name}:={text}"]
     return out
+
+
+def _yaml_is_str(text: str) -> bool:
+    """True when rcl's YAML parsing of ``-p name:=text`` gives back the string itself."""
+    import yaml
+
+    try:
+        return yaml.safe_load(text) == text
+    except yaml.YAMLError:
+        return False
 
 
 def _spin_until(node: Any, predicate: Callable[[], bool], timeout_s: float, what: str,

@@ -145,3 +145,17 @@ def test_attached_controller_node_at_100hz_is_deterministic(tmp_path):
     _check_preset_cycle(a, 100.0)
     _check_preset_cycle(b, 100.0)
     np.testing.assert_array_equal(a["knee_angle_rad"], b["knee_angle_rad"])
+
+
+def test_any_controller_program_can_be_attached(tmp_path):
+    """attach_controller(command=...) runs the user's own ROS program in the device's domain."""
+    import sys
+
+    with virtual_device(SCENE, controller_rate_hz=1000.0, bag=tmp_path / "bag") as dev:
+        dev.attach_controller([sys.executable, "-m", "dcdea_ros.controller_node"],
+                              preset="", waveform="constant", amplitude_v=2500.0, amplitude_bottom_v=0.0,
+                              publish_rate_hz=1000.0)
+        run = dev.run(0.3)
+    assert np.all(run["top_supply_voltage_v"][1:] == 2500.0)
+    assert np.all(run["bottom_supply_voltage_v"] == 0.0)
+    assert run["stroke_m"][-1] > run["stroke_m"][0]  # the top membrane pulls the rod up
