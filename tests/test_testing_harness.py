@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dcdea_ros.testing import VirtualDevice, virtual_device
+from dcdea_ros.testing import VirtualDevice, dcdea_device, virtual_device  # noqa: F401 - fixture
 from sim_core.runs import simulate
 from sim_core.scene import load_scene
 from sim_core.waveforms import PRESETS, reduced_duty_pair
@@ -159,3 +159,11 @@ def test_any_controller_program_can_be_attached(tmp_path):
     assert np.all(run["top_supply_voltage_v"][1:] == 2500.0)
     assert np.all(run["bottom_supply_voltage_v"] == 0.0)
     assert run["stroke_m"][-1] > run["stroke_m"][0]  # the top membrane pulls the rod up
+
+
+def test_the_pytest_fixture(dcdea_device):
+    dev = dcdea_device(SCENE, controller_rate_hz=100.0)
+    run = dev.drive((0.0, 3000.0)).run(0.2)  # bottom membrane on: the rod goes down
+    assert run["t_s"][0] == 0.0 and run["t_s"][-1] == pytest.approx(0.2)
+    assert run["stroke_m"][-1] < run["stroke_m"][0]
+    assert dev.bag.exists()
