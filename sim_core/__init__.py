@@ -16,8 +16,10 @@ __all__ = ["params", "model", "scene", "integrators", "kernels", "simulator", "w
 def _numba_cache_dir() -> str:
     digest = _hashlib.sha1()
     for path in sorted(_Path(__file__).resolve().parent.glob("*.py")):
-        digest.update(path.name.encode())
-        digest.update(path.read_bytes())
+        text = path.read_bytes()
+        if b"njit" in text:  # only the compiled modules decide what a cached kernel is
+            digest.update(path.name.encode())
+            digest.update(text)
     key = digest.hexdigest()[:16]
     bases = [_os.environ.get("DCDEA_NUMBA_CACHE", ""), _os.path.join(_os.path.expanduser("~"), ".cache",
              "dcdea_ros", "numba"), _os.path.join(_tempfile.gettempdir(), "dcdea_ros_numba")]

@@ -70,8 +70,23 @@ def cycle_energetics(run: Run, drive: Waveform, period_s: float | None = None) -
     p_top, p_bot = u[:, 0] * i_top, u[:, 1] * i_bot
     p_load = run["p_load_w"][m]
     w_out = integrate(t, p_load)
-    e_in = integrate(t, np.maximum(p_top, 0.0) + np.maximum(p_bot, 0.0))
-    e_rec = integrate(t, p_top + p_bot)
+    # Samples are right limits (the input of the step that starts there). At a switching edge the
+    # interval before it ran on the previous input, so its end point is the left limit
+    # u_prev (u_prev - Phi_dea) / R_s of each RC port (Phi_dea is continuous).
+    pos_r = np.maximum(p_top, 0.0) + np.maximum(p_bot, 0.0)
+    net_r = p_top + p_bot
+    pos_l, net_l = pos_r.copy(), net_r.copy()
+    rs = run.series_resistance_ohm
+    if rs is not None:
+        u_prev = np.vstack([u[:1], u[:-1]])
+        edge = np.any(u_prev != u, axis=1)
+        pl_top = u_prev[:, 0] * (u_prev[:, 0] - run["voltage_top_v"][m]) / rs
+        pl_bot = u_prev[:, 1] * (u_prev[:, 1] - run["voltage_bottom_v"][m]) / rs
+        pos_l[edge] = (np.maximum(pl_top, 0.0) + np.maximum(pl_bot, 0.0))[edge]
+        net_l[edge] = (pl_top + pl_bot)[edge]
+    dt = np.diff(t)
+    e_in = float(np.sum(0.5 * (pos_r[:-1] + pos_l[1:]) * dt))
+    e_rec = float(np.sum(0.5 * (net_r[:-1] + net_l[1:]) * dt))
     passive = (u[:, 0] == 0.0) & (u[:, 1] == 0.0)
     both = passive[1:] & passive[:-1]
     w_pass = float(np.sum((0.5 * (p_load[1:] + p_load[:-1]) * np.diff(t))[both]))

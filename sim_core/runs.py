@@ -29,6 +29,7 @@ class Run:
     y: dict = field(repr=False)
     events: list = field(default_factory=list)  # [(name, t_s)]
     x_final: np.ndarray | None = None
+    series_resistance_ohm: float | None = None  # R_s of the RC ports (None: ideal port)
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.y[name]
@@ -64,7 +65,11 @@ def simulate(scene: Scene, solver: str = "ros2", dt_s: float = 1e-3, duration_s:
                        record_every, scene.algebraic, Y, T, ev, int(jac_every))
     events = [(health.EVENT_NAMES[k], float(ev[k])) for k in range(health.N_EVENTS) if not math.isnan(ev[k])]
     return Run(scene.name, solver, T[:n].copy(), {name: Y[:n, k].copy() for k, name in enumerate(model.OUT_NAMES)},
-               events, x)
+               events, x, _series_resistance(scene))
+
+
+def _series_resistance(scene: Scene) -> float | None:
+    return float(scene.P[model.P_RS]) if scene.F[model.F_I_Q_TOP] >= 0 else None
 
 
 def _rhs_py(scene: Scene, u: np.ndarray):
@@ -134,7 +139,7 @@ def reference(scene: Scene, t_eval: np.ndarray, drive: Waveform | None = None, m
             model.outputs(xs, uj, scene.P, scene.F, Y[j])
         x = sol.y[:, -1].copy()
     run = Run(scene.name, f"solve_ivp:{method}", t_eval.copy(),
-              {name: Y[:, k].copy() for k, name in enumerate(model.OUT_NAMES)}, events, x)
+              {name: Y[:, k].copy() for k, name in enumerate(model.OUT_NAMES)}, events, x, _series_resistance(scene))
     run.nfev = nfev
     return run
 
