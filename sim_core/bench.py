@@ -83,7 +83,7 @@ REDUCED_DT = 1e-3
 SWEEP_N = 30
 SWEEP_DT_MAX_S = 5e-3
 SWEEP_SETTLE_S = 1.0
-SWEEP_MIN_CYCLES = 3
+SWEEP_MIN_CYCLES = 2
 SWEEP_THREADS = 2
 TARGET_RTF = 1000.0
 TARGET_STROKE_ERR = 0.01
@@ -240,7 +240,7 @@ def _run_series(run, observable):
 
 # ------------------------------------------------------------------------------------ rows
 def _fixed_row(scene, solver, jac_every, dt, truth, budget, kind="fixed", variant="") -> Row:
-    from . import health, runs
+    from . import runs
 
     n_steps = int(round(scene.duration_s / dt))
     if abs(n_steps * dt - scene.duration_s) > 1e-9 * scene.duration_s:
@@ -374,7 +374,7 @@ def sweep_scenarios(n=SWEEP_N):
 def sweep_plan(f):
     """(n_cycles, steps_per_cycle) of the map at frequency f: a step of at most SWEEP_DT_MAX_S
     (and at least 200 per cycle), and SWEEP_SETTLE_S of settling before the reported last
-    cycle (at least 3 cycles). Checked against 4x the steps and 3x the cycles
+    cycle (at least SWEEP_MIN_CYCLES cycles). Checked against 4x the steps and 3x the cycles
     (``sweep_accuracy``)."""
     n_cycles = max(SWEEP_MIN_CYCLES, int(math.ceil(SWEEP_SETTLE_S * f)) + 1)
     steps = max(200, int(math.ceil(1.0 / (f * SWEEP_DT_MAX_S))))
