@@ -451,6 +451,7 @@ class SimNode(Node):
 
     def _publish_outputs(self, out) -> None:
         values = convert.output_values(out)
+        values["t_s"] = self.sim_time_s()  # the device's time: never jumps back on a model reset
         bad = convert.non_finite_fields(values)
         if bad:
             self.stats["non_finite_outputs"] += 1

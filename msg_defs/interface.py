@@ -164,7 +164,8 @@ TOPICS: tuple[TopicSpec, ...] = (
               "velocity [m/s], effort = actuator force [N]."),
     TopicSpec("state", "dcdea/state", "std_msgs/msg/Float64MultiArray", "see labels", "out", OUTPUT_QOS,
               "All outputs in one message; `layout.dim[0].label` lists the fields (with units) in order: "
-              + ", ".join(label for label, _ in STATE_FIELDS) + ". Knee values are NaN-free: 0 without a leg."),
+              + ", ".join(label for label, _ in STATE_FIELDS) + ". t_s is the device's simulated time (it does not "
+              "restart on dcdea/reset). Knee values are 0 without a leg."),
     TopicSpec("joint_states", "joint_states", "sensor_msgs/msg/JointState", "rad, rad/s, N*m", "out", OUTPUT_QOS,
               f"Knee joint `{KNEE_JOINT_NAME}`: position = angle [rad], velocity [rad/s], effort = torque [N*m].",
               optional="scene has a leg"),
