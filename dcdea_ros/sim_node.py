@@ -416,21 +416,21 @@ class SimNode(Node):
                            f"{self.cfg['timeout_ramp_v_per_s']:g} V/s")
             self._window["verdicts"]["timeout"] = self._window["verdicts"].get("timeout", 0) + 1
         try:
-            out = self.sim.advance(u, self._dt_s)
+            events = self.sim.step(u, self._dt_s)
         except Exception as exc:  # noqa: BLE001 - keep running on the held state, loudly
             self.stats["step_errors"] += 1
             self._throttle("error", "step_error", f"advance failed at t={t_s:.6f} s: {exc!r}; state held")
-            out = None
+            events = ()
         self._k += 1
         seq = list(self._cmd_seq)
         try:
-            if out is not None and out.events:
-                self._on_events(out.events)
+            if events:
+                self._on_events(events)
             seq = self._tick_clock()
             pr = min(self.cfg["publish_rate_hz"], self.cfg["control_rate_hz"])
             cr = self.cfg["control_rate_hz"]
             if math.floor(self._k * pr / cr + 1e-9) > math.floor((self._k - 1) * pr / cr + 1e-9):
-                self._publish_outputs(out if out is not None else self.sim.outputs())
+                self._publish_outputs(self.sim.outputs())
         except Exception:  # noqa: BLE001 - a publish after shutdown ends the loop; anything else is logged
             if self._stop.is_set() or not self.context.ok():
                 raise

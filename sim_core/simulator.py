@@ -4,8 +4,9 @@ Inputs are held (zero-order hold) over each ``advance``; the step is taken by a 
 method from ``sim_core.integrators`` in ``n_substeps`` equal steps, inside one compiled call.
 Health events come back as labelled ``HealthEvent`` objects on their rising edge. On a fatal
 event (non-finite state, numerical instability) the simulator enters its **safe state**: it
-keeps the last finite state, zeroes the velocity, forces both inputs to 0 V and switches to
-the L-stable ``ros2`` method with 10 sub-steps, and says so in ``safe_state``.
+returns to the scene's rest state (discharged, at balance: a garbage state left by an
+unstable step is never kept), forces both inputs to 0 V and switches to the L-stable ``ros2``
+method with 10 sub-steps, and says so in ``safe_state`` (``reset()`` leaves it).
 """
 from __future__ import annotations
 
@@ -69,7 +70,7 @@ def outputs_from_vector(t_s, y, u, has_leg, events=()) -> Outputs:
 
 
 _DETAIL = {
-    "non_finite": "a state became NaN or infinite; last finite state kept",
+    "non_finite": "a state became NaN or infinite",
     "stroke_out_of_range": "|stroke| reached 95 % of L/2: the truncated-cone model ends there",
     "stretch_out_of_range": f"radial stretch above {health.STRETCH_LIMIT}",
     "loss_of_tension": "a membrane's radial stress fell to zero or below (wrinkling)",
@@ -105,6 +106,7 @@ class Simulator:
         self._J = np.zeros((n, n))
         self._jac_counter = np.array([0.0, np.nan, np.nan])
         self._active = np.zeros(health.N_EVENTS, dtype=np.int64)
+        self._flags = np.zeros(health.N_EVENTS, dtype=np.int64)
         self._y = np.empty(model.N_OUT)
         self.events: list[HealthEvent] = []
         self.safe_state = False
@@ -114,47 +116,56 @@ class Simulator:
         return self._x.copy()
 
     def _enter_safe_state(self) -> None:
+        """The defined safe state: the scene's rest state (discharged, Maxwell relaxed, at
+        balance), both inputs forced to 0 V, and the L-stable ROS2 method at 10 sub-steps."""
         self.safe_state = True
-        iv = self.scene.F[model.F_I_V]
-        if iv >= 0:
-            self._x[iv] = 0.0
+        self._x[:] = self.scene.x0
         self._tab = tableau_arrays(METHODS["ros2"])
         self.n_substeps = max(self.n_substeps, 10)
         self.jac_every = 1
         self._jac_counter[:] = [0.0, np.nan, np.nan]
         self._hist[:] = 0.0
 
-    def advance(self, u, dt_s: float) -> Outputs:
-        """Hold u = (top, bottom) supply voltages [V] for dt_s [s]; return the outputs at the end."""
-        u = np.asarray(u, dtype=float).reshape(2)
-        if not np.all(np.isfinite(u)):
-            raise ValueError(f"u: {u.tolist()} is not finite (the caller must filter commands)")
+    def step(self, u, dt_s: float) -> tuple:
+        """Hold u = (top, bottom) supply voltages [V] for dt_s [s]; return the new HealthEvents.
+
+        The lean real-time path: no Outputs are built (call ``outputs()`` when publishing)."""
+        u0, u1 = float(u[0]), float(u[1])
+        if not (math.isfinite(u0) and math.isfinite(u1)):
+            raise ValueError(f"u: {[u0, u1]} is not finite (the caller must filter commands)")
         if not (math.isfinite(dt_s) and dt_s > 0):
             raise ValueError(f"dt_s: {dt_s!r} must be a positive number")
         if self.safe_state:
-            u = np.zeros(2)
-        self._u = u
+            u0 = u1 = 0.0
+        self._u[0] = u0
+        self._u[1] = u1
         kind, A, w, C, gamma = self._tab
-        flags = np.zeros(health.N_EVENTS, dtype=np.int64)
+        flags = self._flags
+        flags[:] = 0
         h = dt_s / self.n_substeps
-        taken = kernels.advance(kind, A, w, C, gamma, self._x, u, self.scene.P, self.scene.F, h,
+        taken = kernels.advance(kind, A, w, C, gamma, self._x, self._u, self.scene.P, self.scene.F, h,
                                 self.n_substeps, self.scene.algebraic, self._hist, flags, self._J, self.jac_every,
                                 self._jac_counter)
         self.t_s += dt_s
-        if not flags[health.EV_NON_FINITE] and health.pull_in(self._x, u, self.scene.P, self.scene.F):
+        if not flags[health.EV_NON_FINITE] and health.pull_in(self._x, self._u, self.scene.P, self.scene.F):
             flags[health.EV_PULL_IN] = 1
-        new = []
         rising = (flags == 1) & (self._active == 0)
+        self._active[:] = flags
+        if not rising.any():
+            return ()
+        new = []
         for k in np.flatnonzero(rising):
             name = health.EVENT_NAMES[k]
-            ev = HealthEvent(name, self.t_s, _DETAIL[name] + f" (solver {self.solver}, step {h:g} s, "
-                             f"{taken}/{self.n_substeps} sub-steps)", name in health.FATAL)
-            new.append(ev)
-        self._active = flags.copy()
+            new.append(HealthEvent(name, self.t_s, _DETAIL[name] + f" (solver {self.solver}, step {h:g} s, "
+                                   f"{taken}/{self.n_substeps} sub-steps)", name in health.FATAL))
         self.events.extend(new)
         if any(ev.fatal for ev in new) and not self.safe_state:
             self._enter_safe_state()
-        return self.outputs(new)
+        return tuple(new)
+
+    def advance(self, u, dt_s: float) -> Outputs:
+        """``step`` and return the outputs at the end (with the new events)."""
+        return self.outputs(self.step(u, dt_s))
 
     def outputs(self, events=()) -> Outputs:
         model.outputs(self._x, self._u, self.scene.P, self.scene.F, self._y)
