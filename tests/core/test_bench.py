@@ -1,0 +1,61 @@
+"""dcdea bench: its error metrics and its output contract (no wall-clock assertions)."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from sim_core import bench
+
+
+def _truth(observable="w_out"):
+    t = np.arange(6.0, 8.0 + 1e-9, 1e-3)
+    k = np.rint(t / bench.SAMPLE_S).astype(np.int64)
+    stroke = 1e-3 * np.sin(2 * np.pi * 0.5 * t)
+    energy = 1e-3 * (1.0 + np.cos(2 * np.pi * 0.5 * t))
+    return bench._Truth(t, k, stroke, energy, observable, (), 0.0, None)
+
+
+def test_errors_vanish_on_the_reference_and_measure_an_offset():
+    tr = _truth()
+    assert bench._errors(tr, tr.t, tr.stroke, tr.energy) == (0.0, 0.0)
+    delta = 2e-5
+    e_d, e_w = bench._errors(tr, tr.t, tr.stroke + delta, tr.energy * 1.03)
+    assert e_d == pytest.approx(delta / np.ptp(tr.stroke), rel=1e-9)
+    assert e_w == pytest.approx(0.03, rel=1e-9)
+
+
+def test_errors_on_a_coarser_grid_and_of_a_short_run():
+    tr = _truth("strain_energy")
+    coarse = slice(None, None, 10)  # a 10 ms run samples every 10th reference point
+    e_d, e_e = bench._errors(tr, tr.t[coarse], tr.stroke[coarse], tr.energy[coarse])
+    assert e_d == 0.0 and e_e == 0.0
+    short = slice(None, len(tr.t) // 2)  # the run stopped in the middle of the last period
+    assert all(np.isnan(bench._errors(tr, tr.t[short], tr.stroke[short], tr.energy[short])))
+
+
+def test_lsoda_cost_interpolates_in_log_log():
+    rows = [bench.Row("adaptive", "s", "solve_ivp:LSODA", c, e, 0.0, "w_out", True, rtol=r)
+            for c, e, r in ((1e-3, 1e-3, 1e-3), (4e-3, 1e-7, 1e-7))]
+    cost, status = bench._lsoda_cost_at(rows, "s", 1e-5)
+    assert status == "matched" and cost == pytest.approx(2e-3, rel=1e-9)
+    assert bench._lsoda_cost_at(rows, "s", 1e-9)[1] == "below_range"
+    assert bench._lsoda_cost_at(rows, "s", 1e-1)[1] == "above_range"
+
+
+@pytest.mark.slow
+def test_main_json_contract(tmp_path, capsys):
+    rc = bench.main(["--quick", "--scenes", "leg_energy_recovery", "--no-sweep", "--json", "--quiet",
+                     "--out", str(tmp_path)])
+    assert rc == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert {"rows", "summary"} <= set(obj)
+    need = {"scene", "solver", "dt_s", "rtol", "wall_s_per_sim_s", "real_time_factor", "stroke_error_rel",
+            "energy_error_rel", "stable"}
+    assert all(need <= set(r) for r in obj["rows"])
+    assert {"speedup_vs_solve_ivp", "sweep_wall_s", "targets"} <= set(obj["summary"])
+    at_1ms = [r for r in obj["rows"] if r["kind"] == "fixed" and r["dt_s"] == 1e-3 and r["solver"] == "ros2"]
+    assert at_1ms and all(r["stable"] and r["stroke_error_rel"] < 0.01 for r in at_1ms)
+    for name in ("bench.csv", "bench.json", "work_precision.png"):
+        assert (tmp_path / name).stat().st_size > 0
