@@ -6,5 +6,6 @@ parameters:
   load: {kind: mass_dashpot, mass_kg: 0.010, damping_n_s_per_m: 10.0, gravity_on: false}
 drive: {preset: energetic_1hz}
 duration_s: 6.0
-dropped: nothing (gravity is absent because the motion is horizontal)
+dropped: >
+  nothing (gravity is absent because the motion is horizontal). Cheaper variants, measured against this scene: electrical ideal 7.1 % stroke / 22 % W_out error, material elastic 22 % / 160 %, viscous 3.6 % / 14 %, for 1.1-1.2x less cost (docs/SOLVERS.md)
 observables: [stroke_m, velocity_m_per_s, input_power_w]

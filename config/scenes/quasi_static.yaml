@@ -8,6 +8,8 @@ parameters:
 drive: {kind: square, amplitude_v: 3000.0, frequency_hz: 0.25}
 duration_s: 8.0
 dropped: >
-  inertia, both viscous branches, the RC port and leakage. Stroke is the equilibrium stroke;
-  it over-predicts the dynamic stroke of the full model at every frequency (measured in dcdea bench).
+  inertia, both viscous branches, the RC port and leakage (one algebraic state, Newton each step).
+  Against the full bare scene (gravity off) at 0.25 Hz 3 kV it over-predicts the dynamic stroke:
+  RMS stroke error 23 % of the peak-to-peak, strain energy 45 %, for a 1.4x lower cost per step
+  (dcdea bench, docs/SOLVERS.md).
 observables: [stroke_m]
