@@ -5,7 +5,12 @@ sampling a ``sim_core.waveforms.Waveform`` at grid instants ``k / publish_rate_h
 exact multiples of the publish period and every sample is exactly 0 V or the amplitude).
 
 Time base: with ``use_sim_time:=true`` the node follows ``/clock`` and publishes once per new
-publish tick of simulated time (t = simulated time, so a lockstep run is reproducible); otherwise
+publish tick of simulated time (t = simulated time, so a lockstep run is reproducible): the first
+``/clock`` stamp of a tick is answered, later stamps of the same tick are not. An exact repeat of
+the stamp it answered (a lockstep simulator still waiting at that handshake) is answered again
+only when a command reader matched after the answer was sent (it may be the simulator's, which
+missed it); otherwise the reliable answer is already on its way, and a second one would complete
+the simulator's *next* handshake with this tick's values (one period of lag). Otherwise
 it runs on a steady wall timer with t = 0 at start. Every waveform parameter is live; setting
 ``preset`` loads that preset's values into them. A change of ``frequency_hz`` or ``preset``
 restarts the cycle at the next tick (no partial period, no glitch).
@@ -96,6 +101,9 @@ class ControllerNode(Node):
                                             qos_for(topic(f"{ch}_voltage_cmd"))) for ch in CHANNELS]
         self._anchor_tick = 0  # tick at which the current waveform's cycle started
         self._last_tick: int | None = None
+        self._last_stamp_ns: int | None = None  # the /clock stamp last answered
+        self._matched_at_answer: tuple[int, ...] = ()
+        self.repeated = 0  # answers re-sent for an exact repeat of a /clock
         self._finished = False
         self._last_values: tuple[float, float] | None = None
         self.published = 0
@@ -148,6 +156,7 @@ class ControllerNode(Node):
         if "publish_rate_hz" in names:
             self._period_ns = self._period()
             self._last_tick = None
+            self._last_stamp_ns = None
             if self._timer is not None:
                 self._timer.cancel()
                 self.destroy_timer(self._timer)
@@ -157,7 +166,8 @@ class ControllerNode(Node):
 
     # ------------------------------------------------------------ ticks
     def _on_clock(self, msg: ClockMsg) -> None:
-        self._tick(ns_from_stamp(msg.clock) // self._period_ns)
+        stamp_ns = ns_from_stamp(msg.clock)
+        self._tick(stamp_ns // self._period_ns, stamp_ns)
 
     def _on_timer(self) -> None:
         self._tick(int(round((self._steady.now().nanoseconds - self._t0_ns) / self._period_ns)))
@@ -166,15 +176,25 @@ class ControllerNode(Node):
         t_s = (tick - self._anchor_tick) * self._period_ns * 1e-9
         return self.waveform.value(t_s)
 
-    def _tick(self, tick: int) -> None:
+    def _matched(self) -> tuple[int, ...]:
+        return tuple(p.get_subscription_count() for p in self._pubs)
+
+    def _tick(self, tick: int, stamp_ns: int | None = None) -> None:
         if self._finished:
             return
-        if self._last_tick is not None and tick <= self._last_tick:
-            if tick == self._last_tick and self._last_values is not None:
-                # a repeated /clock: the simulator (lockstep) did not get our answer; repeat it
+        if stamp_ns is not None and stamp_ns == self._last_stamp_ns:
+            # an exact repeat of the /clock we answered: a lockstep simulator is still waiting at
+            # this handshake. Every command reader matched when we answered gets the answer
+            # (reliable); re-send only if a reader matched since (the simulator's may have missed it)
+            matched = self._matched()
+            if self._last_values is not None and any(n > m for n, m in zip(matched, self._matched_at_answer)):
+                self._matched_at_answer = matched
                 self._pubs[0].publish(Float64(data=self._last_values[0]))
                 self._pubs[1].publish(Float64(data=self._last_values[1]))
+                self.repeated += 1
             return
+        if self._last_tick is not None and tick <= self._last_tick:
+            return  # a later /clock of a tick already answered (lockstep_period_steps > 1)
         self._last_tick = tick
         t_s = tick * self._period_ns * 1e-9
         duration = self.cfg["duration_s"]
@@ -186,6 +206,8 @@ class ControllerNode(Node):
             top, bottom = 0.0, 0.0
         else:
             top, bottom = self.value_at_tick(tick)
+        self._matched_at_answer = self._matched()  # before publishing: a reader matching later re-gets it
+        self._last_stamp_ns = stamp_ns
         self._pubs[0].publish(Float64(data=top))
         self._pubs[1].publish(Float64(data=bottom))
         self._last_values = (top, bottom)

@@ -51,7 +51,14 @@ README's interface table (from `msg_defs`).
   arrived on both channels (`lockstep_channels`) since it published the current `/clock`, or
   `lockstep_timeout_s` of wall time (a counted **lockstep timeout**), then advances. With the
   controller node on `use_sim_time` (it publishes once per new tick of `/clock`) the run is
-  deterministic. Set `lockstep_period_steps = control_rate_hz / controller rate`.
+  deterministic. Set `lockstep_period_steps = control_rate_hz / controller rate`. Only the
+  first handshake (t=0, discovery) repeats `/clock(0)`: when a `/clock` reader or a command
+  writer matches, and every 0.5 s. Later handshakes never repeat `/clock` (it is reliable and the
+  awaited stamp is the last one sent); a controller must answer each handshake stamp once
+  (a second answer would complete the next handshake with stale commands).
+  `lockstep_wait_for_subscribers` = N holds t=0 until `dcdea/state` has N matched readers, so
+  that recorders started with the device get state(0) and `/clock(0)` (volatile readers only
+  get what is published after the writer matched them).
 * **Diagnostics** (`diagnostics`, 1 Hz and at every solver event): `<node>: simulator` (achieved
   rates, real-time factor, overruns, resyncs, step lateness and period-error p50/p99/max, CPU share,
   safe state), `<node>: solver events`, `<node>: top command` / `bottom command` (every input
@@ -70,7 +77,9 @@ _CTL = """
 `ros2 run dcdea_ros controller_node --ros-args -p preset:=energetic_1hz` (console script
 `controller_node`). Samples the waveform at grid instants k / publish_rate_hz and publishes both
 commands; with `use_sim_time:=true` it follows `/clock` (t = simulated time, one publish per new
-tick), otherwise a steady timer (t = 0 at start). All parameters are live; `preset` loads the
+tick: the first stamp of a tick is answered, later stamps of the same tick are not; an exact
+repeat of the answered stamp is answered again only if a command reader matched since), otherwise
+a steady timer (t = 0 at start). All parameters are live; `preset` loads the
 preset's fields (fields given explicitly at start win); changing `frequency_hz` or `preset`
 restarts the cycle at the next tick.
 

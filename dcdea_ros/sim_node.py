@@ -74,6 +74,9 @@ SIM_PARAMS: tuple[NodeParam, ...] = (
     NodeParam("lockstep_wait_for_controller", True, "", "in lockstep, do not start stepping until a publisher "
               "of each required command topic is matched and the first handshake is answered (no timeout)",
               read_only=True),
+    NodeParam("lockstep_wait_for_subscribers", 0, "1", "in lockstep, before t=0 wait (no timeout) until dcdea/state "
+              "has at least this many matched subscriptions, so that recorders get state(0) and /clock(0); "
+              "0 = do not wait", 0, 1000, read_only=True),
     NodeParam("max_lag_s", 0.5, "s", "lag beyond which the clock lock re-anchors (a resync, counted) instead "
               "of catching up", 0.001, 60.0),
     NodeParam("realtime_priority", 0, "1", "SCHED_FIFO priority of the stepping thread (1-99; needs "
@@ -145,6 +148,7 @@ class SimNode(Node):
         self._throttle = _Throttle(self.get_logger(), self.cfg["warn_throttle_s"])
         self.pacer = Pacer(self._dt_s, self.cfg["real_time_factor"], self.cfg["max_lag_s"])
         self._epoch_ns = 0
+        self._matched_at_clock0: tuple[int, ...] = ()
         self._hw = self.get_fully_qualified_name()
 
         # counters for diagnostics
@@ -303,6 +307,25 @@ class SimNode(Node):
                 next_log += 5.0
             self._stop.wait(0.01)
 
+    def _wait_for_subscribers(self) -> None:
+        """Volatile readers only get what is published after the writer matched them: hold t=0 until
+        ``lockstep_wait_for_subscribers`` readers of dcdea/state are matched (on the writer's side)."""
+        need = self.cfg["lockstep_wait_for_subscribers"]
+        pub = self._pubs["state"]
+        if need <= 0 or pub.get_subscription_count() >= need:
+            return
+        self.get_logger().info(f"lockstep: waiting for {need} matched subscription(s) of "
+                               f"{topic('state').name} before t=0")
+        next_log = time.monotonic() + 5.0
+        while not self._stop.is_set():
+            n = pub.get_subscription_count()
+            if n >= need:
+                return
+            if time.monotonic() > next_log:
+                self.get_logger().info(f"lockstep: {n} of {need} subscription(s) of {topic('state').name} matched")
+                next_log += 5.0
+            self._stop.wait(0.01)
+
     def _set_priority(self) -> None:
         prio = self.cfg["realtime_priority"]
         if prio <= 0:
@@ -317,6 +340,8 @@ class SimNode(Node):
     def _loop(self) -> None:
         self._set_priority()
         self._epoch_ns = self.get_clock().now().nanoseconds
+        if self.cfg["lockstep"]:
+            self._wait_for_subscribers()
         if self.cfg["lockstep"] and self.cfg["lockstep_wait_for_controller"]:
             self._wait_for_controller()
         diag_next = time.monotonic()
@@ -363,10 +388,17 @@ class SimNode(Node):
 
         The very first handshake has no timeout when ``lockstep_wait_for_controller`` is set: the
         controller is still being discovered (its /clock subscription may match after its
-        publishers), so the node keeps repeating /clock until the first answer arrives.
+        publishers, its first answer may go out before its publishers matched our subscriptions).
+        So at t=0 only, the node repeats /clock(0) whenever a reader of /clock or a writer of a
+        command matches, and every 0.5 s. Later handshakes never repeat /clock: once the controller
+        has answered, /clock and the commands are reliable and the awaited /clock is the last one
+        sent (nothing overwrites it), so it arrives; a repeat would only invite a second answer
+        that, arriving after the next /clock, completes the next handshake with stale commands.
         """
         first = self._k == 0 and self.cfg["lockstep_wait_for_controller"]
         deadline = math.inf if first else time.monotonic() + self.cfg["lockstep_timeout_s"]
+        repeat = self._k == 0 and self._clock_pub is not None
+        last_repeat = time.monotonic()
         with self._lock:
             while not self._stop.is_set():
                 fresh = [self._cmd_seq[i] > seq_at_tick[i] for i in range(2)]
@@ -377,10 +409,15 @@ class SimNode(Node):
                 if left <= 0:
                     self.stats["lockstep_timeouts"] += 1
                     break
-                if not self._lock.wait(min(left, 0.05 if self._k else 0.2)) and self._clock_pub is not None:
-                    # the controller may have missed this /clock (discovery race): say it again;
-                    # a controller that already answered this tick answers again with the same values
-                    self._clock_pub.publish(convert.clock_message(self._stamp_ns(self._k)))
+                self._lock.wait(min(left, 0.01 if repeat else 0.1))  # finite: Condition.wait(inf) overflows
+                if repeat and not self._stop.is_set():
+                    matched = self._matched_at_t0()
+                    now = time.monotonic()
+                    if any(n > m for n, m in zip(matched, self._matched_at_clock0)) or now - last_repeat >= 0.5:
+                        # the controller may have missed /clock(0) or its answer (discovery): say it again
+                        self._matched_at_clock0 = matched
+                        last_repeat = now
+                        self._clock_pub.publish(convert.clock_message(self._stamp_ns(self._k)))
         if self._stop.is_set():
             return False
         self._throttle("warning", "lockstep_timeout",
@@ -394,9 +431,16 @@ class SimNode(Node):
         with self._lock:
             seq = list(self._cmd_seq)
         if self._clock_pub is not None:
+            if self._k == 0:
+                self._matched_at_clock0 = self._matched_at_t0()  # before publishing (see _await_commands)
             self._clock_pub.publish(convert.clock_message(self._stamp_ns(self._k)))
             self.stats["clock_published"] += 1
         return seq
+
+    def _matched_at_t0(self) -> tuple[int, ...]:
+        """Readers of /clock and writers of the commands matched so far (the t=0 repeat trigger)."""
+        clock = self._clock_pub.get_subscription_count() if self._clock_pub is not None else 0
+        return (clock, *(sub.get_publisher_count() for sub in self._subs))
 
     def _step(self) -> list[int]:
         t_s = self._k * self._dt_s

@@ -231,13 +231,14 @@ class DeviceRun(dict):
     Keys are the labels of ``msg_defs.STATE_FIELDS`` (``t_s``, ``stroke_m``, ``top_current_a``,
     ``knee_angle_rad``, ...): every ``dcdea/state`` sample the harness received, sorted by
     simulated time.  ``bag`` is the recorded bag (the same samples, checked value by value;
-    ``bag_missing`` counts samples the recorder missed -- at most the first few, see below),
-    ``stats`` the simulator's lockstep counters (handshakes, timeouts) from ``diagnostics``.
+    ``bag_missing`` counts samples the recorder missed; 0 unless the recorder fell more than the
+    device's keep-last history behind), ``stats`` the simulator's lockstep counters (handshakes,
+    timeouts) from ``diagnostics``.
 
-    The recorder can miss the very first samples: a volatile DDS reader only gets what is
-    published after the *writer* matched it, which the harness cannot observe from outside the
-    simulator.  The harness's own subscription cannot miss them (the simulator waits for its
-    answer to every handshake).
+    A volatile DDS reader only gets what is published after the *writer* matched it, which only
+    the simulator can observe: the harness starts it with ``lockstep_wait_for_subscribers`` = 2
+    (the recorder and the harness's own ``dcdea/state`` readers), so state(0) and /clock(0) are
+    published only once both are matched and the bag is complete from t=0.
     """
 
     bag: Path
@@ -326,7 +327,9 @@ class VirtualDevice:
         ``preset=...``, ``duty_ratio_top=0.4``), on ``/clock`` at the controller rate, so each
         lockstep handshake gets one command pair.  ``command``: your own ROS program (argv list);
         it gets ``--ros-args -p use_sim_time:=true`` and ``params`` appended, runs in the device's
-        domain, and must answer every ``/clock`` tick of a handshake with both voltage commands.
+        domain, and must answer every ``/clock`` tick of a handshake with both voltage commands,
+        once: the simulator repeats ``/clock(0)`` while discovering the controller, and a second
+        answer to a stamp already answered completes the next handshake with stale commands.
         """
         params = dict(params)
         if command is None:
@@ -377,6 +380,8 @@ class VirtualDevice:
             "lockstep": True, "lockstep_period_steps": self.period_steps, "lockstep_channels": "both",
             "lockstep_timeout_s": self.lockstep_timeout_s, "real_time_factor": self.real_time_factor,
             "command_timeout_s": 0.0, "diagnostics_rate_hz": 1.0,
+            # t=0 only once the recorder's and our dcdea/state readers are matched (see DeviceRun)
+            "lockstep_wait_for_subscribers": 2,
         }
         params.update(self.overrides)
         params.update(self.sim_params)
@@ -435,11 +440,12 @@ class VirtualDevice:
             self._procs.append(sim)
 
             # Start-up without losing a sample.  Volatile readers only get what is published after
-            # *they* matched the writer, so: (1) the recorder reports its subscriptions to the
-            # simulator's outputs matched; (2) only then do we create the command publishers the
-            # simulator waits for (lockstep_wait_for_controller); (3) the simulator publishes
-            # state(0) and waits for our answer, which we hold until the recorder has matched
-            # our command publishers too.
+            # the writer matched them, so: (1) the simulator holds t=0 until the recorder's and our
+            # dcdea/state readers are matched on its side (lockstep_wait_for_subscribers); (2) the
+            # recorder reports its subscriptions to the simulator's outputs matched, and only then
+            # do we create the command publishers the simulator waits for
+            # (lockstep_wait_for_controller); (3) the simulator publishes state(0) and waits for
+            # our answer, which we hold until the recorder has matched our command publishers too.
             sim_topics = [n for n in self._record_topics(outputs_only=True)]
 
             def recorder_matched(names: Sequence[str]) -> bool:

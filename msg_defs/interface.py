@@ -65,11 +65,15 @@ class QosSpec:
 COMMAND_QOS = QosSpec("reliable", 1)
 #: Outputs: the publisher *offers* reliable so that both reliable subscribers (recorders) and
 #: sensor-data (best-effort) subscribers (live viewers) match. Keep-last history means a slow
-#: reader never blocks the simulator.
-OUTPUT_QOS = QosSpec("reliable", 50)
+#: reader never blocks the simulator; its depth is how far a reliable reader may fall behind
+#: without losing samples (a lockstep run at real_time_factor 0 publishes in bursts: 1000 is
+#: one simulated second at 1 kHz).
+OUTPUT_QOS = QosSpec("reliable", 1000)
 DIAGNOSTICS_QOS = QosSpec("reliable", 10)
-#: /clock: rclpy's TimeSource subscribes best-effort depth 1; a reliable writer matches it.
-CLOCK_QOS = QosSpec("reliable", 1)
+#: /clock: rclpy's TimeSource subscribes best-effort depth 1; a reliable writer matches it. The
+#: depth serves recorders (/clock goes out every control step); the lockstep handshake does not
+#: rely on it (the awaited /clock is always the last one sent).
+CLOCK_QOS = QosSpec("reliable", 1000)
 
 
 @dataclass(frozen=True)

@@ -56,3 +56,42 @@ def test_live_changes_validate_and_apply(controller):
     assert node.set_parameters([Parameter("preset", value="characterisation_0p25hz")])[0].successful
     assert node.waveform == PRESETS["characterisation_0p25hz"]
     assert node.get_parameter("frequency_hz").value == 0.25
+
+
+def test_on_clock_answers_each_tick_once_and_repeats_only_for_a_new_reader():
+    """Lockstep with lockstep_period_steps > 1: /clock(11..19 ms) fall in the tick /clock(10 ms)
+    answered and get no answer; an exact repeat of 10 ms is answered again only when a command
+    reader matched after the answer (it may be the simulator's, which missed it). Any extra answer
+    would complete the simulator's next handshake with stale commands."""
+    from std_msgs.msg import Float64
+
+    from dcdea_ros.controller_node import ControllerNode
+    from dcdea_ros.testing import claim_domain_id, wait_until
+
+    with claim_domain_id() as claim:
+        ctx = rclpy.Context()
+        rclpy.init(context=ctx, domain_id=claim.domain_id)
+        try:
+            node = ControllerNode(context=ctx, parameter_overrides=[
+                Parameter("use_sim_time", value=True), Parameter("publish_rate_hz", value=100.0)])
+            ms = 1_000_000
+            node._tick(1, 10 * ms)
+            assert node.published == 1
+            for k in range(11, 20):
+                node._tick(1, k * ms)
+            node._tick(1, 10 * ms)  # a repeat, no new reader: the reliable answer is on its way
+            assert (node.published, node.repeated) == (1, 0)
+            reader = rclpy.create_node("reader", context=ctx)
+            subs = [reader.create_subscription(Float64, p.topic_name, lambda _m: None, 1) for p in node._pubs]
+            wait_until(lambda: all(p.get_subscription_count() == 1 for p in node._pubs), 30, "the reader to match")
+            node._tick(1, 10 * ms)  # a reader matched since: it may be the simulator's, send again
+            node._tick(1, 10 * ms)
+            assert (node.published, node.repeated) == (1, 1)
+            node._tick(1, 15 * ms)
+            node._tick(2, 20 * ms)
+            assert (node.published, node.repeated) == (2, 1)
+            del subs
+            reader.destroy_node()
+            node.destroy_node()
+        finally:
+            rclpy.try_shutdown(context=ctx)

@@ -163,6 +163,11 @@ def test_qos_profiles_build():
     from msg_defs.qos import qos_for, sensor_subscriber_qos
     assert qos_for(topic("stroke")).reliability == ReliabilityPolicy.RELIABLE
     assert qos_for(topic("top_voltage_cmd")).depth == 1
+    # a recorder of a lockstep run at real_time_factor 0 must not lose samples (seen with depth 50
+    # for outputs and 1 for /clock): a second of 1 kHz history on every output and on /clock
+    for t in TOPICS:
+        if t.direction == "out" and t.key != "diagnostics":
+            assert qos_for(t).depth >= 1000, t.key
     assert sensor_subscriber_qos().reliability == ReliabilityPolicy.BEST_EFFORT
 
 

@@ -50,8 +50,8 @@ def publishers(node, namespace):
 
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-    # Reliable like the device, but deep enough for the whole burst: what is under test is the
-    # recorder, not the device's keep-last-50 history (msg_defs.OUTPUT_QOS).
+    # Reliable like the device, deep enough for the whole burst (whatever msg_defs.OUTPUT_QOS offers):
+    # what is under test is the recorder.
     qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
     ns = namespace.rstrip("/")
     stroke = node.create_publisher(Float64, f"{ns}/{api.topic('stroke').name}", qos)

@@ -33,9 +33,18 @@ def test_lockstep_run_equals_the_offline_core_run(tmp_path):
     np.testing.assert_allclose(run["top_current_a"][~edge], ref["current_top_a"][~edge], rtol=0, atol=1e-15)
     assert run.stats.get("lockstep_timeouts", 0) == 0
     assert (tmp_path / "bag" / "metadata.yaml").exists()
-    # the bag holds the same samples, value for value (checked by the harness); under heavy load
-    # the recorder may miss some (the device's keep-last history), never most
-    assert run.bag_missing < len(run["t_s"]) // 2
+    # the bag holds the same samples, value for value (checked by the harness), every one from t=0
+    # (the simulator holds t=0 until the recorder is matched: lockstep_wait_for_subscribers)
+    assert run.bag_missing == 0
+    _check_bag_starts_at_t0(run.bag)
+
+
+def _check_bag_starts_at_t0(bag) -> None:
+    from dcdea_ros.bag_io import read_series
+
+    series = read_series(bag, topics=["/dcdea/state", "/clock"])
+    assert np.min(series["/dcdea/state"]["t_s"]) == 0.0  # the device's time field
+    assert np.min(series["/clock"]["clock_s"]) == 0.0, "no /clock(0) in the bag"
 
 
 def test_feedback_controller_in_the_loop_is_deterministic(tmp_path):
@@ -136,15 +145,27 @@ def test_attached_controller_node_at_1khz_is_deterministic(tmp_path):
     _check_preset_cycle(a, 1000.0)
 
 
-@pytest.mark.xfail(reason="controller_node re-publishes its last command on every /clock within a tick; "
-                          "with lockstep_period_steps > 1 a late re-publish completes the next handshake "
-                          "(one period of lag, timing-dependent). Fix in controller_node/sim_node.",
-                   strict=False)
 def test_attached_controller_node_at_100hz_is_deterministic(tmp_path):
+    """controller_node at 100 Hz on a 1 kHz device (a handshake every 10th step, nine /clock stamps
+    in between): the preset without lag, the offline core run exactly, the same arrays twice, and
+    the bags complete from t=0."""
     a, b = _controller_runs(tmp_path, 100.0, 1.5)
     _check_preset_cycle(a, 100.0)
     _check_preset_cycle(b, 100.0)
-    np.testing.assert_array_equal(a["knee_angle_rad"], b["knee_angle_rad"])
+    ref = simulate(load_scene(SCENE), "ros2", 1e-3, 1.5, drive=PRESETS["leg_energy_recovery"])
+    ref_t = np.round(ref.t_s * 1e3).astype(int)
+    for run in (a, b):
+        assert run.stats.get("lockstep_timeouts", 0) == 0
+        assert run.bag_missing == 0
+        _check_bag_starts_at_t0(run.bag)
+        # the device publishes at 250 Hz: compare at its samples
+        idx = np.searchsorted(ref_t, np.round(run["t_s"] * 1e3).astype(int))
+        np.testing.assert_array_equal(ref_t[idx], np.round(run["t_s"] * 1e3).astype(int))
+        np.testing.assert_allclose(run["stroke_m"], ref["stroke_m"][idx], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(run["knee_angle_rad"], ref["knee_angle_rad"][idx], rtol=0, atol=1e-12)
+    assert set(a) == set(b)
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
 
 
 def test_any_controller_program_can_be_attached(tmp_path):

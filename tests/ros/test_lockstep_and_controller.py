@@ -49,13 +49,18 @@ def test_controller_drives_antagonistic_square_waves_with_live_parameters(launch
 
 
 def _lockstep_run(launch, graph, run: int, t_end: float):
-    sim = launch("dcdea_ros.sim_node", "-p", "scene:=leg_energy_recovery", "-p", "publish_clock:=true",
-                 "-p", "lockstep:=true", "-p", "real_time_factor:=0.0", "-p", "publish_rate_hz:=1000.0",
-                 "-p", "diagnostics_rate_hz:=5.0", name=f"sim{run}")
-    ctl = launch("dcdea_ros.controller_node", "-p", "use_sim_time:=true", "-p", "preset:=energetic_1hz",
-                 "-p", "publish_rate_hz:=1000.0", name=f"ctl{run}")
+    from msg_defs.interface import topic
     log = graph.state_log()
     diag = graph.diagnostics()
+    # every run's log stays subscribed: t=0 waits for all of them (else a fast start outruns
+    # the new log's discovery and it misses the first samples)
+    readers = sum(1 for s in graph.node.subscriptions if s.topic_name == "/" + topic("state").name)
+    sim = launch("dcdea_ros.sim_node", "-p", "scene:=leg_energy_recovery", "-p", "publish_clock:=true",
+                 "-p", "lockstep:=true", "-p", "real_time_factor:=0.0", "-p", "publish_rate_hz:=1000.0",
+                 "-p", "diagnostics_rate_hz:=5.0", "-p", f"lockstep_wait_for_subscribers:={readers}",
+                 name=f"sim{run}")
+    ctl = launch("dcdea_ros.controller_node", "-p", "use_sim_time:=true", "-p", "preset:=energetic_1hz",
+                 "-p", "publish_rate_hz:=1000.0", name=f"ctl{run}")
     graph.spin_for_sim_time(log, t_end, timeout_s=120)
     graph.spin_until(lambda: diag_value(diag, ": clock", "lockstep_handshakes") not in (None, "0"), 30, "diag")
     assert ctl.stop() == 0 and sim.stop() == 0
@@ -72,8 +77,32 @@ def test_lockstep_runs_repeat_exactly_and_own_the_clock(launch, graph, domain_id
     second, diag2 = _lockstep_run(launch, graph, 2, 1.5)
     assert int(diag_value(diag2, ": clock", "lockstep_timeouts")) == 0
     common = sorted(set(first) & set(second))
-    assert len(common) > 1000, len(common)
+    assert common[0] == 0.0 and len(common) > 1000, (common[:1], len(common))
     assert any(first[t]["top_supply_voltage_v"] == 3000.0 for t in common)
     assert any(first[t]["bottom_supply_voltage_v"] == 3000.0 for t in common)
     for t in common:
         assert first[t] == second[t], t
+
+
+def test_lockstep_waits_for_subscribers_before_t0(launch, graph):
+    """lockstep_wait_for_subscribers: nothing (no /clock, no state) before the dcdea/state reader
+    is matched, then the reader gets state(0) and /clock(0) first (a volatile reader only gets what
+    is published after the writer matched it)."""
+    from rosgraph_msgs.msg import Clock
+    clocks = []
+    clock_sub = graph.node.create_subscription(Clock, "/clock", clocks.append, 1000)
+    sim = launch("dcdea_ros.sim_node", "-p", "scene:=bare", "-p", "publish_clock:=true", "-p", "lockstep:=true",
+                 "-p", "lockstep_wait_for_controller:=false", "-p", "lockstep_timeout_s:=0.001",
+                 "-p", "real_time_factor:=0.0", "-p", "publish_rate_hz:=1000.0",
+                 "-p", "lockstep_wait_for_subscribers:=1")
+    graph.spin_until(lambda: clock_sub.get_publisher_count() >= 1, 60, "the /clock publisher to match")
+    graph.spin_until(lambda: "waiting for 1 matched subscription(s) of dcdea/state" in sim.output(), 60,
+                     "the simulator to hold t=0")
+    for _ in range(20):
+        graph.executor.spin_once(timeout_sec=0.01)
+    assert not clocks, "/clock published before dcdea/state had a matched reader"
+    log = graph.state_log()
+    graph.spin_for_sim_time(log, 0.05)
+    assert log.rows[0]["t_s"] == 0.0
+    assert clocks[0].clock.sec == 0 and clocks[0].clock.nanosec == 0
+    assert sim.stop() == 0, sim.output()
