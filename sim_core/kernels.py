@@ -170,6 +170,8 @@ def _cycle_metrics(kind, A, w, C, gamma, x0, P, F, wp, n_cycles, steps_per_cycle
     xn = np.empty_like(x)
     u = np.empty(2)
     y = np.empty(model.N_OUT)
+    y_left = np.empty(model.N_OUT)
+    u_held = np.zeros(2)
     hist = np.zeros(health.HIST_SIZE)
     flags = np.zeros(health.N_EVENTS, dtype=np.int64)
     for k in range(res.shape[0]):
@@ -203,10 +205,19 @@ def _cycle_metrics(kind, A, w, C, gamma, x0, P, F, wp, n_cycles, steps_per_cycle
             prec = p_top + p_bot
             pl = y[model.O_P_LOAD_W]
             passive = u[0] == 0.0 and u[1] == 0.0
-            if n > first:  # trapezoid over [t - h, t]
+            if n > first:  # trapezoid over [t - h, t], which ran on the held input u_held
+                pw_end, prec_end = pw, prec
+                if u[0] != u_held[0] or u[1] != u_held[1]:
+                    # the input switched at t: the interval ends on its left limit (same state,
+                    # previous input), else E_in counts h * Phi^2 / (2 R_s) per edge never drawn
+                    model.outputs(x, u_held, P, F, y_left)
+                    lt = u_held[0] * y_left[model.O_CURRENT_TOP_A]
+                    lb = u_held[1] * y_left[model.O_CURRENT_BOTTOM_A]
+                    pw_end = max(lt, 0.0) + max(lb, 0.0)
+                    prec_end = lt + lb
                 res[0] += 0.5 * h * (pl + prev_pl)
-                res[1] += 0.5 * h * (pw + prev_pw)
-                res[2] += 0.5 * h * (prec + prev_prec)
+                res[1] += 0.5 * h * (pw_end + prev_pw)
+                res[2] += 0.5 * h * (prec_end + prev_prec)
                 if passive and prev_passive:
                     res[3] += 0.5 * h * (pl + prev_pl)
             prev_pw, prev_prec, prev_pl, prev_passive = pw, prec, pl, passive
@@ -231,6 +242,8 @@ def _cycle_metrics(kind, A, w, C, gamma, x0, P, F, wp, n_cycles, steps_per_cycle
             refresh = False
         since += 1
         _one_step(kind, A, w, C, gamma, x, u, P, F, h, xn, algebraic, J, refresh, ws)
+        u_held[0] = u[0]
+        u_held[1] = u[1]
         health.check_step(x, xn, h, u, P, F, hist, flags)
         if flags[health.EV_NON_FINITE] or flags[health.EV_UNSTABLE]:  # fatal: NaN metrics, never garbage
             for k in range(res.shape[0]):
