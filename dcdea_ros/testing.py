@@ -428,8 +428,12 @@ class VirtualDevice:
                     else:
                         respond(msg)
 
-            node.create_subscription(Float64MultiArray, state_topic, on_state,
-                                     QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+            def subscribe_state() -> None:
+                node.create_subscription(Float64MultiArray, state_topic, on_state,
+                                         QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+
+            if self._driver is not None:
+                subscribe_state()
             rec_topics = {"topics": self._record_topics()} if self.record != "all" else {}
             rec = RosProcess.python_module(
                 "dcdea_ros.recorder", self.domain_id, "--ros-args",
@@ -445,7 +449,9 @@ class VirtualDevice:
             # recorder reports its subscriptions to the simulator's outputs matched, and only then
             # do we create the command publishers the simulator waits for
             # (lockstep_wait_for_controller); (3) the simulator publishes state(0) and waits for
-            # our answer, which we hold until the recorder has matched our command publishers too.
+            # our answer, which we hold until the recorder has matched our command publishers too
+            # (with a controller program: we subscribe to dcdea/state, releasing t=0, only once
+            # the recorder has matched its command publishers).
             sim_topics = [n for n in self._record_topics(outputs_only=True)]
 
             def recorder_matched(names: Sequence[str]) -> bool:
@@ -466,6 +472,13 @@ class VirtualDevice:
                 ctl = RosProcess([*argv, "--ros-args", *_ros_args({"use_sim_time": True, **self._controller_params})],
                                  self.domain_id)
                 self._procs.append(ctl)
+                # t=0 waits for our dcdea/state reader too: hold it until the recorder has matched
+                # the controller's commands, so that the first answer is recorded and no command
+                # reader matches after it (controller_node re-sends an answer to a /clock(0)
+                # repeat when one does: a second answer would complete the next handshake)
+                _spin_until(node, lambda: recorder_matched(cmd_names), self.startup_timeout_s,
+                            "the recorder to match the controller's commands", [sim, rec, ctl])
+                subscribe_state()
             wall_start = time.perf_counter()
             _spin_until(node, done.is_set, max(60.0, duration_s * 600.0), f"simulated time {duration_s:g} s",
                         self._procs)
