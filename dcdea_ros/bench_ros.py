@@ -24,35 +24,19 @@ from __future__ import annotations
 
 import argparse
 import csv
-import fcntl
 import json
 import os
-import random
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+from dcdea_ros.testing import claim_domain_id
+
 __all__ = ["main", "run_bench"]
-
-
-def _claim_domain():
-    lock_dir = Path(tempfile.gettempdir()) / "dcdea_ros_domain_locks"
-    lock_dir.mkdir(exist_ok=True)
-    ids = list(range(1, 101))
-    random.shuffle(ids)
-    for d in ids:
-        f = open(lock_dir / f"{d}.lock", "w")
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            return d, f
-        except BlockingIOError:
-            f.close()
-    raise RuntimeError("no free ROS_DOMAIN_ID in 1..100")
 
 
 def _cpu_seconds(pid: int) -> float:
@@ -90,7 +74,8 @@ def run_bench(args) -> dict:
     from msg_defs.interface import QosSpec, topic
     from msg_defs.qos import qos_for, to_qos_profile
 
-    domain, lock = _claim_domain()
+    claim = claim_domain_id(range(1, 101))
+    domain = claim.domain_id
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -177,7 +162,7 @@ def run_bench(args) -> dict:
         ex.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
-        lock.close()
+        claim.release()
 
     # latency: for each send, the first received state (after it) carrying that value
     lat_state, lat_e2e = [], []

@@ -11,43 +11,27 @@
 
 from __future__ import annotations
 
-import fcntl
 import math
 import os
-import random
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import pytest
 
+from dcdea_ros.testing import claim_domain_id
+
 REPO = Path(__file__).resolve().parents[2]
-LOCK_DIR = Path(tempfile.gettempdir()) / "dcdea_ros_domain_locks"
 START_TIMEOUT_S = 60.0  # first start compiles numba kernels
-
-
-def _claim_domain():
-    LOCK_DIR.mkdir(exist_ok=True)
-    ids = list(range(1, 101))
-    random.shuffle(ids)
-    for d in ids:
-        f = open(LOCK_DIR / f"{d}.lock", "w")
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            return d, f
-        except BlockingIOError:
-            f.close()
-    raise RuntimeError("no free ROS_DOMAIN_ID in 1..100")
 
 
 @pytest.fixture
 def domain_id():
-    d, lock = _claim_domain()
-    yield d
-    lock.close()
+    claim = claim_domain_id(range(1, 101))
+    yield claim.domain_id
+    claim.release()
 
 
 class NodeProcess:
