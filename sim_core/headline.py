@@ -99,8 +99,8 @@ def _notes(r: dict, s: dict, quick: bool) -> dict:
     at = r["max_efficiency_at"]
     notes["max_efficiency_percent"] = (
         f"{'consistent' if eta < 4 else 'slightly above the bound'}: W_out/E_in without recovery, {at['waveform']} "
-        f"wave. E_in carries up to ~{1.5 if quick else 0.4} % of step-size bias (trapezoid across each edge, "
-        f"dt = {1.0 if quick else 0.25} ms), which lowers the efficiency, not raises it")
+        f"wave (E_in integrated with the left limit at each edge: its step-size bias at dt = "
+        f"{1.0 if quick else 0.25} ms is below {0.15 if quick else 0.01} %)")
     at_corner = math.isclose(at["f_hz"], 0.1, rel_tol=1e-6) and math.isclose(at["c_ns_per_m"], 100.0, rel_tol=1e-6)
     notes["max_efficiency_at"] = (
         ("matches: the lowest f and highest c of the grid" if at_corner else
