@@ -46,6 +46,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .studies import jsonable as _jsonable
+
 __all__ = ["main", "Row", "bench_rows", "sweep", "SAMPLE_S", "REF_RTOL"]
 
 SAMPLE_S = 1e-3  # error sample grid [s] (coarser steps sample on their own grid)
@@ -663,21 +665,6 @@ def format_table(rows) -> str:
                      f"{r.wall_s_per_sim_s * 1e3:9.3f} {r.real_time_factor:8.0f} {r.stroke_error_rel:9.2e} "
                      f"{r.energy_error_rel:9.2e} {'yes' if r.stable else 'NO'}")
     return "\n".join(lines)
-
-
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, (np.floating, float)):
-        v = float(obj)
-        return v if math.isfinite(v) else None
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    return obj
 
 
 def main(argv=None) -> int:

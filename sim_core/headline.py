@@ -196,7 +196,7 @@ def compute(quick: bool = False, out_dir: Path | None = None, progress: bool = T
         "knee_active_deg": s["figs20_21"]["knee_active_deg"],
         "knee_total_deg": s["figs20_21"]["knee_total_deg"],
     }
-    ours = studies._jsonable(ours)
+    ours = studies.jsonable(ours)
     notes = _notes(ours, s, quick)
     table = {}
     for key in ROWS:

@@ -89,6 +89,17 @@ def advance(kind, A, w, C, gamma, x, u, P, F, h, n_steps, algebraic, hist, flags
     return n_steps
 
 
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def _jacobian_due(u, u_prev, since, jac_every):
+    """Rosenbrock Jacobian refresh rule of the offline loops: at every input change and every
+    jac_every steps. Updates u_prev; returns (refresh, steps since the refresh incl. this one)."""
+    if u[0] != u_prev[0] or u[1] != u_prev[1] or since >= jac_every:
+        u_prev[0] = u[0]
+        u_prev[1] = u[1]
+        return True, 1
+    return False, since + 1
+
+
 @_jit
 def run(kind, A, w, C, gamma, x0, P, F, wp, t0, n_steps, h, rec_every, algebraic, Y, T, ev_time, jac_every):
     """Integrate from x0 at t0 for n_steps under waveform wp; Y[j] = outputs every rec_every
@@ -113,14 +124,7 @@ def run(kind, A, w, C, gamma, x0, P, F, wp, t0, n_steps, h, rec_every, algebraic
     for n in range(n_steps):
         t = t0 + n * h
         wave_value(wp, t, u)
-        if u[0] != u_prev[0] or u[1] != u_prev[1] or since >= jac_every:
-            refresh = True
-            since = 0
-            u_prev[0] = u[0]
-            u_prev[1] = u[1]
-        else:
-            refresh = False
-        since += 1
+        refresh, since = _jacobian_due(u, u_prev, since, jac_every)
         _one_step(kind, A, w, C, gamma, x, u, P, F, h, xn, algebraic, J, refresh, ws)
         health.check_step(x, xn, h, u, P, F, hist, flags)
         tn = t0 + (n + 1) * h
@@ -233,14 +237,7 @@ def _cycle_metrics(kind, A, w, C, gamma, x0, P, F, wp, n_cycles, steps_per_cycle
             res[9] = max(res[9], abs(y[model.O_CURRENT_TOP_A]), abs(y[model.O_CURRENT_BOTTOM_A]))
         if n == total:
             break
-        if u[0] != u_prev[0] or u[1] != u_prev[1] or since >= jac_every:
-            refresh = True
-            since = 0
-            u_prev[0] = u[0]
-            u_prev[1] = u[1]
-        else:
-            refresh = False
-        since += 1
+        refresh, since = _jacobian_due(u, u_prev, since, jac_every)
         _one_step(kind, A, w, C, gamma, x, u, P, F, h, xn, algebraic, J, refresh, ws)
         u_held[0] = u[0]
         u_held[1] = u[1]

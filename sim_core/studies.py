@@ -48,6 +48,7 @@ from .scene import Scene, load_scene
 from .waveforms import Waveform, constant_pair, reduced_duty_pair, sine_pair, square_pair
 
 __all__ = [
+    "jsonable",
     "StudyResult", "STUDIES", "DEFAULT_OUT", "run_study", "run_all",
     "fig5", "fig6", "fig7", "fig8", "fig9", "fig10", "figs12_15", "fig16", "fig18", "figs20_21",
     "batch_grid", "cycles_for",
@@ -77,16 +78,16 @@ class StudyResult:
 
     def to_json(self) -> dict:
         return {"study": self.name, "quick": self.quick, "wall_s": round(self.wall_s, 3),
-                "summary": _jsonable(self.summary), "files": [str(f) for f in self.files]}
+                "summary": jsonable(self.summary), "files": [str(f) for f in self.files]}
 
 
-def _jsonable(obj):
+def jsonable(obj):
     if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
+        return {str(k): jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
+        return [jsonable(v) for v in obj]
     if isinstance(obj, np.ndarray):
-        return [_jsonable(v) for v in obj.tolist()]
+        return [jsonable(v) for v in obj.tolist()]
     if isinstance(obj, (np.floating, float)):
         v = float(obj)
         return v if math.isfinite(v) else None
