@@ -24,7 +24,6 @@ from typing import Any
 
 import rclpy
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64
@@ -36,6 +35,7 @@ from sim_core.params import ConfigError
 from sim_core.waveforms import PRESETS, Waveform
 
 from dcdea_ros.ros_params import NodeParam, choices_validator, declare_node_params, unknown_overrides
+from dcdea_ros.shutdown import spin_until_shutdown
 
 __all__ = ["CONTROLLER_PARAMS", "ControllerNode", "waveform_from_params", "main"]
 
@@ -232,14 +232,7 @@ def main(argv: list[str] | None = None) -> int:
         except Exception as exc:  # noqa: BLE001 - ConfigError / rclpy parameter errors name the field
             print(f"controller_node: error: {exc}", file=sys.stderr)
             return 2
-        try:
-            rclpy.spin(node)
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
-        except Exception:  # noqa: BLE001
-            if rclpy.ok():
-                raise
-            # a take racing the shutdown a signal started (rclpy raises RuntimeError): a clean exit
+        spin_until_shutdown(lambda: rclpy.spin(node))
         return 0
     finally:
         if node is not None:

@@ -20,7 +20,7 @@ import traceback
 from typing import Any
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
@@ -34,6 +34,7 @@ from sim_core.simulator import Simulator
 
 from dcdea_ros.command_rules import CommandGuard, InputRules, Verdict
 from dcdea_ros.pacing import Pacer
+from dcdea_ros.shutdown import spin_until_shutdown
 from dcdea_ros.ros_params import (NodeParam, choices_validator, declare_model_params, declare_node_params,
                                   unknown_overrides)
 
@@ -614,14 +615,7 @@ def main(argv: list[str] | None = None) -> int:
         gc.collect()
         gc.freeze()
         node.start()
-        try:
-            executor.spin()
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
-        except Exception:  # noqa: BLE001
-            if rclpy.ok():
-                raise
-            # a take racing the shutdown a signal started (rclpy raises RuntimeError): a clean exit
+        spin_until_shutdown(executor.spin)
         return 0
     finally:
         if node is not None:
