@@ -64,29 +64,45 @@ def _one_step(kind, A, w, C, gamma, x, u, P, F, h, xn, algebraic, J, refresh, ws
 
 
 @_jit
-def advance(kind, A, w, C, gamma, x, u, P, F, h, n_steps, algebraic, hist, flags, J, jac_every, counter):
-    """n_steps steps of h at input u, in place on x. flags[k] set for every event met; on a
-    fatal event the last finite state is kept and the loop stops. Returns steps taken.
+def advance(kind, A, w, C, gamma, x, u, P, F, h, n_steps, algebraic, hist, flags, J, jac_every, counter, active):
+    """n_steps steps of h at input u, in place on x (the real-time path, one call per period).
+
+    flags[k] is set for every event met during the call (cleared first; pull-in is checked once,
+    at the end); on a fatal event the last finite state is kept and the loop stops. active[k]
+    holds each event's state after the previous call and is updated. Returns (steps taken, the
+    bit mask of the events that rose in this call: bit k = health.EVENT_NAMES[k]).
     J: Jacobian buffer kept across calls, refreshed every jac_every steps (counter[0] counts)
     and whenever the input changed (counter[1:3] hold the last input)."""
+    for k in range(flags.shape[0]):
+        flags[k] = 0
     xn = np.empty_like(x)
     ws = _workspace(x.shape[0], w.shape[0])
     if u[0] != counter[1] or u[1] != counter[2]:
         counter[0] = 0
         counter[1] = u[0]
         counter[2] = u[1]
+    taken = n_steps
     for k in range(n_steps):
         refresh = counter[0] % jac_every == 0
         counter[0] += 1
         _one_step(kind, A, w, C, gamma, x, u, P, F, h, xn, algebraic, J, refresh, ws)
         health.check_step(x, xn, h, u, P, F, hist, flags)
         if flags[health.EV_NON_FINITE]:
-            return k
+            taken = k
+            break
         for q in range(x.shape[0]):
             x[q] = xn[q]
         if flags[health.EV_UNSTABLE]:
-            return k + 1
-    return n_steps
+            taken = k + 1
+            break
+    if not flags[health.EV_NON_FINITE] and health.pull_in(x, u, P, F):
+        flags[health.EV_PULL_IN] = 1
+    rising = 0
+    for k in range(flags.shape[0]):
+        if flags[k] == 1 and active[k] == 0:
+            rising |= 1 << k
+        active[k] = flags[k]
+    return taken, rising
 
 
 @nb.njit(cache=True, error_model="numpy", inline="always")

@@ -140,21 +140,17 @@ class Simulator:
         self._u[0] = u0
         self._u[1] = u1
         kind, A, w, C, gamma = self._tab
-        flags = self._flags
-        flags[:] = 0
         h = dt_s / self.n_substeps
-        taken = kernels.advance(kind, A, w, C, gamma, self._x, self._u, self.scene.P, self.scene.F, h,
-                                self.n_substeps, self.scene.algebraic, self._hist, flags, self._J, self.jac_every,
-                                self._jac_counter)
+        taken, rising = kernels.advance(kind, A, w, C, gamma, self._x, self._u, self.scene.P, self.scene.F, h,
+                                        self.n_substeps, self.scene.algebraic, self._hist, self._flags, self._J,
+                                        self.jac_every, self._jac_counter, self._active)
         self.t_s += dt_s
-        if not flags[health.EV_NON_FINITE] and health.pull_in(self._x, self._u, self.scene.P, self.scene.F):
-            flags[health.EV_PULL_IN] = 1
-        rising = (flags == 1) & (self._active == 0)
-        self._active[:] = flags
-        if not rising.any():
+        if not rising:
             return ()
         new = []
-        for k in np.flatnonzero(rising):
+        for k in range(health.N_EVENTS):
+            if not rising >> k & 1:
+                continue
             name = health.EVENT_NAMES[k]
             new.append(HealthEvent(name, self.t_s, _DETAIL[name] + f" (solver {self.solver}, step {h:g} s, "
                                    f"{taken}/{self.n_substeps} sub-steps)", name in health.FATAL))
