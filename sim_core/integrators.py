@@ -19,7 +19,7 @@ import numpy as np
 
 from . import model
 
-__all__ = ["Method", "METHODS", "EXPLICIT", "LINEARLY_IMPLICIT", "step", "step_w", "step_ws", "workspace",
+__all__ = ["Method", "METHODS", "EXPLICIT", "LINEARLY_IMPLICIT", "step_w", "step_ws", "workspace",
            "tableau_arrays"]
 
 
@@ -75,50 +75,14 @@ def tableau_arrays(method: Method):
 _jit = nb.njit(cache=True, error_model="numpy")
 
 
-@_jit
-def _lu_solve_inplace(M, bvec):
-    """Solve M z = bvec for small dense M by Gaussian elimination with partial pivoting.
-
-    M and bvec are overwritten; the solution is returned in bvec.
-    """
-    n = bvec.shape[0]
-    for col in range(n):
-        piv = col
-        big = abs(M[col, col])
-        for r in range(col + 1, n):
-            if abs(M[r, col]) > big:
-                big = abs(M[r, col])
-                piv = r
-        if piv != col:
-            for j in range(n):
-                tmp = M[col, j]
-                M[col, j] = M[piv, j]
-                M[piv, j] = tmp
-            tmp = bvec[col]
-            bvec[col] = bvec[piv]
-            bvec[piv] = tmp
-        inv = 1.0 / M[col, col]
-        for r in range(col + 1, n):
-            fac = M[r, col] * inv
-            if fac != 0.0:
-                for j in range(col, n):
-                    M[r, j] -= fac * M[col, j]
-                bvec[r] -= fac * bvec[col]
-    for r in range(n - 1, -1, -1):
-        acc = bvec[r]
-        for j in range(r + 1, n):
-            acc -= M[r, j] * bvec[j]
-        bvec[r] = acc / M[r, r]
-
-
 @nb.njit(cache=True, error_model="numpy", inline="always")
 def _lu_factor_inplace(M, piv):
     """LINPACK-style LU with partial pivoting of M in place (multipliers below the diagonal,
     never swapped afterwards; piv[k] = row swapped with k at step k).
 
-    Together with ``_lu_apply`` it performs exactly the floating-point operations of
-    ``_lu_solve_inplace`` in the same order, so a factor-once / solve-many W-method step is
-    bit-for-bit the solve-every-stage one."""
+    Together with ``_lu_apply`` it performs exactly the floating-point operations of an
+    eliminating solve in the same order (tests/core/test_integrators.py), so a factor-once /
+    solve-many W-method step is bit-for-bit the solve-every-stage one."""
     n = M.shape[0]
     for col in range(n):
         p = col
@@ -178,13 +142,6 @@ def jacobian_fd_ws(x, u, P, F, f0, J, xp, fp):
         xp[j] = x[j]
 
 
-@_jit
-def jacobian_fd(x, u, P, F, f0, J):
-    """Forward-difference Jacobian of model.rhs at x (f0 = rhs(x)) into J."""
-    n = x.shape[0]
-    jacobian_fd_ws(x, u, P, F, f0, J, np.empty(n), np.empty(n))
-
-
 def workspace(n_states: int, n_stages: int = 4):
     """Preallocated buffers for ``step_ws``: (K[s, n], xs, f0, xp, fp, LU[n, n], piv, lu_key).
 
@@ -196,13 +153,6 @@ def workspace(n_states: int, n_stages: int = 4):
 def _workspace(n, s):
     return (np.zeros((s, n)), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty((n, n)),
             np.zeros(n, dtype=np.int64), np.zeros(3))
-
-
-@_jit
-def step(kind, A, w, C, gamma, x, u, P, F, h, x_new):
-    """One step of size h from x with input u held; writes x_new (Jacobian fresh each step)."""
-    J = np.empty((x.shape[0], x.shape[0]))
-    step_w(kind, A, w, C, gamma, x, u, P, F, h, x_new, J, True)
 
 
 @_jit

@@ -2,6 +2,7 @@
 the factor-once W solve against the eliminate-every-stage one, tableau consistency."""
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -66,6 +67,42 @@ def test_order_test_can_fail(smooth):
     assert abs(order - METHODS["rk4"].order) > 0.3
 
 
+@nb.njit(cache=False, error_model="numpy")
+def _eliminating_solve(M, bvec):
+    """Solve M z = bvec for small dense M by Gaussian elimination with partial pivoting.
+
+    M and bvec are overwritten; the solution is returned in bvec.
+    """
+    n = bvec.shape[0]
+    for col in range(n):
+        piv = col
+        big = abs(M[col, col])
+        for r in range(col + 1, n):
+            if abs(M[r, col]) > big:
+                big = abs(M[r, col])
+                piv = r
+        if piv != col:
+            for j in range(n):
+                tmp = M[col, j]
+                M[col, j] = M[piv, j]
+                M[piv, j] = tmp
+            tmp = bvec[col]
+            bvec[col] = bvec[piv]
+            bvec[piv] = tmp
+        inv = 1.0 / M[col, col]
+        for r in range(col + 1, n):
+            fac = M[r, col] * inv
+            if fac != 0.0:
+                for j in range(col, n):
+                    M[r, j] -= fac * M[col, j]
+                bvec[r] -= fac * bvec[col]
+    for r in range(n - 1, -1, -1):
+        acc = bvec[r]
+        for j in range(r + 1, n):
+            acc -= M[r, j] * bvec[j]
+        bvec[r] = acc / M[r, r]
+
+
 @settings(max_examples=60, deadline=None)
 @given(st.integers(min_value=1, max_value=7), st.integers(min_value=0, max_value=2**31 - 1))
 def test_lu_factor_then_apply_is_bitwise_the_eliminating_solve(n, seed):
@@ -73,7 +110,7 @@ def test_lu_factor_then_apply_is_bitwise_the_eliminating_solve(n, seed):
     M = rng.normal(size=(n, n)) + n * np.eye(n) * rng.choice([0.0, 1.0])
     b = rng.normal(size=n)
     M1, b1 = M.copy(), b.copy()
-    integrators._lu_solve_inplace(M1, b1)
+    _eliminating_solve(M1, b1)
     M2, b2 = M.copy(), b.copy()
     piv = np.zeros(n, dtype=np.int64)
     integrators._lu_factor_inplace(M2, piv)
