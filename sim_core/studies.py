@@ -134,6 +134,24 @@ def _write_tables(out_dir: Path, name: str, tables: dict) -> list[Path]:
     return files
 
 
+def _stroke_and_panel(tables: dict, names: tuple, title: str, lower: str, lower_scale: float, lower_label: str,
+                      xlabel: str, sharex):
+    """2 x 2 figure: stroke [mm] above ``lower`` (scaled) below, one column per table in ``names``."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(2, 2, figsize=(11, 6), sharex=sharex)
+    for col, name in enumerate(names):
+        tb = tables[name]
+        axes[0, col].plot(tb["t_s"], tb["stroke_m"] * 1e3)
+        axes[0, col].set_ylabel("stroke [mm]")
+        axes[0, col].set_title(title.format(name))
+        axes[1, col].plot(tb["t_s"], tb[lower] * lower_scale)
+        axes[1, col].set_ylabel(lower_label)
+        axes[1, col].set_xlabel(xlabel)
+        for a in axes[:, col]:
+            a.grid(alpha=0.3)
+    return fig
+
+
 def _finish(name: str, summary: dict, tables: dict, figs: dict, out_dir: Path | None, t_start: float,
             quick: bool) -> StudyResult:
     """Write CSV tables, PNG figures and the JSON summary; return the StudyResult."""
@@ -516,18 +534,8 @@ def fig8(out_dir: Path | None = DEFAULT_OUT, quick: bool = False, progress: bool
         "overshoot_square_mm": float(_overshoot(tables["square"]) * 1e3),
         "dt_s": dt,
     }
-    plt = _pyplot()
-    fig, axes = plt.subplots(2, 2, figsize=(11, 6), sharex="col")
-    for col, name in enumerate(("square", "sine_half_wave")):
-        tb = tables[name]
-        axes[0, col].plot(tb["t_s"], tb["stroke_m"] * 1e3)
-        axes[0, col].set_ylabel("stroke [mm]")
-        axes[0, col].set_title(f"Fig 8: {name}")
-        axes[1, col].plot(tb["t_s"], tb["current_top_a"] * 1e6)
-        axes[1, col].set_ylabel("top current [uA]")
-        axes[1, col].set_xlabel("t [s]")
-        for a in axes[:, col]:
-            a.grid(alpha=0.3)
+    fig = _stroke_and_panel(tables, ("square", "sine_half_wave"), "Fig 8: {}", "current_top_a", 1e6,
+                            "top current [uA]", "t [s]", sharex="col")
     return _finish("fig8", summary, tables, {"fig8": fig}, out_dir, t0, quick)
 
 
@@ -782,18 +790,8 @@ def fig16(out_dir: Path | None = DEFAULT_OUT, quick: bool = False, progress: boo
                          "stroke_pp_mm": ce.stroke_pp_m * 1e3, "p_out_mw": ce.p_out_w * 1e3,
                          "es_min_at_stroke_mm": float(r["stroke_m"][m][np.argmin(r["strain_energy_j"][m])] * 1e3)}
     summary["kinetic_to_strain_swing_ratio"] = summary["square"]["kinetic_to_strain_swing_ratio"]
-    plt = _pyplot()
-    fig, axes = plt.subplots(2, 2, figsize=(11, 6), sharex=True)
-    for col, name in enumerate(("square", "sine")):
-        tb = tables[name]
-        axes[0, col].plot(tb["t_s"], tb["stroke_m"] * 1e3)
-        axes[0, col].set_ylabel("stroke [mm]")
-        axes[0, col].set_title(f"Fig 16: {name}, 1 Hz, c = 10 N s/m")
-        axes[1, col].plot(tb["t_s"], tb["strain_energy_j"] * 1e3)
-        axes[1, col].set_ylabel("E_s [mJ]")
-        axes[1, col].set_xlabel("t in cycle [s]")
-        for a in axes[:, col]:
-            a.grid(alpha=0.3)
+    fig = _stroke_and_panel(tables, ("square", "sine"), "Fig 16: {}, 1 Hz, c = 10 N s/m", "strain_energy_j", 1e3,
+                            "E_s [mJ]", "t in cycle [s]", sharex=True)
     return _finish("fig16", summary, tables, {"fig16": fig}, out_dir, t0, quick)
 
 
