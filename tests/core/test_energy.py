@@ -60,3 +60,20 @@ def test_cycle_energetics_definitions():
     gap = reduced_duty_pair(3000.0, 1.0, 0.2)
     e2 = energetics.cycle_energetics(runs.simulate(scene, "rk4", 1e-3, duration_s=5.0, drive=gap), gap)
     assert 0 < e2.passive_fraction < 1 and e2.w_out_j < e.w_out_j
+
+
+def test_batch_energetics_agree_with_the_offline_run():
+    """The compiled batch reduction (kernels.run_batch) and energetics.cycle_energetics are two
+    implementations of eqs 17-22; on the same scenario and grid they must agree."""
+    scene = load_scene("mass_dashpot")
+    gap = reduced_duty_pair(3000.0, 1.0, 0.3)
+    res = runs.run_batch(scene, scene.P[None, :], [gap], "ros2", n_cycles=4, steps_per_cycle=1000)[0]
+    from sim_core.kernels import BATCH_NAMES
+    col = {n: res[k] for k, n in enumerate(BATCH_NAMES)}
+    e = energetics.cycle_energetics(runs.simulate(scene, "ros2", 1e-3, duration_s=4.0, drive=gap), gap)
+    assert col["w_out_j"] == pytest.approx(e.w_out_j, rel=1e-9)
+    assert col["e_in_j"] == pytest.approx(e.e_in_j, rel=1e-9)
+    assert col["e_in_recovery_j"] == pytest.approx(e.e_in_recovery_j, rel=1e-9)
+    assert col["w_passive_j"] == pytest.approx(e.w_passive_j, rel=1e-9)
+    assert col["stroke_pp_m"] == pytest.approx(e.stroke_pp_m, rel=1e-9)
+    assert col["es_swing_j"] == pytest.approx(e.es_swing_j, rel=1e-9)
