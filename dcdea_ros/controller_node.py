@@ -24,6 +24,7 @@ from typing import Any
 
 import rclpy
 from rclpy.clock import Clock, ClockType
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64
@@ -232,7 +233,9 @@ def main(argv: list[str] | None = None) -> int:
         except Exception as exc:  # noqa: BLE001 - ConfigError / rclpy parameter errors name the field
             print(f"controller_node: error: {exc}", file=sys.stderr)
             return 2
-        spin_until_shutdown(lambda: rclpy.spin(node))
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        spin_until_shutdown(executor)
         return 0
     finally:
         if node is not None:

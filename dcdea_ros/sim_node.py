@@ -615,7 +615,7 @@ def main(argv: list[str] | None = None) -> int:
         gc.collect()
         gc.freeze()
         node.start()
-        spin_until_shutdown(executor.spin)
+        spin_until_shutdown(executor)
         return 0
     finally:
         if node is not None:

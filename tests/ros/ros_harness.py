@@ -42,7 +42,8 @@ class NodeProcess:
         self.name = name
         self.log_path = log_dir / f"{name}.log"
         self._log = open(self.log_path, "w+")
-        self.proc = subprocess.Popen([sys.executable, "-m", module, "--ros-args", *ros_args], env=env,
+        # -X faulthandler: a node that hangs is sent SIGABRT by stop(), which dumps every thread's stack
+        self.proc = subprocess.Popen([sys.executable, "-X", "faulthandler", "-m", module, "--ros-args", *ros_args], env=env,
                                      stdout=self._log, stderr=subprocess.STDOUT, cwd=log_dir)
 
     def output(self) -> str:
@@ -58,8 +59,12 @@ class NodeProcess:
             try:
                 self.proc.wait(timeout_s)
             except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+                self.proc.send_signal(signal.SIGABRT)  # faulthandler prints where each thread is stuck
+                try:
+                    self.proc.wait(10.0)
+                except subprocess.TimeoutExpired:
+                    self.proc.kill()
+                    self.proc.wait()
                 raise AssertionError(f"{self.name} did not exit within {timeout_s} s of {sig!r}:\n{self.output()}")
         return self.proc.returncode
 

@@ -1,0 +1,60 @@
+"""spin_until_shutdown ends once the context is shut down, even if the executor's wait is never woken.
+
+Under load we saw rclpy's wait set stay asleep after a SIGTERM had already shut the context down
+(1 in ~40 runs); the node then never exited. The policy under test: every wait is bounded, so the
+context is re-checked at least every SHUTDOWN_POLL_S.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+from dcdea_ros.shutdown import SHUTDOWN_POLL_S, spin_until_shutdown  # noqa: E402
+
+
+class DeafExecutor:
+    """An executor whose wait is never woken by a shutdown: it returns only when its timeout ends."""
+
+    def __init__(self, context):
+        self.context = context
+        self.timeouts: list[float | None] = []
+
+    def spin_once(self, timeout_sec=None):
+        self.timeouts.append(timeout_sec)
+        if timeout_sec is None or timeout_sec < 0:
+            time.sleep(10.0)  # an unbounded wait that missed its wake-up
+            raise AssertionError("an unbounded wait was used")
+        time.sleep(timeout_sec)
+
+
+def test_a_lost_wake_up_still_ends_the_spin_within_the_poll_bound():
+    context = rclpy.context.Context()
+    rclpy.init(context=context)
+    executor = DeafExecutor(context)
+    threading.Timer(0.3, context.shutdown).start()
+    t0 = time.monotonic()
+    spin_until_shutdown(executor)
+    elapsed = time.monotonic() - t0
+    assert not context.ok()
+    assert all(t is not None and 0 < t <= SHUTDOWN_POLL_S for t in executor.timeouts)
+    assert elapsed < 0.3 + SHUTDOWN_POLL_S + 1.0  # failure bound, generous for a loaded machine
+
+
+def test_errors_while_the_context_is_up_propagate():
+    context = rclpy.context.Context()
+    rclpy.init(context=context)
+
+    class Broken(DeafExecutor):
+        def spin_once(self, timeout_sec=None):
+            raise RuntimeError("a bug in a callback")
+
+    try:
+        with pytest.raises(RuntimeError, match="a bug"):
+            spin_until_shutdown(Broken(context))
+    finally:
+        context.try_shutdown()
