@@ -19,6 +19,8 @@
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
   <exec_depend>robot_state_publisher</exec_depend>
+  <!-- rosdep keys below: each checked against ros/rosdistro rosdep/python.yaml (snapshot 2026-08-22);
+       rosbags and mcap-ros2-support are pip-installed keys there -->
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-numba</exec_depend>
@@ -29,6 +31,8 @@
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
+  <!-- the independent MCAP reader of tests/test_bag_io.py (pulls in mcap) -->
+  <test_depend>mcap-ros2-support</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

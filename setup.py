@@ -65,6 +65,8 @@ setup(
         "ros": ROS_REQUIRES,
         "test": ["pytest", "hypothesis", "mcap", "mcap-ros2-support"],
     },
+    license="Apache-2.0",
+    license_files=["LICENSE"],
     zip_safe=False,
     entry_points={"console_scripts": [f"{exe} = {target}" for exe, target in EXECUTABLES.items()]},
 )
