@@ -232,8 +232,9 @@ def test_two_real_devices_side_by_side_are_recorded_and_plotted(tmp_path, domain
     for ns in ("/leg_left", "/leg_right"):
         sims.append(RosProcess.python_module("dcdea_ros.sim_node", domain, "--ros-args", "-r", f"__ns:={ns}"))
         _STARTED.append(sims[-1])
-    for ns in ("/leg_left", "/leg_right"):
-        rec.wait_for_line(f"recorder: matched {ns}/dcdea/state", 120)
+    for ns in ("/leg_left", "/leg_right"):  # each topic matches on its own (a loaded machine: ~0.5 s apart)
+        for name in ("dcdea/state", "joint_states"):
+            rec.wait_for_line(f"recorder: matched {ns}/{name}", 120)
     counts = {"/leg_left": 0, "/leg_right": 0}
     with ros_context(domain) as node:
         qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)

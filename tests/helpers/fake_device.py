@@ -11,10 +11,12 @@ import signal
 import sys
 
 import rclpy
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
+from dcdea_ros.shutdown import spin_until_shutdown
 from msg_defs import interface as api
 from msg_defs.qos import qos_for
 
@@ -46,10 +48,10 @@ def main() -> int:
             print(f"alive {state['n']}", flush=True)
 
     node.create_timer(1.0 / rate, tick)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
     try:
-        rclpy.spin(node)
-    except Exception:  # noqa: BLE001 - shutdown by signal
-        pass
+        spin_until_shutdown(executor)
     finally:
         rclpy.try_shutdown()
     return 0
