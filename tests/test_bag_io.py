@@ -92,7 +92,8 @@ def test_mcap_bag_reads_with_the_independent_reader(tmp_path):
 
 @settings(max_examples=40, deadline=None)
 @given(st.lists(st.floats(allow_nan=False, width=64), min_size=0, max_size=4),
-       st.lists(st.text(max_size=8), min_size=0, max_size=3))
+       # ROS strings are C strings: rclpy ends them at an embedded NUL, so NUL is not a ROS string character
+       st.lists(st.text(st.characters(blacklist_characters="\x00"), max_size=8), min_size=0, max_size=3))
 def test_joint_state_serialization_matches_rclpy_content(values, names):
     """Our CDR decodes (by rclpy) to the message we started from, and raw rclpy bytes are made canonical."""
     from rclpy.serialization import deserialize_message
