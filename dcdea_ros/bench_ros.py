@@ -11,7 +11,10 @@ every change is visible in the published ``top_supply_voltage_v``), and reports 
 * overruns (wakes that found more than one step due), overrun steps and resyncs;
 * CPU share of the sim_node process (/proc utime + stime over wall time; 1.0 = one core);
 * the machine's own jitter in the same window: a bare Python 1 kHz sleep loop (no ROS) run
-  alongside, so that a loaded machine is told apart from the node;
+  alongside, so that a loaded machine is told apart from the node; its CPU share too, the cost
+  of the wakes alone (on the 2-vCPU Firecracker VM of our CI, 60-90 us of CPU per wake);
+* the wake penalty: CPU time of one sim_core step + outputs, warm and right after a 0.5 ms sleep
+  (on that VM the same work costs ~6x more after a wake);
 * command-to-state latency across processes: (a) to the simulated instant that first reflects
   the command (node stamp epoch + t_s - send time), (b) end to end, until this process receives
   the first published state carrying it (includes waiting for the next publish instant).
@@ -48,6 +51,7 @@ _BASELINE = '''
 import json, sys, time
 period, duration = float(sys.argv[1]), float(sys.argv[2])
 late = []
+c0 = time.process_time()
 t0 = nxt = time.monotonic()
 while nxt - t0 < duration:
     nxt += period
@@ -55,10 +59,40 @@ while nxt - t0 < duration:
     if d > 0:
         time.sleep(d)
     late.append(time.monotonic() - nxt)
+cpu = (time.process_time() - c0) / (time.monotonic() - t0)
 late.sort()
 n = len(late)
-print(json.dumps({"p50_ms": late[n // 2] * 1e3, "p99_ms": late[int(0.99 * (n - 1))] * 1e3, "max_ms": late[-1] * 1e3}))
+print(json.dumps({"p50_ms": late[n // 2] * 1e3, "p99_ms": late[int(0.99 * (n - 1))] * 1e3, "max_ms": late[-1] * 1e3,
+                  "cpu_share": cpu}))
 '''
+
+
+def wake_penalty(scene: str, solver: str = "ros2", dt_s: float = 1e-3, n: int = 2000, sleep_s: float = 5e-4) -> dict:
+    """CPU time of one core step + outputs, warm (back to back) and right after a ``sleep_s`` sleep.
+
+    The node sleeps before every step; on a VM a wake can leave caches, TLB and branch predictors
+    cold, and the same work then costs several times more. This is what that costs here, with no
+    ROS involved (thread CPU time around the work only; the sleep itself is not counted).
+    """
+    from sim_core.scene import load_scene
+    from sim_core.simulator import Simulator
+
+    sim = Simulator(load_scene(scene), solver=solver)
+    u = np.array([3000.0, 0.0])
+    for _ in range(n):  # compile and settle
+        sim.step(u, dt_s)
+    result = {}
+    for mode in ("warm", "after_sleep"):
+        total = 0.0
+        for _ in range(n):
+            if mode == "after_sleep":
+                time.sleep(sleep_s)
+            t0 = time.thread_time()
+            sim.step(u, dt_s)
+            sim.outputs()
+            total += time.thread_time() - t0
+        result[f"core_step_cpu_{mode}_us"] = round(total / n * 1e6, 2)
+    return result
 
 
 def _pct(values, q):
@@ -203,6 +237,8 @@ def run_bench(args) -> dict:
         "baseline_sleep_loop_lateness_p50_ms": round(base["p50_ms"], 3),
         "baseline_sleep_loop_lateness_p99_ms": round(base["p99_ms"], 3),
         "baseline_sleep_loop_lateness_max_ms": round(base["max_ms"], 3),
+        # what 1000 wakes a second cost on this machine with no work and no ROS: the floor under the node's share
+        "baseline_sleep_loop_cpu_share": round(base["cpu_share"], 4),
         "sim_node_exit_status": rc, "load_average_1min": round(os.getloadavg()[0], 2), "cpus": os.cpu_count(),
         "note": "jitter and overruns: from a statistics reset at the start of the window to the report after it",
     }
@@ -220,6 +256,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="out/bench_ros")
     args = ap.parse_args(argv)
     res = run_bench(args)
+    res.update(wake_penalty(args.scene))
     out = Path(args.out)
     (out / "bench_ros.json").write_text(json.dumps(res, indent=2))
     with open(out / "bench_ros.csv", "w", newline="") as f:
