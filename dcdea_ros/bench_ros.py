@@ -12,9 +12,9 @@ every change is visible in the published ``top_supply_voltage_v``), and reports 
 * CPU share of the sim_node process (/proc utime + stime over wall time; 1.0 = one core);
 * the machine's own jitter in the same window: a bare Python 1 kHz sleep loop (no ROS) run
   alongside, so that a loaded machine is told apart from the node; its CPU share too, the cost
-  of the wakes alone (on the 2-vCPU Firecracker VM of our CI, 60-90 us of CPU per wake);
+  of the wakes alone (on the 2-vCPU Firecracker VM of our CI, ~80 us of CPU per wake);
 * the wake penalty: CPU time of one sim_core step + outputs, warm and right after a 0.5 ms sleep
-  (on that VM the same work costs ~6x more after a wake);
+  (on that VM the same work costs ~4x more after a wake);
 * command-to-state latency across processes: (a) to the simulated instant that first reflects
   the command (node stamp epoch + t_s - send time), (b) end to end, until this process receives
   the first published state carrying it (includes waiting for the next publish instant).
@@ -45,6 +45,19 @@ __all__ = ["main", "run_bench"]
 def _cpu_seconds(pid: int) -> float:
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _thread_cpu_seconds(pid: int) -> dict[str, float]:
+    """CPU seconds per OS thread name (summed over threads of one name), from schedstat (ns)."""
+    out: dict[str, float] = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            name = (task / "comm").read_text().strip()
+            ns = int((task / "schedstat").read_text().split()[0])
+        except (OSError, ValueError, IndexError):
+            continue  # a thread that ended, or no schedstat on this kernel
+        out[name] = out.get(name, 0.0) + ns * 1e-9
+    return out
 
 
 _BASELINE = '''
@@ -163,7 +176,7 @@ def run_bench(args) -> dict:
         # the machine's own jitter over the same window: a bare Python 1 kHz sleep loop, no ROS
         baseline = subprocess.Popen([sys.executable, "-c", _BASELINE, str(1.0 / args.control_rate_hz),
                                      str(args.duration_s)], stdout=subprocess.PIPE, text=True)
-        cpu0, wall0 = _cpu_seconds(proc.pid), time.monotonic()
+        cpu0, wall0, threads0 = _cpu_seconds(proc.pid), time.monotonic(), _thread_cpu_seconds(proc.pid)
         n_recv0 = len(received)
         t_d0, d0 = diags[-1]
         sends = []  # (send wall ns, value)
@@ -178,7 +191,7 @@ def run_bench(args) -> dict:
                 pub.publish(Float64(data=value))
                 next_cmd += args.command_period_s
             ex.spin_once(timeout_sec=max(0.0, min(next_cmd, end) - time.monotonic()))
-        wall1, cpu1 = time.monotonic(), _cpu_seconds(proc.pid)
+        wall1, cpu1, threads1 = time.monotonic(), _cpu_seconds(proc.pid), _thread_cpu_seconds(proc.pid)
         t_wait = time.monotonic() + 2.5  # one more diagnostics report after the run
         n_now = len(diags)
         while time.monotonic() < t_wait and len(diags) <= n_now:
@@ -229,6 +242,9 @@ def run_bench(args) -> dict:
         "overrun_steps": int(d1["overrun_steps"]) - int(d0["overrun_steps"]),
         "resyncs": int(d1["resyncs"]) - int(d0["resyncs"]),
         "cpu_share_of_one_core": round((cpu1 - cpu0) / span, 4),
+        # per OS thread name: dcdea_step (the stepping thread), python (the executor), dds.* (Fast DDS)
+        **{f"cpu_share_thread_{name}": round((threads1[name] - threads0.get(name, 0.0)) / span, 4)
+           for name in sorted(threads1) if threads1[name] - threads0.get(name, 0.0) > 1e-3 * span},
         "commands_sent": len(sends), "latency_samples": len(lat_state),
         "latency_to_state_p50_ms": round(_pct(lat_state, 50), 3), "latency_to_state_p99_ms": round(_pct(lat_state, 99), 3),
         "latency_to_state_max_ms": round(max(lat_state), 3) if lat_state else float("nan"),

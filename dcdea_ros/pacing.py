@@ -17,7 +17,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Histogram", "Pacer"]
+__all__ = ["Histogram", "Pacer", "name_os_thread"]
+
+
+def name_os_thread(name: str) -> bool:
+    """Give the calling thread an OS-visible name (Linux prctl PR_SET_NAME, at most 15 bytes), so
+    ``top -H`` and /proc/<pid>/task/*/comm tell the stepping thread apart; False where unsupported."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(15, name.encode()[:15], 0, 0, 0) == 0  # 15 = PR_SET_NAME
+    except (OSError, AttributeError):
+        return False
 
 
 class Histogram:

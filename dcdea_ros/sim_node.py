@@ -33,7 +33,7 @@ from sim_core.scene import load_scene
 from sim_core.simulator import Simulator
 
 from dcdea_ros.command_rules import CommandGuard, InputRules, Verdict
-from dcdea_ros.pacing import Pacer
+from dcdea_ros.pacing import Pacer, name_os_thread
 from dcdea_ros.shutdown import spin_until_shutdown
 from dcdea_ros.ros_params import (NodeParam, choices_validator, declare_model_params, declare_node_params,
                                   unknown_overrides)
@@ -288,6 +288,7 @@ class SimNode(Node):
             self._thread.join(timeout=5.0)
 
     def _run(self) -> None:
+        name_os_thread("dcdea_step")
         try:
             self._loop()
         except Exception:  # noqa: BLE001 - a publish after shutdown, or a bug: never a silent death

@@ -66,3 +66,25 @@ def test_histogram_percentiles():
     assert h.percentile(0.5) == pytest.approx(4.9e-3, abs=2e-5)  # the 50th of 100 values
     assert h.max_s == pytest.approx(9.9e-3)
     assert h.percentile(0.99) <= h.max_s
+
+
+def test_name_os_thread_is_visible_in_proc():
+    import sys
+    import threading
+    from pathlib import Path
+
+    from dcdea_ros.pacing import name_os_thread
+
+    seen = {}
+
+    def body():
+        seen["ok"] = name_os_thread("dcdea_test_thr")
+        seen["comm"] = Path(f"/proc/self/task/{threading.get_native_id()}/comm").read_text().strip()
+
+    t = threading.Thread(target=body)
+    t.start()
+    t.join()
+    if not sys.platform.startswith("linux"):
+        assert seen["ok"] is False
+    else:
+        assert seen["ok"] and seen["comm"] == "dcdea_test_thr"
