@@ -68,6 +68,8 @@ README's interface table (from `msg_defs`).
 * **Real-time priority.** `realtime_priority` > 0 runs the stepping thread under SCHED_FIFO
   (needs CAP_SYS_NICE); the executor thread stays at normal priority.
 * **Shutdown.** SIGINT or SIGTERM: the stepping thread stops, the node is destroyed, exit 0.
+  The executor waits at most 0.1 s at a time (`dcdea_ros.shutdown`), so a signal whose wake-up
+  the middleware loses still ends the process.
 
 """
 
