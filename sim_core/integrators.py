@@ -165,6 +165,16 @@ def step_w(kind, A, w, C, gamma, x, u, P, F, h, x_new, J, refresh):
 
 
 @nb.njit(cache=True, error_model="numpy", inline="always")
+def _stage_point(x, h, A, K, i, xs):
+    """xs = x + h * sum_{j<i} A[i, j] K[j]: the point where stage i evaluates the vector field."""
+    for q in range(x.shape[0]):
+        acc = x[q]
+        for j in range(i):
+            acc += h * A[i, j] * K[j, q]
+        xs[q] = acc
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
 def step_ws(kind, A, w, C, gamma, x, u, P, F, h, x_new, J, refresh, K, xs, f0, xp, fp, LU, piv, lu_key):
     """``step_w`` on preallocated buffers (see ``workspace``). For Rosenbrock methods
     W = I - gamma h J is factorised once and reused while J, h and gamma stay the same
@@ -173,11 +183,7 @@ def step_ws(kind, A, w, C, gamma, x, u, P, F, h, x_new, J, refresh, K, xs, f0, x
     s = w.shape[0]
     if kind == 0:
         for i in range(s):
-            for q in range(n):
-                acc = x[q]
-                for j in range(i):
-                    acc += h * A[i, j] * K[j, q]
-                xs[q] = acc
+            _stage_point(x, h, A, K, i, xs)
             model.rhs(xs, u, P, F, K[i])
     else:
         model.rhs(x, u, P, F, f0)
@@ -197,11 +203,7 @@ def step_ws(kind, A, w, C, gamma, x, u, P, F, h, x_new, J, refresh, K, xs, f0, x
                 for q in range(n):
                     K[0, q] = f0[q]
             else:
-                for q in range(n):
-                    acc = x[q]
-                    for j in range(i):
-                        acc += h * A[i, j] * K[j, q]
-                    xs[q] = acc
+                _stage_point(x, h, A, K, i, xs)
                 model.rhs(xs, u, P, F, K[i])
                 for j in range(i):
                     for q in range(n):
