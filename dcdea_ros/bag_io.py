@@ -666,13 +666,6 @@ def _rewrite_sqlite_metadata(bag: Path, db3: Path) -> None:
 # Offline runs -> bag (``dcdea simulate ... --bag OUT``)
 
 
-def _join(namespace: str, name: str) -> str:
-    if name.startswith("/"):
-        return name
-    ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
-    return f"{ns}/{name}"
-
-
 def _output_values(out: Any) -> dict[str, float]:
     """``msg_defs.convert.output_values`` without ROS imports: labels of ``STATE_FIELDS``."""
     from msg_defs.interface import STATE_FIELDS
@@ -751,7 +744,7 @@ def write_offline_bag(path: str | os.PathLike, scene: Any, outputs_series: Itera
         names = {}
         for key in keys + (["clock"] if with_clock else []):
             spec = api.topic(key)
-            names[key] = _join(namespace, spec.name)
+            names[key] = api.absolute_name(namespace, spec.name)
             bag.add_topic(names[key], spec.type_name, _qos_from_spec(spec.qos))
         if getattr(scene, "name", None):
             bag._writer.set_custom_data("dcdea_ros.scene", str(scene.name))

@@ -41,7 +41,7 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-from dcdea_ros.bag_io import DEFAULT_CHUNK_INTERVAL_S, STORAGES, BagWriteError, BagWriter
+from dcdea_ros.bag_io import DEFAULT_CHUNK_INTERVAL_S, STORAGES, BagWriteError, BagWriter, rclpy_message_class
 from msg_defs import interface as api
 from msg_defs.qos import qos_for
 
@@ -54,16 +54,9 @@ DISCOVERY_PERIOD_S = 0.5
 DRAIN_MAX_S = 2.0
 
 
-def _join(namespace: str, name: str) -> str:
-    if name.startswith("/"):
-        return name
-    ns = namespace.rstrip("/")
-    return f"{ns}/{name}" if ns else f"/{name}"
-
-
 def device_topics(namespace: str) -> dict[str, api.TopicSpec]:
     """Absolute topic name -> spec of every device topic under ``namespace`` (plus /clock)."""
-    return {_join(namespace, spec.name): spec for spec in api.TOPICS}
+    return {api.absolute_name(namespace, spec.name): spec for spec in api.TOPICS}
 
 
 def _match_device_topic(name: str, type_names: list[str]) -> api.TopicSpec | None:
@@ -101,7 +94,9 @@ class Recorder(Node):
             description="fsync the bag file at every chunk flush", **ro))
 
         topics = [t for t in self.get_parameter("topics").value if t]
-        namespaces = [n for n in self.get_parameter("namespaces").value if n] or [self.get_namespace()]
+        # a relative namespace resolves under the recorder's own, as a relative topic name would
+        namespaces = [n if n.startswith("/") else self.resolve_topic_name(n)
+                      for n in self.get_parameter("namespaces").value if n] or [self.get_namespace()]
         self._discover = bool(self.get_parameter("discover").value) and not topics
         output = self.get_parameter("output").value or datetime.now().strftime("dcdea_bag_%Y%m%d_%H%M%S")
         storage = self.get_parameter("storage").value
@@ -140,8 +135,6 @@ class Recorder(Node):
     def _subscribe(self, name: str, type_name: str, qos: QoSProfile | None = None) -> None:
         if name in self._subs:
             return
-        from dcdea_ros.bag_io import rclpy_message_class
-
         try:
             msg_cls = rclpy_message_class(type_name)
             self.writer.add_topic(name, type_name, qos)
@@ -179,6 +172,8 @@ class Recorder(Node):
                 spec = _match_device_topic(name, types)
                 if spec is not None:
                     self._subscribe(name, spec.type_name, qos_for(spec))
+        if not self._discover and not self._pending:
+            self._scan_timer.cancel()  # every requested topic is subscribed: nothing left to look for
 
     # -- data --
     def _on_message(self, topic: str, data: bytes) -> None:

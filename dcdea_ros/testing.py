@@ -370,7 +370,7 @@ class VirtualDevice:
                 continue
             if outputs_only and (t.direction != "out" or t.key in ("joint_states", "diagnostics")):
                 continue  # joint_states: only with a leg; diagnostics: first published after start
-            names.append(t.name if t.name.startswith("/") else "/" + t.name)
+            names.append(api.absolute_name("/", t.name))
         return names
 
     def _sim_args(self) -> list[str]:
@@ -399,7 +399,7 @@ class VirtualDevice:
         from msg_defs import interface as api
         from msg_defs.qos import qos_for
 
-        state_topic = "/" + api.topic("state").name
+        state_topic = api.absolute_name("/", api.topic("state").name)
         cmd_specs = [api.topic(f"{ch}_voltage_cmd") for ch in api.CHANNELS]
         labels = [label for label, _ in api.STATE_FIELDS]
         handshake_ns = int(round(1e9 / self.controller_rate_hz))
@@ -460,7 +460,7 @@ class VirtualDevice:
 
             _spin_until(node, lambda: node.count_publishers(state_topic) >= 1 and recorder_matched(sim_topics),
                         self.startup_timeout_s, "the recorder to match the simulator's outputs", [sim, rec])
-            cmd_names = ["/" + s.name for s in cmd_specs]
+            cmd_names = [api.absolute_name("/", s.name) for s in cmd_specs]
             if self._driver is not None:
                 cmd_pubs.extend(node.create_publisher(Float64, n, qos_for(s)) for n, s in zip(cmd_names, cmd_specs))
                 _spin_until(node, lambda: bool(first) and recorder_matched(cmd_names)
@@ -503,8 +503,9 @@ class VirtualDevice:
         keys = sorted(k for k in seen if k <= end_ns)
         data = np.array([seen[k] for k in keys], dtype=float).reshape(len(keys), len(labels))
         run = DeviceRun({label: data[:, i] for i, label in enumerate(labels)})
-        series = read_series(self.bag, topics=["/" + api.topic("state").name, "/diagnostics"], keep_messages=True)
-        state = series.get("/" + api.topic("state").name)
+        state_topic = api.absolute_name("/", api.topic("state").name)
+        series = read_series(self.bag, topics=[state_topic, "/diagnostics"], keep_messages=True)
+        state = series.get(state_topic)
         in_bag = set()
         if state is not None and len(state):
             for i, t in enumerate(state["t_s"]):

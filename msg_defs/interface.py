@@ -23,6 +23,7 @@ __all__ = [
     "topic",
     "service",
     "topics_by_direction",
+    "absolute_name",
     "STATE_FIELDS",
     "BASE_FRAME_ID",
     "ROD_JOINT_NAME",
@@ -210,6 +211,15 @@ def service(key: str) -> ServiceSpec:
         return _SERVICES_BY_KEY[key]
     except KeyError:
         raise KeyError(f"unknown service key {key!r}; known: {sorted(_SERVICES_BY_KEY)}") from None
+
+
+def absolute_name(namespace: str, name: str) -> str:
+    """``name`` under the absolute ``namespace``: an absolute name stays; a relative one gets the
+    namespace ('', '/', 'leg_left', '/leg_left/' are the root and '/leg_left')."""
+    if name.startswith("/"):
+        return name
+    ns = namespace.strip("/")
+    return f"/{ns}/{name}" if ns else f"/{name}"
 
 
 def topics_by_direction(direction: str) -> tuple[TopicSpec, ...]:

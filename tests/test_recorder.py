@@ -53,9 +53,8 @@ def publishers(node, namespace):
     # Reliable like the device, deep enough for the whole burst (whatever msg_defs.OUTPUT_QOS offers):
     # what is under test is the recorder.
     qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-    ns = namespace.rstrip("/")
-    stroke = node.create_publisher(Float64, f"{ns}/{api.topic('stroke').name}", qos)
-    joints = node.create_publisher(JointState, f"{ns}/{api.topic('joint_states').name}", qos)
+    stroke = node.create_publisher(Float64, api.absolute_name(namespace, api.topic('stroke').name), qos)
+    joints = node.create_publisher(JointState, api.absolute_name(namespace, api.topic('joint_states').name), qos)
     return stroke, joints
 
 
@@ -103,6 +102,25 @@ def test_nothing_published_before_the_signal_is_lost(tmp_path, domain, signum, s
             got = [dec.data for _s, ch, _m, dec in make_reader(f, decoder_factories=[DecoderFactory()])
                    .iter_decoded_messages(topics=["/leg_left/dcdea/stroke"])]
         assert got == [float(i) for i in range(N)]
+
+
+def test_a_relative_namespace_is_recorded_once_under_its_absolute_name(tmp_path, domain):
+    """namespaces:=['leg_left'] names the same device as '/leg_left': one subscription per topic
+    (discovery must not add a second one), bag topics absolute."""
+    bag = tmp_path / "bag"
+    with ros_context(domain) as node:
+        pubs = publishers(node, "/leg_left")
+        rec = recorder(domain, bag, "namespaces:=['leg_left']")
+        for name in ("dcdea/stroke", "joint_states"):
+            rec.wait_for_line(f"recorder: matched /leg_left/{name}", 30)
+        wait_matched(pubs)
+        publish_all(node, pubs, N)
+        rec.send_signal(signal.SIGINT)
+        assert rec.wait(30) == 0, rec.output
+    series = bag_io.read_series(bag)
+    assert all(name.startswith("/") for name in series), sorted(series)  # no 'leg_left/...' twin
+    assert sorted(name for name in series if len(series[name])) == ["/leg_left/dcdea/stroke", "/leg_left/joint_states"]
+    assert series["/leg_left/dcdea/stroke"]["data"].tolist() == [float(i) for i in range(N)]
 
 
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
@@ -191,17 +209,14 @@ def _limit_file_size():  # the child's bag file may not exceed 64 KiB: a full di
 def test_full_disk_is_a_clear_error_and_the_device_keeps_running(tmp_path, domain):
     bag = tmp_path / "bag"
     dev = RosProcess([sys.executable, str(HELPERS / "fake_device.py"), "/dev", "500"], domain)
-    _STARTED.append(dev)
-    try:
-        rec = recorder(domain, bag, "namespaces:=['/dev']", "chunk_interval_s:=0.05", preexec_fn=_limit_file_size)
-        assert rec.wait(120) == 1, rec.output
-        assert "cannot write bag" in rec.output and str(bag) in rec.output and "EFBIG" in rec.output, rec.output
-        line = dev.wait_for_line("alive", 30)  # the device is unaffected
-        n = int(line.split()[1])
-        dev.wait_for_line(f"alive {n + 100}", 30)
-        assert dev.alive
-    finally:
-        assert dev.stop(signal.SIGINT) == 0 or True
+    _STARTED.append(dev)  # the domain fixture stops it
+    rec = recorder(domain, bag, "namespaces:=['/dev']", "chunk_interval_s:=0.05", preexec_fn=_limit_file_size)
+    assert rec.wait(120) == 1, rec.output
+    assert "cannot write bag" in rec.output and str(bag) in rec.output and "EFBIG" in rec.output, rec.output
+    line = dev.wait_for_line("alive", 30)  # the device is unaffected
+    n = int(line.split()[1])
+    dev.wait_for_line(f"alive {n + 100}", 30)
+    assert dev.alive
     # what was flushed before the failure is still readable
     recovered = bag_io.recover_bag(bag)
     assert bag_io.bag_summary(recovered)["messages"] > 0

@@ -22,6 +22,7 @@ from pathlib import Path
 import pytest
 
 from dcdea_ros.testing import claim_domain_id
+from msg_defs.interface import absolute_name
 
 REPO = Path(__file__).resolve().parents[2]
 START_TIMEOUT_S = 60.0  # first start compiles numba kernels
@@ -137,7 +138,7 @@ class Graph:
         from msg_defs.interface import QosSpec
         log = StateLog()
         # a deep reader cache: a test process descheduled for a while must not lose samples
-        self.node.create_subscription(Float64MultiArray, _ns(ns, topic("state").name), log.add,
+        self.node.create_subscription(Float64MultiArray, absolute_name(ns, topic("state").name), log.add,
                                       to_qos_profile(QosSpec("reliable", 20000)))
         return log
 
@@ -145,7 +146,7 @@ class Graph:
         from std_msgs.msg import Float64
         from msg_defs.interface import topic
         from msg_defs.qos import qos_for
-        return [self.node.create_publisher(Float64, _ns(ns, topic(f"{ch}_voltage_cmd").name),
+        return [self.node.create_publisher(Float64, absolute_name(ns, topic(f"{ch}_voltage_cmd").name),
                                            qos_for(topic(f"{ch}_voltage_cmd"))) for ch in ("top", "bottom")]
 
     def diagnostics(self, ns: str = "") -> dict:
@@ -159,7 +160,7 @@ class Graph:
             for st in msg.status:
                 latest[st.name] = (st.level[0] if isinstance(st.level, bytes) else st.level, st.message,
                                    {kv.key: kv.value for kv in st.values})
-        self.node.create_subscription(DiagnosticArray, _ns(ns, topic("diagnostics").name), cb,
+        self.node.create_subscription(DiagnosticArray, absolute_name(ns, topic("diagnostics").name), cb,
                                       qos_for(topic("diagnostics")))
         return latest
 
@@ -175,12 +176,6 @@ class Graph:
         self.executor.shutdown()
         self.node.destroy_node()
         self.rclpy.try_shutdown(context=self.context)
-
-
-def _ns(ns: str, name: str) -> str:
-    if not ns or name.startswith("/"):
-        return name
-    return f"/{ns.strip('/')}/{name}"
 
 
 @pytest.fixture

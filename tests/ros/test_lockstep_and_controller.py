@@ -49,12 +49,12 @@ def test_controller_drives_antagonistic_square_waves_with_live_parameters(launch
 
 
 def _lockstep_run(launch, graph, run: int, t_end: float):
-    from msg_defs.interface import topic
+    from msg_defs.interface import absolute_name, topic
     log = graph.state_log()
     diag = graph.diagnostics()
     # every run's log stays subscribed: t=0 waits for all of them (else a fast start outruns
     # the new log's discovery and it misses the first samples)
-    readers = sum(1 for s in graph.node.subscriptions if s.topic_name == "/" + topic("state").name)
+    readers = sum(1 for s in graph.node.subscriptions if s.topic_name == absolute_name("/", topic("state").name))
     sim = launch("dcdea_ros.sim_node", "-p", "scene:=leg_energy_recovery", "-p", "publish_clock:=true",
                  "-p", "lockstep:=true", "-p", "real_time_factor:=0.0", "-p", "publish_rate_hz:=1000.0",
                  "-p", "diagnostics_rate_hz:=5.0", "-p", f"lockstep_wait_for_subscribers:={readers}",
