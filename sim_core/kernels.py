@@ -71,20 +71,19 @@ def advance(kind, A, w, C, gamma, x, u, P, F, h, n_steps, algebraic, hist, flags
     at the end); on a fatal event the last finite state is kept and the loop stops. active[k]
     holds each event's state after the previous call and is updated. Returns (steps taken, the
     bit mask of the events that rose in this call: bit k = health.EVENT_NAMES[k]).
-    J: Jacobian buffer kept across calls, refreshed every jac_every steps (counter[0] counts)
-    and whenever the input changed (counter[1:3] hold the last input)."""
+    J: Jacobian buffer kept across calls, refreshed by ``_jacobian_due`` (counter[0]: steps since
+    the refresh, counter[1:3]: the input it saw). The work buffers are allocated here: in compiled
+    code that is cheaper than passing eight buffers in through the dispatcher at every call
+    (tried: Simulator.step 3.9 -> 6.0 us, ros2 with jac_every 10), though W is then factorised
+    again at each call's first step."""
     for k in range(flags.shape[0]):
         flags[k] = 0
     xn = np.empty_like(x)
     ws = _workspace(x.shape[0], w.shape[0])
-    if u[0] != counter[1] or u[1] != counter[2]:
-        counter[0] = 0
-        counter[1] = u[0]
-        counter[2] = u[1]
     taken = n_steps
     for k in range(n_steps):
-        refresh = counter[0] % jac_every == 0
-        counter[0] += 1
+        refresh, since = _jacobian_due(u, counter[1:3], int(counter[0]), jac_every)
+        counter[0] = since
         _one_step(kind, A, w, C, gamma, x, u, P, F, h, xn, algebraic, J, refresh, ws)
         health.check_step(x, xn, h, u, P, F, hist, flags)
         if flags[health.EV_NON_FINITE]:
