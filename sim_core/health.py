@@ -23,11 +23,10 @@ from __future__ import annotations
 import math
 
 import numba as nb
-import numpy as np
 
 from . import model
 
-__all__ = ["EVENT_NAMES", "FATAL", "N_EVENTS", "check", "check_step", "STRETCH_LIMIT", "ALTERNATION_STEPS",
+__all__ = ["EVENT_NAMES", "FATAL", "N_EVENTS", "check_step", "pull_in", "STRETCH_LIMIT", "ALTERNATION_STEPS",
            "RESIDUAL_STEPS", "RESIDUAL_FLOOR_M", "HIST_SIZE"]
 
 EVENT_NAMES = (
@@ -51,16 +50,16 @@ HIST_SIZE = 5  # detector state: previous v, previous dv, alternation count, pre
 
 @nb.njit(cache=True, error_model="numpy", inline="always")
 def check_step(x_old, x, h, u, P, F, hist, flags):
-    """``check`` at the end of a step of size h from x_old to x, plus the kinematic-residual
-    detector of ``unstable`` (used when hist has HIST_SIZE entries; a 3-entry hist gives
-    ``check`` alone). The detectors run before the validity checks, so a run that has left
-    the model's range is still watched for instability."""
+    """Set flags[k] = 1 for every event condition that holds after a step of size h from x_old
+    to x. hist (HIST_SIZE): the instability detectors' state, updated in place. The detectors
+    run before the validity checks, so a run that has left the model's range is still watched
+    for instability."""
     for k in range(x.shape[0]):
         if not math.isfinite(x[k]):
             flags[EV_NON_FINITE] = 1
             return
     iv = F[model.F_I_V]
-    if iv >= 0 and hist.shape[0] >= HIST_SIZE:
+    if iv >= 0:  # kinematic residual: d's increment against the trapezoid of v
         i_d = F[model.F_I_D]
         dd = x[i_d] - x_old[i_d]
         tr = 0.5 * h * (x_old[iv] + x[iv])
@@ -72,20 +71,8 @@ def check_step(x_old, x, h, u, P, F, hist, flags):
         hist[3] = res
         if hist[4] >= RESIDUAL_STEPS:
             flags[EV_UNSTABLE] = 1
-    check(x, u, P, F, hist, flags)
-
-
-@nb.njit(cache=True, error_model="numpy", inline="always")
-def check(x, u, P, F, hist, flags):
-    """Set flags[k] = 1 for every event condition that holds at x. hist: alternation detector
-    state (previous velocity, previous increment, count, ...), updated in place."""
-    for k in range(x.shape[0]):
-        if not math.isfinite(x[k]):
-            flags[EV_NON_FINITE] = 1
-            return
-    iv = F[model.F_I_V]
     v = x[iv] if iv >= 0 else 0.0
-    if iv >= 0:
+    if iv >= 0:  # step-to-step velocity alternation
         dv = v - hist[0]
         if dv * hist[1] < 0.0 and abs(dv) >= 0.98 * abs(hist[1]) and abs(dv) > 1e-9:
             hist[2] += 1.0
@@ -113,15 +100,4 @@ def check(x, u, P, F, hist, flags):
 @nb.njit(cache=True, error_model="numpy")
 def pull_in(x, u, P, F):
     """True when the quasi-static stiffness -dF/dd of membranes + load is <= 0 at (x, u)."""
-    d = x[F[model.F_I_D]]
-    h = 1e-7
-    xp = x.copy()
-    xp[F[model.F_I_D]] = d + h
-    fp = model.static_force(xp, u, P, F, 0.0)
-    xp[F[model.F_I_D]] = d - h
-    fm = model.static_force(xp, u, P, F, 0.0)
-    return -(fp - fm) / (2.0 * h) <= 0.0
-
-
-def names_from_flags(flags: np.ndarray) -> list[str]:
-    return [EVENT_NAMES[k] for k in range(N_EVENTS) if flags[k]]
+    return model.stiffness(x, u, P, F) <= 0.0

@@ -19,7 +19,7 @@ import numpy as np
 
 from . import model
 
-__all__ = ["Method", "METHODS", "EXPLICIT", "LINEARLY_IMPLICIT", "step_w", "step_ws", "workspace",
+__all__ = ["Method", "METHODS", "step_w", "step_ws", "workspace",
            "tableau_arrays"]
 
 
@@ -54,8 +54,6 @@ METHODS = {
         description="ROS2 of Verwer et al. (1999), 2nd order, L-stable",
     ),
 }
-EXPLICIT = tuple(n for n, m in METHODS.items() if m.kind == 0)
-LINEARLY_IMPLICIT = tuple(n for n, m in METHODS.items() if m.kind == 1)
 
 
 def tableau_arrays(method: Method):

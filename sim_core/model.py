@@ -19,7 +19,7 @@ import numpy as np
 
 __all__ = [
     "P_NAMES", "F_NAMES", "N_P", "N_F", "OUT_NAMES", "N_OUT",
-    "rhs", "outputs", "membrane", "membrane_forces", "membrane_forces_v", "static_force",
+    "rhs", "outputs", "membrane", "membrane_forces_v", "static_force", "stiffness",
 ]
 
 EPS0 = 8.8541878128e-12
@@ -227,12 +227,6 @@ def membrane_forces_v(x, u, P, F, out_m, v):
 
 
 @_jit
-def membrane_forces(x, u, P, F, out_m):
-    v = x[F[F_I_V]] if F[F_I_V] >= 0 else 0.0
-    return membrane_forces_v(x, u, P, F, out_m, v)
-
-
-@_jit
 def _load(d, v, P, F):
     """Load on the rod: (effective mass, force up [N], half dm/dd, load power absorbed [W])."""
     kind = F[F_LOAD]
@@ -302,6 +296,20 @@ def rhs(x, u, P, F, dx):
         if iq >= 0:
             i_supply = (u[k] - mk[6]) / P[P_RS]  # series resistor: i = (Phi_in - Q/C)/R_s
             dx[iq] = i_supply - mk[12]  # eq (12): Q_dot = i - i_leak
+
+
+@_jit
+def stiffness(x, u, P, F):
+    """Quasi-static tangent stiffness -dF/dd [N/m] of membranes + load at the held input u
+    (central difference of ``static_force``); <= 0 is electromechanical pull-in."""
+    i_d = F[F_I_D]
+    hstep = 1e-7
+    xp = x.copy()
+    xp[i_d] = x[i_d] + hstep
+    fp = static_force(xp, u, P, F, 0.0)
+    xp[i_d] = x[i_d] - hstep
+    fmn = static_force(xp, u, P, F, 0.0)
+    return -(fp - fmn) / (2.0 * hstep)
 
 
 @_jit
@@ -392,11 +400,4 @@ def outputs(x, u, P, F, y):
     y[O_KNEE_ANGLE_RAD] = q
     y[O_KNEE_VELOCITY_RAD_PER_S] = qd
     y[O_KNEE_TORQUE_NM] = tau
-    # quasi-static tangent stiffness of the full force at the held input: -dF/dd
-    hstep = 1e-7
-    xp = x.copy()
-    xp[F[F_I_D]] = d + hstep
-    fp = static_force(xp, u, P, F, 0.0)
-    xp[F[F_I_D]] = d - hstep
-    fmn = static_force(xp, u, P, F, 0.0)
-    y[O_STIFFNESS_N_PER_M] = -(fp - fmn) / (2.0 * hstep)
+    y[O_STIFFNESS_N_PER_M] = stiffness(x, u, P, F)
