@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-__all__ = ["InputRules", "Verdict", "ChannelGuard", "CommandGuard"]
+__all__ = ["InputRules", "Verdict", "BAD_VERDICTS", "ChannelGuard", "CommandGuard"]
 
 
 @dataclass(frozen=True)
@@ -43,6 +43,10 @@ class Verdict:
     REJECTED_NON_FINITE = "rejected_non_finite"
     CLAMPED_NEGATIVE = "clamped_negative"
     CLAMPED_OVER_LIMIT = "clamped_over_limit"
+
+
+#: The verdicts that flag a bad command; each is also the name of its ChannelGuard counter.
+BAD_VERDICTS = (Verdict.REJECTED_NON_FINITE, Verdict.CLAMPED_NEGATIVE, Verdict.CLAMPED_OVER_LIMIT)
 
 
 @dataclass

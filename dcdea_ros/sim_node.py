@@ -32,7 +32,7 @@ from sim_core.params import ConfigError, parameter_specs
 from sim_core.scene import load_scene
 from sim_core.simulator import Simulator
 
-from dcdea_ros.command_rules import CommandGuard, InputRules, Verdict
+from dcdea_ros.command_rules import BAD_VERDICTS, CommandGuard, InputRules, Verdict
 from dcdea_ros.pacing import Pacer, name_os_thread
 from dcdea_ros.shutdown import spin_until_shutdown
 from dcdea_ros.ros_params import (NodeParam, choices_validator, declare_model_params, declare_node_params,
@@ -141,6 +141,8 @@ class SimNode(Node):
         self._k = 0  # steps taken; simulated time = k * dt
         self._lock = threading.Condition()
         self.guard = CommandGuard(self._rules())
+        # each channel's counters at the last diagnostics report: "since the last report" = the difference
+        self._reported_counts = [g.counters() for g in self.guard.channels]
         self._cmd_seq = [0, 0]
         self._last_psn: list[int | None] = [None, None]
         self._stop = threading.Event()
@@ -159,8 +161,7 @@ class SimNode(Node):
         }
         self.events_by_name: dict[str, int] = {}
         self.last_event = None
-        self._window = {"wall": time.monotonic(), "steps": 0, "published": 0, "cpu": time.process_time(),
-                        "verdicts": {}}
+        self._window = {"wall": time.monotonic(), "steps": 0, "published": 0, "cpu": time.process_time()}
         self._last_good_values: dict[str, float] | None = None
         self._out_msgs = convert.OutputMessages(self.scene.has_leg, self.cfg["joint_prefix"])
 
@@ -240,8 +241,6 @@ class SimNode(Node):
             self._lock.notify_all()
         ch = CHANNELS[index]
         if verdict != Verdict.ACCEPTED:
-            w = self._window["verdicts"]
-            w[verdict] = w.get(verdict, 0) + 1
             if verdict == Verdict.REJECTED_NON_FINITE:
                 self._throttle("warning", f"{ch}_{verdict}",
                                f"{ch} command {raw!r} rejected (non-finite); holding "
@@ -460,7 +459,6 @@ class SimNode(Node):
             self._throttle("warning", f"{ch}_timeout",
                            f"no {ch} command for {self.cfg['command_timeout_s']:g} s: ramping to 0 V at "
                            f"{self.cfg['timeout_ramp_v_per_s']:g} V/s")
-            self._window["verdicts"]["timeout"] = self._window["verdicts"].get("timeout", 0) + 1
         try:
             events = self.sim.step(u, self._dt_s)
         except Exception as exc:  # noqa: BLE001 - keep running on the held state, loudly
@@ -521,11 +519,10 @@ class SimNode(Node):
         steps = self.pacer.steps_done - w["steps"]
         published = self.stats["published"] - w["published"]
         cpu_share = (cpu - w["cpu"]) / span
-        verdicts = dict(w["verdicts"])
         lat_w, lat = self.pacer.lateness_window.summary_ms(), self.pacer.lateness.summary_ms()
         per = self.pacer.period_error.summary_ms()
         self._window = {"wall": now, "steps": self.pacer.steps_done, "published": self.stats["published"],
-                        "cpu": cpu, "verdicts": {}}
+                        "cpu": cpu}
         self.pacer.lateness_window.reset()
         name = self._hw
         sim_level, sim_msg = convert.OK, "running"
@@ -564,14 +561,15 @@ class SimNode(Node):
         for i, ch in enumerate(CHANNELS):
             g = self.guard.channels[i]
             c = g.counters()
+            last, self._reported_counts[i] = self._reported_counts[i], c
+            bad = [k for k in BAD_VERDICTS if c[k] > last[k]]
             level, msg = convert.OK, "ok" if g.received else "no command received yet (holding 0 V)"
-            problems = [k for k in ("rejected_non_finite", "clamped_negative", "clamped_over_limit", "timeout")
-                        if verdicts.get(k if k == "timeout" else k, 0)]
             if g.timed_out:
                 level, msg = convert.WARN, "command timeout: ramping to 0 V"
             elif g.flooding:
                 level, msg = convert.WARN, f"command flood ({g.arrival_rate_hz:.0f} Hz)"
-            elif any(verdicts.get(k, 0) for k in ("rejected_non_finite", "clamped_negative", "clamped_over_limit")):
+            elif bad:
+                problems = bad + (["timeout"] if c["timeouts"] > last["timeouts"] else [])
                 level, msg = convert.WARN, "bad commands since the last report: " + ", ".join(problems)
             reports.append(convert.StatusReport(f"{name}: {ch} command", level, msg, name, c))
         clk_level = convert.WARN if self.stats["lockstep_timeouts"] else convert.OK

@@ -149,17 +149,20 @@ class Graph:
         return [self.node.create_publisher(Float64, absolute_name(ns, topic(f"{ch}_voltage_cmd").name),
                                            qos_for(topic(f"{ch}_voltage_cmd"))) for ch in ("top", "bottom")]
 
-    def diagnostics(self, ns: str = "") -> dict:
-        """Latest status per name: {name: (level, message, {key: value})}."""
+    def diagnostics(self, ns: str = "", history: list | None = None) -> dict:
+        """Latest status per name: {name: (level, message, {key: value})}; with ``history``, every
+        array received is also appended to it as such a dict."""
         from diagnostic_msgs.msg import DiagnosticArray
         from msg_defs.interface import topic
         from msg_defs.qos import qos_for
         latest: dict = {}
 
         def cb(msg):
-            for st in msg.status:
-                latest[st.name] = (st.level[0] if isinstance(st.level, bytes) else st.level, st.message,
-                                   {kv.key: kv.value for kv in st.values})
+            array = {st.name: (st.level[0] if isinstance(st.level, bytes) else st.level, st.message,
+                               {kv.key: kv.value for kv in st.values}) for st in msg.status}
+            latest.update(array)
+            if history is not None:
+                history.append(array)
         self.node.create_subscription(DiagnosticArray, absolute_name(ns, topic("diagnostics").name), cb,
                                       qos_for(topic("diagnostics")))
         return latest

@@ -106,3 +106,22 @@ def test_bad_input_rules(launch, graph):
     out = sim.output()
     for needle in ("rejected (non-finite)", "clamped", "ramping to 0 V", "flood"):
         assert needle in out, f"no warning containing {needle!r} in the log"
+
+
+def test_a_bad_command_is_reported_on_its_own_channel_only(launch, graph):
+    launch("dcdea_ros.sim_node", "-p", "scene:=bare", "-p", "command_timeout_s:=0.0",
+           "-p", "diagnostics_rate_hz:=20.0")
+    log = graph.state_log()
+    history: list = []
+    diag = graph.diagnostics(history=history)
+    top, bottom = graph.command_publishers()
+    graph.wait_for_device(log, (top, bottom))
+    graph.publish(bottom, 1000.0)  # a good command on bottom, a bad one on top
+    graph.publish(top, -5.0)
+
+    def flagged(ch, array):
+        return any(name.endswith(f": {ch} command") and "bad commands" in status[1] for name, status in array.items())
+
+    graph.spin_until(lambda: any(flagged("top", a) for a in history), 30, "top's bad-command report")
+    assert diag_value(diag, ": top command", "clamped_negative") == "1"
+    assert not any(flagged("bottom", a) for a in history), "the clamp on top was reported on bottom too"
