@@ -27,11 +27,10 @@ import errno
 import io
 import math
 import os
-import re
 import sqlite3
 import time
 from collections import defaultdict
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -666,20 +665,6 @@ def _rewrite_sqlite_metadata(bag: Path, db3: Path) -> None:
 # Offline runs -> bag (``dcdea simulate ... --bag OUT``)
 
 
-def _output_values(out: Any) -> dict[str, float]:
-    """``msg_defs.convert.output_values`` without ROS imports: labels of ``STATE_FIELDS``."""
-    from msg_defs.interface import STATE_FIELDS
-
-    values = {}
-    for label, path in STATE_FIELDS:
-        m = re.fullmatch(r"(\w+)(?:\[(\d+)\])?", path)
-        v = getattr(out, m.group(1))
-        if m.group(2) is not None:
-            v = v[int(m.group(2))]
-        values[label] = 0.0 if v is None else float(v)
-    return values
-
-
 def offline_messages(outputs: Any, *, has_leg: bool, joint_prefix: str = "",
                      store=None) -> list[tuple[str, Any]]:
     """``[(topic key, rosbags message)]`` the live device publishes for one ``Outputs``.
@@ -693,7 +678,7 @@ def offline_messages(outputs: Any, *, has_leg: bool, joint_prefix: str = "",
 
     store = store or typestore()
     T = store.types
-    values = _output_values(outputs)
+    values = api.output_values(outputs)
     sec, nsec = divmod(int(round(outputs.t_s * 1e9)), 1_000_000_000)
 
     def header(frame_id: str):
@@ -706,9 +691,7 @@ def offline_messages(outputs: Any, *, has_leg: bool, joint_prefix: str = "",
             velocity=np.array([values[vel]]), effort=np.array([values[eff]]))
 
     f64 = T["std_msgs/msg/Float64"]
-    labels = {path: label for label, path in STATE_FIELDS}
-    msgs: list[tuple[str, Any]] = [(spec.key, f64(data=values[labels[spec.outputs_field]]))
-                                   for spec in api.SCALAR_OUTPUTS]
+    msgs: list[tuple[str, Any]] = [(key, f64(data=values[label])) for key, label in api.SCALAR_LABELS.items()]
     msgs.append(("rod_state", joint(api.ROD_JOINT_NAME, api.BASE_FRAME_ID,
                                     "stroke_m", "velocity_m_per_s", "actuator_force_n")))
     names = [label for label, _ in STATE_FIELDS]

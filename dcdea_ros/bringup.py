@@ -18,7 +18,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
-from msg_defs.interface import SCALAR_OUTPUTS, TOPICS, topic
+from msg_defs.interface import SCALAR_OUTPUTS, TOPICS
 from msg_defs.qos import qos_for
 
 __all__ = ["TopicSummary", "SummaryNode", "run", "main"]

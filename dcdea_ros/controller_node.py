@@ -18,7 +18,6 @@ restarts the cycle at the next tick (no partial period, no glitch).
 
 from __future__ import annotations
 
-import math
 import sys
 from typing import Any
 

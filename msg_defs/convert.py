@@ -9,7 +9,6 @@ the node keeps the last good sample and decides what to publish when values are 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
@@ -19,12 +18,14 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, Header, MultiArrayDimension
 
-from msg_defs.interface import (
+from msg_defs.interface import (  # noqa: F401 - output_values, non_finite_fields, SCALAR_LABELS: re-exported
     BASE_FRAME_ID,
     KNEE_JOINT_NAME,
     ROD_JOINT_NAME,
-    SCALAR_OUTPUTS,
+    SCALAR_LABELS,
     STATE_FIELDS,
+    non_finite_fields,
+    output_values,
 )
 
 __all__ = [
@@ -48,30 +49,6 @@ __all__ = [
 OK, WARN, ERROR, STALE = 0, 1, 2, 3  # DiagnosticStatus levels (bytes on the wire)
 
 
-def _attr(obj: Any, path: str) -> Any:
-    """Resolve ``"voltage_v[0]"`` or ``"stroke_m"`` on an Outputs-like object."""
-    if path.endswith("]"):
-        name, index = path[:-1].split("[")
-        return getattr(obj, name)[int(index)]
-    return getattr(obj, path)
-
-
-def output_values(out: Any) -> dict[str, float]:
-    """Flatten ``sim_core.simulator.Outputs`` into ``{label: float}`` in ``STATE_FIELDS`` order.
-
-    Absent knee values (scene without a leg, ``None``) become 0.0.
-    """
-    values: dict[str, float] = {}
-    for label, path in STATE_FIELDS:
-        v = _attr(out, path)
-        values[label] = 0.0 if v is None else float(v)
-    return values
-
-
-def non_finite_fields(values: Mapping[str, float]) -> list[str]:
-    return [k for k, v in values.items() if not math.isfinite(v)]
-
-
 def stamp_from_ns(t_ns: int) -> Time:
     t_ns = int(t_ns)
     return Time(sec=t_ns // 1_000_000_000, nanosec=t_ns % 1_000_000_000)
@@ -79,18 +56,6 @@ def stamp_from_ns(t_ns: int) -> Time:
 
 def ns_from_stamp(stamp: Any) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
-
-
-def _label_of(path: str) -> str:
-    for label, p in STATE_FIELDS:
-        if p == path:
-            return label
-    raise KeyError(path)
-
-
-#: topic key -> STATE_FIELDS label, for the std_msgs/Float64 outputs
-SCALAR_LABELS: dict[str, str] = {t.key: _label_of(t.outputs_field) for t in SCALAR_OUTPUTS}
-__all__.append("SCALAR_LABELS")
 
 
 def scalar_messages(values: Mapping[str, float]) -> dict[str, Float64]:

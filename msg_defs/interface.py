@@ -8,7 +8,8 @@ by side. Nodes never spell a topic string: they look it up here.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass
 
 __all__ = [
     "QosSpec",
@@ -229,3 +230,42 @@ def topics_by_direction(direction: str) -> tuple[TopicSpec, ...]:
 #: Scalar output topics (``std_msgs/Float64``) in interface order.
 SCALAR_OUTPUTS: tuple[TopicSpec, ...] = tuple(t for t in TOPICS if t.outputs_field is not None)
 __all__.append("SCALAR_OUTPUTS")
+
+
+# ------------------------------------------------------------------ Outputs -> labelled values
+# Pure (no ROS imports), so the live converters (msg_defs.convert) and the offline bag writer
+# (dcdea_ros.bag_io) flatten Outputs the same way.
+
+def _getter(path: str) -> tuple[str, int | None]:
+    """``"voltage_v[0]"`` -> ("voltage_v", 0); ``"stroke_m"`` -> ("stroke_m", None)."""
+    if path.endswith("]"):
+        name, index = path[:-1].split("[")
+        return name, int(index)
+    return path, None
+
+
+_GETTERS = tuple((label, *_getter(path)) for label, path in STATE_FIELDS)
+
+
+def output_values(out) -> dict[str, float]:
+    """Flatten ``sim_core.simulator.Outputs`` into ``{label: float}`` in ``STATE_FIELDS`` order.
+
+    Absent knee values (scene without a leg, ``None``) become 0.0.
+    """
+    values: dict[str, float] = {}
+    for label, name, index in _GETTERS:
+        v = getattr(out, name)
+        if index is not None:
+            v = v[index]
+        values[label] = 0.0 if v is None else float(v)
+    return values
+
+
+def non_finite_fields(values) -> list[str]:
+    return [k for k, v in values.items() if not math.isfinite(v)]
+
+
+#: topic key -> STATE_FIELDS label, for the std_msgs/Float64 outputs
+SCALAR_LABELS: dict[str, str] = {t.key: next(label for label, p in STATE_FIELDS if p == t.outputs_field)
+                                 for t in SCALAR_OUTPUTS}
+__all__ += ["output_values", "non_finite_fields", "SCALAR_LABELS"]

@@ -335,7 +335,6 @@ def outputs(x, u, P, F, y):
     p_in = 0.0
     e_cap = 0.0
     for k in range(2):
-        s = 1.0 if k == 0 else -1.0
         lam1 = out_m[k, 0]
         dlam = out_m[k, 1]
         phi = out_m[k, 5]

@@ -851,29 +851,28 @@ def figs20_21(out_dir: Path | None = DEFAULT_OUT, quick: bool = False, progress:
     tables = {}
     summary = {"fig20": {}}
     jobs = [("squat_0g", "leg_squat", 0.0), ("squat_5g", "leg_squat", 0.005), ("recovery", "leg_energy_recovery", 0.0)]
-    rec = None
     for tag, sname, mass in _progress(jobs, "figs20-21", progress):
         scene = load_scene(sname, {"load.mass_kg": mass})
         w = scene.drive
         period = w.period_s
-        n = max(MIN_CYCLES, int(math.ceil((SETTLE_S / (2 if quick else 1)) / period)))
+        n = cycles_for(w.frequency_hz, quick)
         r = runs.simulate(scene, SOLVER, dt, n * period, drive=w, record_every=max(1, int(round(1e-3 / dt))))
         m = r.last_cycle(period)
         t = r.t_s[m] - r.t_s[m][0]
         q = r["knee_angle_rad"][m]
-        es_rest = float(runs.simulate(scene, SOLVER, dt, dt, drive=constant_pair(0.0, 0.0))["strain_energy_j"][0])
+        rest = np.empty(model.N_OUT)  # the observables at rest: discharged, at balance
+        model.outputs(scene.x0, np.zeros(2), scene.P, scene.F, rest)
+        es_rest = float(rest[model.O_STRAIN_ENERGY_J])
         tables[tag] = {"t_s": t, "supply_top_v": np.array([w.value(tk)[0] for tk in r.t_s[m]]),
                        "supply_bottom_v": np.array([w.value(tk)[1] for tk in r.t_s[m]]),
                        "knee_angle_rad": q, "stroke_m": r["stroke_m"][m],
                        "delta_strain_energy_j": r["strain_energy_j"][m] - es_rest}
         if tag.startswith("squat"):
-            q_rest = float(scene.params.leg.knee_flexion_at_rest_rad + scene.x0[scene.F[model.F_I_D]]
-                           / scene.params.leg.lever_arm_m)
+            q_rest = float(rest[model.O_KNEE_ANGLE_RAD])
             summary["fig20"][tag] = {"knee_stroke_deg": float(_deg(np.ptp(q))), "knee_min_deg": float(_deg(q.min())),
                                      "knee_max_deg": float(_deg(q.max())), "rest_knee_deg": float(_deg(q_rest)),
                                      "events": [e for e, _ in r.events]}
         else:
-            rec = (t, q, r)
             def at(ts):
                 return float(np.interp(ts, t, q))
             q10, q12, q20 = at(1.0), at(1.2), at(t[-1])

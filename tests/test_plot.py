@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from dcdea_ros import bag_io, plot_bag
+from msg_defs import interface as api
 from sim_core.runs import simulate
 from sim_core.scene import load_scene
 from sim_core.model import OUT_NAMES
@@ -28,8 +29,6 @@ def write_two_device_bag(path):
         for ns, scene, outs in (("/leg_left", leg, leg_outs), ("/bench", md, md_outs)):
             for out in outs:
                 for key, msg in bag_io.offline_messages(out, has_leg=scene.has_leg):
-                    from msg_defs import interface as api
-
                     w.write(f"{ns}/{api.topic(key).name}", int(round(out.t_s * 1e9)), msg)
 
 
@@ -52,7 +51,7 @@ def test_energy_per_cycle_matches_the_core_energetics():
     from sim_core.energetics import cycle_energetics
 
     scene, run, outs = offline_outputs("leg_energy_recovery", 6.0, every=1)
-    state = [dict(bag_io._output_values(o)) for o in outs]
+    state = [dict(api.output_values(o)) for o in outs]
     dev = plot_bag.DeviceSeries("", np.array([s["t_s"] for s in state]),
                                 {k: np.array([s[k] for s in state]) for k in state[0]}, True)
     e = plot_bag.energy_per_cycle(dev)

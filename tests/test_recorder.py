@@ -46,7 +46,6 @@ def publishers(node, namespace):
     from std_msgs.msg import Float64
 
     from msg_defs import interface as api
-    from msg_defs.qos import qos_for
 
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 

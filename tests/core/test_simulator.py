@@ -7,7 +7,7 @@ import pytest
 from sim_core import runs
 from sim_core.scene import load_scene
 from sim_core.simulator import Simulator
-from sim_core.waveforms import PRESETS, constant_pair, square_pair, reduced_duty_pair, sine_pair
+from sim_core.waveforms import PRESETS, constant_pair, reduced_duty_pair, sine_pair
 
 
 def test_advance_matches_offline_run():

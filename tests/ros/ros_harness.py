@@ -133,7 +133,6 @@ class Graph:
     def state_log(self, ns: str = "") -> StateLog:
         from std_msgs.msg import Float64MultiArray
         from msg_defs.interface import topic
-        from msg_defs.qos import qos_for
         from msg_defs.qos import to_qos_profile
         from msg_defs.interface import QosSpec
         log = StateLog()
