@@ -136,6 +136,7 @@ class SimNode(Node):
         self.add_on_set_parameters_callback(choices_validator(SIM_PARAMS))
         self.add_post_set_parameters_callback(self._on_params_set)
 
+        self._publish_cr = self._publish_and_control_rates()
         self._dt_ns = int(round(1e9 / self.cfg["control_rate_hz"]))
         self._dt_s = self._dt_ns * 1e-9
         self._k = 0  # steps taken; simulated time = k * dt
@@ -180,6 +181,7 @@ class SimNode(Node):
                                                qos_for(topic("diagnostics")))
         self._clock_pub = (self.create_publisher(Clock, topic("clock").name, qos_for(topic("clock")))
                            if self.cfg["publish_clock"] else None)
+        self._clock_msg = convert.clock_message(0)
         self._cmd_topics = [topic(f"{ch}_voltage_cmd") for ch in CHANNELS]
         self._subs = [
             self.create_subscription(Float64, t.name, (lambda msg, info, i=i: self._on_command(i, msg, info)),
@@ -206,6 +208,10 @@ class SimNode(Node):
         return InputRules(self.cfg["max_voltage_v"], self.cfg["command_timeout_s"], self.cfg["timeout_ramp_v_per_s"],
                           self.cfg["flood_rate_hz"])
 
+    def _publish_and_control_rates(self) -> tuple[float, float]:
+        """(publish rate capped at the control rate, control rate): the decimation of ``_step``."""
+        return min(self.cfg["publish_rate_hz"], self.cfg["control_rate_hz"]), self.cfg["control_rate_hz"]
+
     def _on_params_set(self, parameters) -> None:
         with self._lock:
             for p in parameters:
@@ -214,6 +220,7 @@ class SimNode(Node):
             self.guard.set_rules(self._rules())
             self._throttle.period_s = self.cfg["warn_throttle_s"]
             self.pacer.max_lag_s = self.cfg["max_lag_s"]
+            self._publish_cr = self._publish_and_control_rates()
             if any(p.name == "real_time_factor" for p in parameters):
                 self.pacer.set_real_time_factor(self.cfg["real_time_factor"], time.monotonic())
             self._lock.notify_all()
@@ -418,7 +425,7 @@ class SimNode(Node):
                         # the controller may have missed /clock(0) or its answer (discovery): say it again
                         self._matched_at_clock0 = matched
                         last_repeat = now
-                        self._clock_pub.publish(convert.clock_message(self._stamp_ns(self._k)))
+                        self._publish_clock()
         if self._stop.is_set():
             return False
         self._throttle("warning", "lockstep_timeout",
@@ -427,6 +434,13 @@ class SimNode(Node):
                        f"({self.stats['lockstep_timeouts']} timeouts so far)")
         return True
 
+    def _publish_clock(self) -> None:
+        """/clock for the current step, refilling one message (rclpy serialises at publish)."""
+        sec, nsec = divmod(self._stamp_ns(self._k), 1_000_000_000)
+        self._clock_msg.clock.sec = sec
+        self._clock_msg.clock.nanosec = nsec
+        self._clock_pub.publish(self._clock_msg)
+
     def _tick_clock(self) -> list[int]:
         """Publish /clock for the current step (if owned); return the command counters before it."""
         with self._lock:
@@ -434,7 +448,7 @@ class SimNode(Node):
         if self._clock_pub is not None:
             if self._k == 0:
                 self._matched_at_clock0 = self._matched_at_t0()  # before publishing (see _await_commands)
-            self._clock_pub.publish(convert.clock_message(self._stamp_ns(self._k)))
+            self._publish_clock()
             self.stats["clock_published"] += 1
         return seq
 
@@ -471,8 +485,7 @@ class SimNode(Node):
             if events:
                 self._on_events(events)
             seq = self._tick_clock()
-            pr = min(self.cfg["publish_rate_hz"], self.cfg["control_rate_hz"])
-            cr = self.cfg["control_rate_hz"]
+            pr, cr = self._publish_cr
             if math.floor(self._k * pr / cr + 1e-9) > math.floor((self._k - 1) * pr / cr + 1e-9):
                 self._publish_outputs(self.sim.outputs())
         except Exception:  # noqa: BLE001 - a publish after shutdown ends the loop; anything else is logged
