@@ -302,18 +302,28 @@ class SimNode(Node):
                 self.get_logger().fatal("stepping thread failed:\n" + traceback.format_exc())
                 self._stop.set()
 
-    def _wait_for_controller(self) -> None:
-        need = self.cfg["lockstep_channels"]
+    def _channels_ready(self, per_channel) -> bool:
+        """The lockstep_channels rule: every channel ("both") or at least one ("any")."""
+        return all(per_channel) if self.cfg["lockstep_channels"] == "both" else any(per_channel)
+
+    def _hold_until(self, ready, progress) -> None:
+        """Poll ``ready()`` every 10 ms until it holds or the node stops; log ``progress()`` every 5 s."""
         next_log = time.monotonic() + 5.0
-        while not self._stop.is_set():
-            counts = [self.count_publishers(t.name) for t in self._cmd_topics]
-            clock_ok = self._clock_pub is None or self._clock_pub.get_subscription_count() > 0
-            if clock_ok and ((need == "both" and all(counts)) or (need == "any" and any(counts))):
-                return
+        while not self._stop.is_set() and not ready():
             if time.monotonic() > next_log:
-                self.get_logger().info(f"lockstep: waiting for command publishers (matched {counts})")
+                self.get_logger().info(progress())
                 next_log += 5.0
             self._stop.wait(0.01)
+
+    def _wait_for_controller(self) -> None:
+        def counts():
+            return [self.count_publishers(t.name) for t in self._cmd_topics]
+
+        def ready():
+            clock_ok = self._clock_pub is None or self._clock_pub.get_subscription_count() > 0
+            return clock_ok and self._channels_ready(counts())
+
+        self._hold_until(ready, lambda: f"lockstep: waiting for command publishers (matched {counts()})")
 
     def _wait_for_subscribers(self) -> None:
         """Volatile readers only get what is published after the writer matched them: hold t=0 until
@@ -324,15 +334,9 @@ class SimNode(Node):
             return
         self.get_logger().info(f"lockstep: waiting for {need} matched subscription(s) of "
                                f"{topic('state').name} before t=0")
-        next_log = time.monotonic() + 5.0
-        while not self._stop.is_set():
-            n = pub.get_subscription_count()
-            if n >= need:
-                return
-            if time.monotonic() > next_log:
-                self.get_logger().info(f"lockstep: {n} of {need} subscription(s) of {topic('state').name} matched")
-                next_log += 5.0
-            self._stop.wait(0.01)
+        self._hold_until(lambda: pub.get_subscription_count() >= need,
+                         lambda: f"lockstep: {pub.get_subscription_count()} of {need} subscription(s) of "
+                                 f"{topic('state').name} matched")
 
     def _set_priority(self) -> None:
         prio = self.cfg["realtime_priority"]
@@ -409,8 +413,7 @@ class SimNode(Node):
         last_repeat = time.monotonic()
         with self._lock:
             while not self._stop.is_set():
-                fresh = [self._cmd_seq[i] > seq_at_tick[i] for i in range(2)]
-                if all(fresh) if self.cfg["lockstep_channels"] == "both" else any(fresh):
+                if self._channels_ready([self._cmd_seq[i] > seq_at_tick[i] for i in range(2)]):
                     self.stats["lockstep_handshakes"] += 1
                     return True
                 left = deadline - time.monotonic()
