@@ -18,12 +18,10 @@ restarts the cycle at the next tick (no partial period, no glitch).
 
 from __future__ import annotations
 
-import sys
 from typing import Any
 
 import rclpy
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64
@@ -35,7 +33,7 @@ from sim_core.params import ConfigError
 from sim_core.waveforms import PRESETS, Waveform
 
 from dcdea_ros.ros_params import NodeParam, choices_validator, declare_node_params, unknown_overrides
-from dcdea_ros.shutdown import spin_until_shutdown
+from dcdea_ros.shutdown import run_node
 
 __all__ = ["CONTROLLER_PARAMS", "ControllerNode", "waveform_from_params", "main"]
 
@@ -219,28 +217,7 @@ class ControllerNode(Node):
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv if argv is None else argv
-    try:
-        rclpy.init(args=argv)
-    except Exception as exc:  # noqa: BLE001
-        print(f"controller_node: error: bad ROS arguments or params file: {exc}", file=sys.stderr)
-        return 2
-    node = None
-    try:
-        try:
-            node = ControllerNode()
-        except Exception as exc:  # noqa: BLE001 - ConfigError / rclpy parameter errors name the field
-            print(f"controller_node: error: {exc}", file=sys.stderr)
-            return 2
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        spin_until_shutdown(executor)
-        return 0
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-
+    return run_node("controller_node", ControllerNode, argv)
 
 if __name__ == "__main__":
     raise SystemExit(main())

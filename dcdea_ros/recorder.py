@@ -42,6 +42,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
 from dcdea_ros.bag_io import DEFAULT_CHUNK_INTERVAL_S, STORAGES, BagWriteError, BagWriter, rclpy_message_class
+from dcdea_ros.shutdown import init_ros
 from msg_defs import interface as api
 from msg_defs.qos import qos_for
 
@@ -225,7 +226,8 @@ def main(argv: list[str] | None = None) -> int:
     def on_signal(signum, _frame):
         stop["signal"] = signum
 
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    if not init_ros("recorder", argv, signal_handler_options=SignalHandlerOptions.NO):
+        return 2
     node = None
     try:
         try:

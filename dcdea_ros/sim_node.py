@@ -13,14 +13,11 @@ from __future__ import annotations
 
 import gc
 import math
-import sys
 import threading
 import time
 import traceback
 from typing import Any
 
-import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
@@ -34,7 +31,7 @@ from sim_core.simulator import Simulator
 
 from dcdea_ros.command_rules import BAD_VERDICTS, CommandGuard, InputRules, Verdict
 from dcdea_ros.pacing import Pacer, name_os_thread
-from dcdea_ros.shutdown import spin_until_shutdown
+from dcdea_ros.shutdown import run_node
 from dcdea_ros.ros_params import (NodeParam, choices_validator, declare_model_params, declare_node_params,
                                   unknown_overrides)
 
@@ -606,38 +603,16 @@ class SimNode(Node):
         self._diag_pub.publish(convert.diagnostic_array(stamp, reports))
 
 
-def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv if argv is None else argv
-    try:
-        rclpy.init(args=argv)
-    except Exception as exc:  # noqa: BLE001 - e.g. a malformed --params-file
-        print(f"sim_node: error: bad ROS arguments or params file: {exc}", file=sys.stderr)
-        return 2
-    node = None
-    try:
-        try:
-            node = SimNode()
-        except (ConfigError, ValueError, TypeError) as exc:
-            print(f"sim_node: error: {exc}", file=sys.stderr)
-            return 2
-        except Exception as exc:  # noqa: BLE001 - rclpy's parameter exceptions name the parameter
-            print(f"sim_node: error: {type(exc).__name__}: {exc}", file=sys.stderr)
-            return 2
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        # start-up objects (numba, rclpy, message types) never need collecting again: keep the
-        # collector's full passes short while the clock lock runs
-        gc.collect()
-        gc.freeze()
-        node.start()
-        spin_until_shutdown(executor)
-        return 0
-    finally:
-        if node is not None:
-            node.stop()
-            node.destroy_node()
-        rclpy.try_shutdown()
+def _start(node: SimNode) -> None:
+    # start-up objects (numba, rclpy, message types) never need collecting again: keep the
+    # collector's full passes short while the clock lock runs
+    gc.collect()
+    gc.freeze()
+    node.start()
 
+
+def main(argv: list[str] | None = None) -> int:
+    return run_node("sim_node", SimNode, argv, start=_start, stop=SimNode.stop)
 
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -40,3 +40,11 @@ def test_bad_scene_name_exits_nonzero_naming_the_field(launch):
 def test_controller_bad_parameter_exits_nonzero(launch):
     rc, out = _run(launch, "-p", "duty_ratio_top:=1.5", module="dcdea_ros.controller_node")
     assert rc != 0 and "duty_ratio_top" in out, out
+
+
+@pytest.mark.parametrize("module", ["dcdea_ros.controller_node", "dcdea_ros.recorder"])
+def test_other_programs_reject_a_malformed_params_file(launch, tmp_path, module):
+    path = tmp_path / "params.yaml"
+    path.write_text("/**:\n  ros__parameters: [not, a, mapping\n")
+    rc, out = _run(launch, "--params-file", str(path), module=module)
+    assert rc == 2 and "params file" in out and "Traceback" not in out, out
