@@ -459,12 +459,18 @@ class BagWriter:
 
 def read_messages(path: str | os.PathLike, topics: Iterable[str] | None = None) -> Iterator[tuple[str, int, Any]]:
     """Yield ``(topic, log_time_ns, rosbags message)`` in log-time order (rosbags reader)."""
-    store = typestore()
     wanted = set(topics) if topics is not None else None
     with Reader(Path(path)) as reader:
-        conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
-        for conn, t_ns, raw in reader.messages(connections=conns):
-            yield conn.topic, t_ns, store.deserialize_cdr(raw, conn.msgtype)
+        for conn, t_ns, msg in _decoded(reader, wanted):
+            yield conn.topic, t_ns, msg
+
+
+def _decoded(reader: Reader, wanted: set[str] | None) -> Iterator[tuple[Any, int, Any]]:
+    """``(connection, log_time_ns, message)`` of an open reader, for the wanted topics (None: all)."""
+    store = typestore()
+    conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
+    for conn, t_ns, raw in reader.messages(connections=conns):
+        yield conn, t_ns, store.deserialize_cdr(raw, conn.msgtype)
 
 
 @dataclass
@@ -504,16 +510,11 @@ def read_series(path: str | os.PathLike, topics: Iterable[str] | None = None,
     times: dict[str, list[int]] = defaultdict(list)
     values: dict[str, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
     kept: dict[str, list[Any]] = defaultdict(list)
-    types: dict[str, str] = {}
+    label_lists: dict[str, list[str]] = {}  # a state layout's label string, split once
+    wanted = set(topics) if topics is not None else None
     with Reader(Path(path)) as reader:
-        for c in reader.connections:
-            if topics is None or c.topic in set(topics):
-                types[c.topic] = c.msgtype
-    store = typestore()
-    with Reader(Path(path)) as reader:
-        conns = [c for c in reader.connections if c.topic in types]
-        for conn, t_ns, raw in reader.messages(connections=conns):
-            msg = store.deserialize_cdr(raw, conn.msgtype)
+        types = {c.topic: c.msgtype for c in reader.connections if wanted is None or c.topic in wanted}
+        for conn, t_ns, msg in _decoded(reader, wanted):
             topic = conn.topic
             times[topic].append(t_ns)
             vals = values[topic]
@@ -526,7 +527,11 @@ def read_series(path: str | os.PathLike, topics: Iterable[str] | None = None,
                         arr = getattr(msg, part)
                         vals[f"{name}.{part}"].append(float(arr[i]) if i < len(arr) else math.nan)
             elif conn.msgtype == "std_msgs/msg/Float64MultiArray":
-                labels = msg.layout.dim[0].label.split(",") if msg.layout.dim else []
+                if msg.layout.dim:
+                    text = msg.layout.dim[0].label
+                    labels = label_lists.get(text) or label_lists.setdefault(text, text.split(","))
+                else:
+                    labels = []
                 if len(labels) == len(msg.data) and len(labels) > 1:
                     for label, value in zip(labels, msg.data):
                         vals[label].append(float(value))

@@ -334,3 +334,15 @@ def test_recovery_from_a_file_cut_anywhere_yields_a_prefix(tmp_path_factory, cut
     assert got == [float(i) for i in range(len(got))]
     if cut_fraction == 1.0:
         assert len(got) == 200
+
+
+def test_read_series_takes_any_iterable_of_topics(tmp_path):
+    bag = tmp_path / "bag"
+    with bag_io.BagWriter(bag) as w:
+        for i, (topic, msg) in enumerate(sample_messages()):
+            w.write(topic, 10 + i, msg)
+    wanted = ["/a/dcdea/stroke", "/a/joint_states"]
+    from_list = bag_io.read_series(bag, topics=wanted)
+    from_generator = bag_io.read_series(bag, topics=(t for t in wanted))  # consumed once
+    assert sorted(from_list) == sorted(from_generator) == sorted(wanted)
+    assert all(len(from_generator[t]) == len(from_list[t]) == 1 for t in wanted)
