@@ -29,6 +29,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from dcdea_ros.bench_ros import process_cpu_seconds
+
 __all__ = ["main"]
 
 
@@ -59,12 +61,6 @@ def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
 
 def _dir_bytes(path: Path) -> int:
     return sum(p.stat().st_size for p in Path(path).iterdir() if p.is_file())
-
-
-def _cpu_s(pid: int) -> float:
-    """utime + stime of a live process [s] (Linux /proc)."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 # ------------------------------------------------------------------------------- lockstep
@@ -176,9 +172,9 @@ def bench_live(sim_s: float, tmp: Path) -> list[dict[str, Any]]:
             sim = RosProcess.python_module("dcdea_ros.sim_node", d, "--ros-args", "-p",
                                            "scene:=leg_energy_recovery")
             rec.wait_for_line("recorder: matched /dcdea/state", 60)
-            cpu0, t0 = _cpu_s(rec.proc.pid), time.perf_counter()
+            cpu0, t0 = process_cpu_seconds(rec.proc.pid), time.perf_counter()
             time.sleep(sim_s)  # the benchmark's measuring window, real time
-            cpu1, t1 = _cpu_s(rec.proc.pid), time.perf_counter()
+            cpu1, t1 = process_cpu_seconds(rec.proc.pid), time.perf_counter()
             sim.stop(signal.SIGINT)
             rec.stop(signal.SIGINT)
         summary = bag_summary(bag)

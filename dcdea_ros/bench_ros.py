@@ -39,10 +39,11 @@ import numpy as np
 
 from dcdea_ros.testing import claim_domain_id
 
-__all__ = ["main", "run_bench"]
+__all__ = ["main", "process_cpu_seconds", "run_bench", "wake_penalty"]
 
 
-def _cpu_seconds(pid: int) -> float:
+def process_cpu_seconds(pid: int) -> float:
+    """utime + stime of a live process [s] (Linux /proc)."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
@@ -176,7 +177,7 @@ def run_bench(args) -> dict:
         # the machine's own jitter over the same window: a bare Python 1 kHz sleep loop, no ROS
         baseline = subprocess.Popen([sys.executable, "-c", _BASELINE, str(1.0 / args.control_rate_hz),
                                      str(args.duration_s)], stdout=subprocess.PIPE, text=True)
-        cpu0, wall0, threads0 = _cpu_seconds(proc.pid), time.monotonic(), _thread_cpu_seconds(proc.pid)
+        cpu0, wall0, threads0 = process_cpu_seconds(proc.pid), time.monotonic(), _thread_cpu_seconds(proc.pid)
         n_recv0 = len(received)
         t_d0, d0 = diags[-1]
         sends = []  # (send wall ns, value)
@@ -191,7 +192,7 @@ def run_bench(args) -> dict:
                 pub.publish(Float64(data=value))
                 next_cmd += args.command_period_s
             ex.spin_once(timeout_sec=max(0.0, min(next_cmd, end) - time.monotonic()))
-        wall1, cpu1, threads1 = time.monotonic(), _cpu_seconds(proc.pid), _thread_cpu_seconds(proc.pid)
+        wall1, cpu1, threads1 = time.monotonic(), process_cpu_seconds(proc.pid), _thread_cpu_seconds(proc.pid)
         t_wait = time.monotonic() + 2.5  # one more diagnostics report after the run
         n_now = len(diags)
         while time.monotonic() < t_wait and len(diags) <= n_now:

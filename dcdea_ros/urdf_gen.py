@@ -28,6 +28,8 @@ from pathlib import Path
 from typing import Any
 from xml.sax.saxutils import quoteattr
 
+from msg_defs.interface import BASE_FRAME_ID, KNEE_JOINT_NAME, ROD_JOINT_NAME
+
 __all__ = ["LegGeometry", "leg_geometry", "generate_urdf", "main", "DEFAULT_SCENE", "URDF_FILE"]
 
 #: The scene whose leg the committed URDF describes.
@@ -35,9 +37,10 @@ DEFAULT_SCENE = "leg_energy_recovery"
 #: Path of the committed URDF, relative to the repository root (installed to share/dcdea_ros/urdf/).
 URDF_FILE = "urdf/dcdea_leg.urdf"
 
-KNEE_JOINT = "knee_joint"
-ROD_JOINT = "dcdea_rod_joint"
-BASE_LINK = "dcdea_base"
+# the names the device publishes (msg_defs.interface: no ROS imports)
+KNEE_JOINT = KNEE_JOINT_NAME
+ROD_JOINT = ROD_JOINT_NAME
+BASE_LINK = BASE_FRAME_ID
 
 
 @dataclass(frozen=True)

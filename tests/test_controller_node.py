@@ -15,8 +15,10 @@ from sim_core.waveforms import PRESETS  # noqa: E402
 @pytest.fixture
 def controller():
     from dcdea_ros.controller_node import ControllerNode
+    from dcdea_ros.testing import claim_domain_id
+    claim = claim_domain_id()  # its own domain: the node's publishers must not reach another test's graph
     ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=101)
+    rclpy.init(context=ctx, domain_id=claim.domain_id)
     made = []
 
     def make(*overrides):
@@ -28,6 +30,7 @@ def controller():
     for n in made:
         n.destroy_node()
     rclpy.try_shutdown(context=ctx)
+    claim.release()
 
 
 def test_preset_loads_fields_and_explicit_fields_win(controller):
