@@ -52,7 +52,7 @@ class Outputs:
 
 def outputs_from_vector(t_s, y, u, has_leg, events=()) -> Outputs:
     """Label a raw model.outputs vector."""
-    o = {name: float(y[k]) for k, name in enumerate(model.OUT_NAMES)}
+    o = dict(zip(model.OUT_NAMES, y.tolist()))  # tolist: Python floats, in one call
     return Outputs(
         t_s=float(t_s), stroke_m=o["stroke_m"], velocity_m_per_s=o["velocity_m_per_s"],
         supply_voltage_v=(float(u[0]), float(u[1])),
