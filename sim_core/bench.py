@@ -313,6 +313,7 @@ def reduced_rows(labels, budget_s, quiet=False, truths=None):
     from .scene import load_scene
 
     rows = []
+    refs = {}  # key -> the row of that full scene: measured once, then only re-timed in each pair
     truths = {} if truths is None else truths
     solver, je = REDUCED_SOLVER
     for full_name, label, spec in REDUCTIONS:
@@ -330,7 +331,11 @@ def reduced_rows(labels, budget_s, quiet=False, truths=None):
         if key not in truths:
             truths[key] = _truth(full)
         truth = truths[key]
-        ref_row = _fixed_row(full, solver, je, REDUCED_DT, truth, budget_s, kind="reduced", variant="full")
+        if key not in refs:
+            refs[key] = _fixed_row(full, solver, je, REDUCED_DT, truth, budget_s, kind="reduced", variant="full")
+            refs[key].scene = key
+            rows.append(refs[key])
+        ref_row = refs[key]
         rsolver, rje = ("ros2", 1) if red.algebraic else (solver, je)
         row = _fixed_row(red, rsolver, rje, REDUCED_DT, truth, budget_s, kind="reduced", variant=label)
         if red.algebraic:
@@ -344,13 +349,7 @@ def reduced_rows(labels, budget_s, quiet=False, truths=None):
         row.wall_s_per_sim_s = min(row.wall_s_per_sim_s, t_red / red.duration_s)
         ref_row.wall_s_per_sim_s = min(ref_row.wall_s_per_sim_s, t_full / full.duration_s)
         row.speedup_vs_full = t_full / full.duration_s / (t_red / red.duration_s)
-        row.scene = full_name
-        ref_row.scene = full_name
-        full_row = next((r for r in rows if r.variant == "full" and r.scene == full_name), None)
-        if full_row is None:
-            rows.append(ref_row)
-        else:
-            full_row.wall_s_per_sim_s = min(full_row.wall_s_per_sim_s, ref_row.wall_s_per_sim_s)
+        row.scene = key  # the quasi_static twin (gravity off) is its own full scene, not 'bare'
         rows.append(row)
         _log(f"  reduced {full_name:20s} {label:36s} {row.wall_s_per_sim_s * 1e3:8.3f} ms/s (x{row.speedup_vs_full:.2f} "
              f"vs full) err_d={row.stroke_error_rel:.2e} "
