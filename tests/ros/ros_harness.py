@@ -12,7 +12,6 @@
 from __future__ import annotations
 
 import math
-import os
 import signal
 import subprocess
 import sys
@@ -21,10 +20,9 @@ from pathlib import Path
 
 import pytest
 
-from dcdea_ros.testing import claim_domain_id
+from dcdea_ros.testing import claim_domain_id, ros_env
 from msg_defs.interface import absolute_name
 
-REPO = Path(__file__).resolve().parents[2]
 START_TIMEOUT_S = 60.0  # first start compiles numba kernels
 
 
@@ -37,9 +35,7 @@ def domain_id():
 
 class NodeProcess:
     def __init__(self, module: str, ros_args: list[str], domain_id: int, log_dir: Path, name: str):
-        env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), PYTHONUNBUFFERED="1",
-                   RCUTILS_LOGGING_BUFFERED_STREAM="0")
-        env["PYTHONPATH"] = os.pathsep.join([str(REPO)] + [p for p in [env.get("PYTHONPATH")] if p])
+        env = ros_env(domain_id, {"RCUTILS_LOGGING_BUFFERED_STREAM": "0"})
         self.name = name
         self.log_path = log_dir / f"{name}.log"
         self._log = open(self.log_path, "w+")
