@@ -406,51 +406,50 @@ class BagWriter:
 
     def _write_metadata_snapshot(self) -> None:
         """metadata.yaml as rosbag2 would write it on close, for the data flushed so far."""
-        from ruamel.yaml import YAML  # a rosbags dependency
-
         w = self._writer
-        fname = w.storage.path.name
         count = sum(w.counts.values())
-        start = w.min_timestamp if count else 0
-        duration = max(0, w.max_timestamp - w.min_timestamp) if count else 0
-        info = {
-            "version": 9,
-            "storage_identifier": self.storage,
-            "relative_file_paths": [fname],
-            "duration": {"nanoseconds": duration},
-            "starting_time": {"nanoseconds_since_epoch": start},
+        topics = [({"name": c.topic, "type": c.msgtype, "serialization_format": c.ext.serialization_format,
+                    "offered_qos_profiles": dump_qos_v9(c.ext.offered_qos_profiles),
+                    "type_description_hash": c.digest}, w.counts[c.id]) for c in w.connections]
+        _write_metadata(self.path, self.storage, w.storage.path.name, topics,
+                        w.min_timestamp if count else 0,
+                        max(0, w.max_timestamp - w.min_timestamp) if count else 0,
+                        {"dcdea_ros.incomplete": "true"})
+
+
+def _write_metadata(bag: Path, storage: str, fname: str, topics: list[tuple[dict, int]], start_ns: int,
+                    duration_ns: int, custom: dict[str, str]) -> None:
+    """Write ``bag/metadata.yaml`` (rosbag2 version 9) atomically (temp file + rename).
+    topics: (topic_metadata, message_count) per topic."""
+    from ruamel.yaml import YAML  # a rosbags dependency
+
+    count = sum(n for _, n in topics)
+    info = {
+        "version": 9,
+        "storage_identifier": storage,
+        "relative_file_paths": [fname],
+        "duration": {"nanoseconds": duration_ns},
+        "starting_time": {"nanoseconds_since_epoch": start_ns},
+        "message_count": count,
+        "topics_with_message_count": [{"topic_metadata": meta, "message_count": n} for meta, n in topics],
+        "compression_format": "",
+        "compression_mode": "",
+        "files": [{
+            "path": fname,
+            "starting_time": {"nanoseconds_since_epoch": start_ns},
+            "duration": {"nanoseconds": duration_ns},
             "message_count": count,
-            "topics_with_message_count": [
-                {
-                    "topic_metadata": {
-                        "name": c.topic,
-                        "type": c.msgtype,
-                        "serialization_format": c.ext.serialization_format,
-                        "offered_qos_profiles": dump_qos_v9(c.ext.offered_qos_profiles),
-                        "type_description_hash": c.digest,
-                    },
-                    "message_count": w.counts[c.id],
-                }
-                for c in w.connections
-            ],
-            "compression_format": "",
-            "compression_mode": "",
-            "files": [{
-                "path": fname,
-                "starting_time": {"nanoseconds_since_epoch": start},
-                "duration": {"nanoseconds": duration},
-                "message_count": count,
-            }],
-            "custom_data": {"dcdea_ros.incomplete": "true"},
-            "ros_distro": "rosbags",
-        }
-        yaml = YAML(typ="safe")
-        yaml.default_flow_style = False
-        text = io.StringIO()
-        yaml.dump({"rosbag2_bagfile_information": info}, text)
-        tmp = self.path / "metadata.yaml.tmp"
-        tmp.write_text(text.getvalue(), "utf8")
-        tmp.replace(self.path / "metadata.yaml")
+        }],
+        "custom_data": custom,
+        "ros_distro": "rosbags",
+    }
+    yaml = YAML(typ="safe")
+    yaml.default_flow_style = False
+    text = io.StringIO()
+    yaml.dump({"rosbag2_bagfile_information": info}, text)
+    tmp = bag / "metadata.yaml.tmp"
+    tmp.write_text(text.getvalue(), "utf8")
+    tmp.replace(bag / "metadata.yaml")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -641,29 +640,12 @@ def _rewrite_sqlite_metadata(bag: Path, db3: Path) -> None:
     finally:
         con.close()
     count = sum(counts.values())
-    start = tmin or 0
-    duration = (tmax - tmin) if count else 0
     yaml = YAML(typ="safe")
-    info = {
-        "version": 9, "storage_identifier": "sqlite3", "relative_file_paths": [db3.name],
-        "duration": {"nanoseconds": duration}, "starting_time": {"nanoseconds_since_epoch": start},
-        "message_count": count,
-        "topics_with_message_count": [
-            {"topic_metadata": {"name": name, "type": typ, "serialization_format": fmt,
-                                "offered_qos_profiles": yaml.load(qos) if qos else [],
-                                "type_description_hash": digest},
-             "message_count": counts.get(tid, 0)}
-            for tid, name, typ, fmt, qos, digest in topics
-        ],
-        "compression_format": "", "compression_mode": "",
-        "files": [{"path": db3.name, "starting_time": {"nanoseconds_since_epoch": start},
-                   "duration": {"nanoseconds": duration}, "message_count": count}],
-        "custom_data": {"dcdea_ros.recovered": "true"}, "ros_distro": "rosbags",
-    }
-    yaml.default_flow_style = False
-    text = io.StringIO()
-    yaml.dump({"rosbag2_bagfile_information": info}, text)
-    (bag / "metadata.yaml").write_text(text.getvalue(), "utf8")
+    meta = [({"name": name, "type": typ, "serialization_format": fmt,
+              "offered_qos_profiles": yaml.load(qos) if qos else [], "type_description_hash": digest},
+             counts.get(tid, 0)) for tid, name, typ, fmt, qos, digest in topics]
+    _write_metadata(bag, "sqlite3", db3.name, meta, tmin or 0, (tmax - tmin) if count else 0,
+                    {"dcdea_ros.recovered": "true"})
 
 
 # ---------------------------------------------------------------------------------------------
