@@ -126,19 +126,13 @@ def bench_writer(n: int, tmp: Path) -> list[dict[str, Any]]:
 
 
 def bench_offline(sim_s: float, tmp: Path) -> list[dict[str, Any]]:
-    import numpy as np
-
     from dcdea_ros.bag_io import write_offline_bag
-    from sim_core.model import OUT_NAMES
-    from sim_core.runs import simulate
+    from sim_core.runs import outputs_series, simulate
     from sim_core.scene import load_scene
-    from sim_core.simulator import outputs_from_vector
 
     scene = load_scene("leg_energy_recovery")
     run = simulate(scene, "ros2", 1e-3, sim_s)
-    Y = np.stack([run[n] for n in OUT_NAMES], axis=1)
-    outs = [outputs_from_vector(run.t_s[j], Y[j], scene.drive.value(run.t_s[j]), True)
-            for j in range(0, len(run.t_s), 4)]  # 250 Hz, as the live device publishes
+    outs = list(outputs_series(run, scene, every=4))  # 250 Hz, as the live device publishes
     rows = []
     for storage in ("mcap", "sqlite3"):
         path = tmp / f"offline_{storage}"

@@ -107,8 +107,6 @@ def _write_csv(path: Path, cols: dict) -> None:
 
 
 def _cmd_simulate(args) -> int:
-    import numpy as np
-
     from sim_core import runs
     from sim_core.params import ConfigError, parse_override
     from sim_core.scene import load_scene
@@ -136,15 +134,11 @@ def _cmd_simulate(args) -> int:
             from dcdea_ros.bag_io import write_offline_bag
         except ImportError as exc:
             return _err(f"--bag needs the bag helpers (dcdea_ros.bag_io and rosbags): {exc}")
-        from sim_core.model import OUT_NAMES
-        from sim_core.simulator import outputs_from_vector
+        from sim_core.runs import outputs_series
 
         # one message set per publish period of the live device (250 Hz), or per sample if coarser
         stride = max(1, int(round(BAG_PUBLISH_PERIOD_S / (args.dt_s * args.record_every))))
-        Y = np.stack([run[name] for name in OUT_NAMES], axis=1)
-        idx = range(0, len(run.t_s), stride)
-        series = (outputs_from_vector(run.t_s[j], Y[j], (cols["supply_top_v"][j], cols["supply_bottom_v"][j]),
-                                      scene.has_leg) for j in idx)
+        series = outputs_series(run, scene, scene.drive, stride)
         try:
             counts = write_offline_bag(args.bag, scene, series, storage=args.bag_storage)
         except (ValueError, OSError) as exc:

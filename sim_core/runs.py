@@ -18,7 +18,7 @@ from .integrators import METHODS, tableau_arrays
 from .scene import Scene
 from .waveforms import Waveform
 
-__all__ = ["Run", "simulate", "reference", "run_batch"]
+__all__ = ["Run", "simulate", "outputs_series", "reference", "run_batch"]
 
 
 @dataclass
@@ -66,6 +66,17 @@ def simulate(scene: Scene, solver: str = "ros2", dt_s: float = 1e-3, duration_s:
     events = [(health.EVENT_NAMES[k], float(ev[k])) for k in range(health.N_EVENTS) if not math.isnan(ev[k])]
     return Run(scene.name, solver, T[:n].copy(), {name: Y[:n, k].copy() for k, name in enumerate(model.OUT_NAMES)},
                events, x, _series_resistance(scene))
+
+
+def outputs_series(run: Run, scene: Scene, drive: Waveform | None = None, every: int = 1):
+    """Every ``every``-th sample of ``run`` as ``simulator.Outputs`` (what the live device would
+    publish at that instant), with the drive's supply voltages (default: the scene's drive)."""
+    from .simulator import outputs_from_vector
+
+    drive = drive or scene.drive
+    Y = np.stack([run[name] for name in model.OUT_NAMES], axis=1)
+    for j in range(0, len(run.t_s), every):
+        yield outputs_from_vector(run.t_s[j], Y[j], drive.value(run.t_s[j]), scene.has_leg)
 
 
 def _series_resistance(scene: Scene) -> float | None:

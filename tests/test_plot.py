@@ -7,18 +7,14 @@ import pytest
 
 from dcdea_ros import bag_io, plot_bag
 from msg_defs import interface as api
-from sim_core.runs import simulate
+from sim_core.runs import outputs_series, simulate
 from sim_core.scene import load_scene
-from sim_core.model import OUT_NAMES
-from sim_core.simulator import outputs_from_vector
 
 
 def offline_outputs(scene_name: str, duration_s: float, every: int = 4):
     scene = load_scene(scene_name)
     run = simulate(scene, "ros2", 1e-3, duration_s)
-    Y = np.stack([run[n] for n in OUT_NAMES], axis=1)
-    outs = [outputs_from_vector(run.t_s[j], Y[j], scene.drive.value(run.t_s[j]), scene.has_leg)
-            for j in range(0, len(run.t_s), every)]
+    outs = list(outputs_series(run, scene, every=every))
     return scene, run, outs
 
 
