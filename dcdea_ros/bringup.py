@@ -18,7 +18,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
-from msg_defs.interface import SCALAR_OUTPUTS, TOPICS
+from msg_defs.interface import SCALAR_OUTPUTS, topics_by_direction
 from msg_defs.qos import qos_for
 
 __all__ = ["TopicSummary", "SummaryNode", "run", "main"]
@@ -55,19 +55,12 @@ class SummaryNode(Node):
 
     def __init__(self, **kwargs: Any):
         super().__init__("dcdea_bringup_summary", **kwargs)
-        from diagnostic_msgs.msg import DiagnosticArray
-        from rosgraph_msgs.msg import Clock
-        from sensor_msgs.msg import JointState
-        from std_msgs.msg import Float64, Float64MultiArray
-        types = {"std_msgs/msg/Float64": Float64, "std_msgs/msg/Float64MultiArray": Float64MultiArray,
-                 "sensor_msgs/msg/JointState": JointState, "diagnostic_msgs/msg/DiagnosticArray": DiagnosticArray,
-                 "rosgraph_msgs/msg/Clock": Clock}
+        from dcdea_ros.bag_io import rclpy_message_class
+
         self.summaries: dict[str, TopicSummary] = {}
         scalar_keys = {t.key for t in SCALAR_OUTPUTS}
         self._subs = []
-        for t in TOPICS:
-            if t.direction != "out":
-                continue
+        for t in topics_by_direction("out"):
             s = self.summaries[t.key] = TopicSummary(t.name, t.type_name, t.unit)
             if t.key in scalar_keys:
                 cb = (lambda m, s=s: s.add(m.data))
@@ -75,7 +68,7 @@ class SummaryNode(Node):
                 cb = (lambda m, s=s: s.add(m.position[0] if len(m.position) else None))
             else:
                 cb = (lambda m, s=s: s.add(None))
-            self._subs.append(self.create_subscription(types[t.type_name], t.name, cb, qos_for(t)))
+            self._subs.append(self.create_subscription(rclpy_message_class(t.type_name), t.name, cb, qos_for(t)))
 
     def table(self) -> str:
         rows = [f"{'topic':30s} {'type':38s} {'count':>6s} {'rate Hz':>8s} {'min':>11s} {'max':>11s} "
