@@ -232,9 +232,16 @@ def test_unwritable_output_is_a_clear_error(tmp_path, domain):
     assert "storage" in rec.output and "rosbag1" in rec.output, rec.output
 
 
+TWO_DEVICE_RATE_HZ = 50.0
+
+
 def test_two_real_devices_side_by_side_are_recorded_and_plotted(tmp_path, domain):
     """The real sim_node twice (namespaced, real time) and one recorder on defaults: both devices in
-    one bag, each complete from the moment it was matched, and a two-column plot."""
+    one bag, each complete from the moment it was matched, and a two-column plot.
+
+    The devices publish at 50 Hz: two devices at the default 250 Hz offer 8000 msg/s, more than one
+    Python recorder takes (~3.5k msg/s, docs/RECORDING.md), and on a loaded machine the backlog then
+    outgrows the writers' keep-last 1000 (CI lost 70 of 1368 joint_states samples that way)."""
     from std_msgs.msg import Float64MultiArray
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
@@ -244,7 +251,8 @@ def test_two_real_devices_side_by_side_are_recorded_and_plotted(tmp_path, domain
     rec = recorder(domain, bag, "chunk_interval_s:=0.5")
     sims = []
     for ns in ("/leg_left", "/leg_right"):
-        sims.append(RosProcess.python_module("dcdea_ros.sim_node", domain, "--ros-args", "-r", f"__ns:={ns}"))
+        sims.append(RosProcess.python_module("dcdea_ros.sim_node", domain, "--ros-args", "-r", f"__ns:={ns}",
+                                             "-p", f"publish_rate_hz:={TWO_DEVICE_RATE_HZ}"))
         _STARTED.append(sims[-1])
     for ns in ("/leg_left", "/leg_right"):  # each topic matches on its own (a loaded machine: ~0.5 s apart)
         for name in ("dcdea/state", "joint_states"):
@@ -257,20 +265,20 @@ def test_two_real_devices_side_by_side_are_recorded_and_plotted(tmp_path, domain
                                      lambda m, ns=ns: counts.__setitem__(ns, counts[ns] + 1), qos)
         from dcdea_ros.testing import _spin_until
 
-        _spin_until(node, lambda: min(counts.values()) >= 250, 120, "a second of both devices", sims + [rec])
+        _spin_until(node, lambda: min(counts.values()) >= TWO_DEVICE_RATE_HZ, 120, "a second of both devices", sims + [rec])
     for sim in sims:
         assert sim.stop(signal.SIGINT) == 0, sim.output
     assert rec.stop(signal.SIGINT) == 0, rec.output
     series = bag_io.read_series(bag)
     for ns in counts:
         state = series[f"{ns}/dcdea/state"]
-        assert len(state) >= 200
+        assert len(state) >= 0.8 * TWO_DEVICE_RATE_HZ
         t = np.sort(state["t_s"])
-        # complete from the first recorded sample: one every 4 ms of simulated time (250 Hz)
-        np.testing.assert_allclose(np.diff(t), 0.004, atol=1e-6)
+        # complete from the first recorded sample: one every publish period of simulated time
+        np.testing.assert_allclose(np.diff(t), 1.0 / TWO_DEVICE_RATE_HZ, atol=1e-6)
         joints = series[f"{ns}/joint_states"]  # matched on its own, so it may start a little later
-        assert len(joints) >= 200
-        np.testing.assert_allclose(np.diff(np.sort(joints["stamp_s"])), 0.004, atol=1e-6)
+        assert len(joints) >= 0.8 * TWO_DEVICE_RATE_HZ
+        np.testing.assert_allclose(np.diff(np.sort(joints["stamp_s"])), 1.0 / TWO_DEVICE_RATE_HZ, atol=1e-6)
     devices = device_series(series)
     assert [d.namespace for d in devices] == ["/leg_left", "/leg_right"]
     assert plot_bag(bag, tmp_path / "two.png").stat().st_size > 20_000
