@@ -150,9 +150,10 @@ def _notes(r: dict, s: dict, quick: bool) -> dict:
     cal = ("met by construction: the leg is ours (the paper's is in supplementary material we lack) and its lever "
            "arm and knee friction were calibrated to Fig 21's 18 deg total and 6.5 deg passive; not a prediction")
     notes["knee_passive_deg"] = cal
-    notes["knee_active_deg"] = (f"follows from the calibrated total and passive strokes ({'matches' if abs(r['knee_active_deg'] - 11.5) < 1 else 'differs'}); "
-                                f"a 5 g payload lowers the rest stance by "
-                                f"{leg['fig20']['squat_5g']['rest_knee_deg'] - leg['fig20']['squat_0g']['rest_knee_deg']:.1f}"
+    active = "matches" if abs(r["knee_active_deg"] - 11.5) < 1 else "differs"
+    lowered = leg["fig20"]["squat_5g"]["rest_knee_deg"] - leg["fig20"]["squat_0g"]["rest_knee_deg"]
+    notes["knee_active_deg"] = (f"follows from the calibrated total and passive strokes ({active}); "
+                                f"a 5 g payload lowers the rest stance by {lowered:.1f}"
                                 f" deg and the 1 Hz squat still works (Fig 20)")
     notes["knee_total_deg"] = cal
     return notes
@@ -166,7 +167,7 @@ def compute(quick: bool = False, out_dir: Path | None = None, progress: bool = T
     """Run the studies behind the headline numbers; return the table (see module docstring)."""
     t0 = time.perf_counter()
     results = {}
-    for name in studies._progress(list(_NEEDED), "headline", progress):
+    for name in studies.progress_bar(list(_NEEDED), "headline", progress):
         results[name] = studies.run_study(name, out_dir, quick=quick, progress=progress)
     s = {name: res.summary for name, res in results.items()}
     s["fig9"] = {"summary": s["fig9"]}

@@ -45,6 +45,18 @@ def test_every_study_writes_png_csv_json(results, out):
     assert set(costs["wall_s"]) == set(studies.STUDIES)
 
 
+def test_compute_returns_data_and_draw_makes_the_figures(tmp_path):
+    """A study's compute step writes nothing; its draw step makes the figures from the result alone."""
+    study = studies.STUDIES["fig18"]
+    res = study.compute(quick=True, progress=False)
+    assert res.files == [] and res.tables["duty"]["w_out_j"].size > 1
+    figs = study.draw(res)
+    assert set(figs) == {"fig18"} and figs["fig18"].axes
+    studies.write(res, figs, tmp_path, 0.0)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fig18.json", "fig18.png", "fig18_duty.csv"]
+    assert studies.fig18(None, quick=True, progress=False).summary == res.summary  # no out_dir: data only
+
+
 def test_study_aliases():
     assert studies.resolve("fig13") == "figs12_15"
     assert studies.resolve("fig21") == "figs20_21"
@@ -180,10 +192,10 @@ def test_figs12_15_power_matches_direct_simulation():
     w = square_pair(3000.0, 2.0)
     row = studies.batch_grid(scene, [({}, w)], quick=True)[0]
     n = studies.cycles_for(2.0, quick=True)
-    run = runs.simulate(scene, studies.SOLVER, 1.0 / (2.0 * studies._steps_per_cycle(2.0, True)), n / 2.0, drive=w)
+    run = runs.simulate(scene, studies.SOLVER, 1.0 / (2.0 * studies.steps_for(2.0, True)), n / 2.0, drive=w)
     ce = cycle_energetics(run, w)
-    assert row[studies._col("w_out_j")] == pytest.approx(ce.w_out_j, rel=1e-3)
-    assert row[studies._col("stroke_pp_m")] == pytest.approx(ce.stroke_pp_m, rel=1e-3)
+    assert row[studies.col("w_out_j")] == pytest.approx(ce.w_out_j, rel=1e-3)
+    assert row[studies.col("stroke_pp_m")] == pytest.approx(ce.stroke_pp_m, rel=1e-3)
 
 
 # ------------------------------------------------------------------------------ Figs 16, 18, 20-21
