@@ -45,11 +45,11 @@ class Run:
 
 def simulate(scene: Scene, solver: str = "ros2", dt_s: float = 1e-3, duration_s: float | None = None,
              drive: Waveform | None = None, record_every: int = 1, x0: np.ndarray | None = None,
-             jac_every: int = 1) -> Run:
+             jac_every: int = 1, t0_s: float = 0.0) -> Run:
     """Fixed-step run of ``scene`` under ``drive`` (default: the scene's), sampled each step start.
 
     jac_every: Rosenbrock methods refresh the Jacobian every that many steps and at every
-    input change (1 = every step)."""
+    input change (1 = every step). t0_s: the start time (a run continued from ``x0``)."""
     if solver not in METHODS:
         raise ValueError(f"solver: {solver!r} is not one of {sorted(METHODS)}")
     duration = scene.duration_s if duration_s is None else float(duration_s)
@@ -61,7 +61,7 @@ def simulate(scene: Scene, solver: str = "ros2", dt_s: float = 1e-3, duration_s:
     ev = np.empty(health.N_EVENTS)
     kind, A, w, C, gamma = tableau_arrays(METHODS[solver])
     x_start = scene.x0 if x0 is None else np.asarray(x0, dtype=float)
-    n, x = kernels.run(kind, A, w, C, gamma, x_start, scene.P, scene.F, drive.packed, 0.0, n_steps, dt_s,
+    n, x = kernels.run(kind, A, w, C, gamma, x_start, scene.P, scene.F, drive.packed, float(t0_s), n_steps, dt_s,
                        record_every, scene.algebraic, Y, T, ev, int(jac_every))
     events = [(health.EVENT_NAMES[k], float(ev[k])) for k in range(health.N_EVENTS) if not math.isnan(ev[k])]
     return Run(scene.name, solver, T[:n].copy(), {name: Y[:n, k].copy() for k, name in enumerate(model.OUT_NAMES)},
