@@ -15,10 +15,11 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import sys
 from pathlib import Path
 
-__all__ = ["main", "build_parser", "simulate_columns"]
+__all__ = ["main", "build_parser", "simulate_columns", "simulate_column_names"]
 
 BAG_PUBLISH_PERIOD_S = 0.004  # the live device publishes at 250 Hz: the offline bag does too
 
@@ -69,45 +70,91 @@ def _cmd_headline(args) -> int:
 
 # --------------------------------------------------------------------------------- simulate
 
+# CSV column -> model output (model.OUT_NAMES); the supplies come from the drive
+_COLUMNS_BEFORE_SUPPLY = (("stroke_m", "stroke_m"), ("velocity_m_per_s", "velocity_m_per_s"))
+_COLUMNS_AFTER_SUPPLY = tuple((n, n) for n in (
+    "voltage_top_v", "voltage_bottom_v", "current_top_a", "current_bottom_a", "leakage_top_a", "leakage_bottom_a",
+    "field_top_v_per_m", "field_bottom_v_per_m", "strain_energy_j", "kinetic_energy_j", "input_power_w")) + (
+    ("load_power_w", "p_load_w"), ("actuator_force_n", "actuator_force_n"))
+_COLUMNS_LEG = tuple((n, n) for n in ("knee_angle_rad", "knee_velocity_rad_per_s", "knee_torque_nm"))
+
+
+def _column_map(scene) -> tuple:
+    return _COLUMNS_BEFORE_SUPPLY + (("supply_top_v", None), ("supply_bottom_v", None)) + _COLUMNS_AFTER_SUPPLY + (
+        _COLUMNS_LEG if scene.has_leg else ())
+
+
+def simulate_column_names(scene) -> list[str]:
+    """The CSV header of ``dcdea simulate`` for ``scene``."""
+    return ["t_s"] + [name for name, _ in _column_map(scene)]
+
+
 def simulate_columns(scene, run, drive) -> dict:
     """Labelled columns of an offline run (SI units in the names)."""
     import numpy as np
 
     u = np.array([drive.value(t) for t in run.t_s]) if len(run.t_s) else np.zeros((0, 2))
-    cols = {
-        "t_s": run.t_s,
-        "stroke_m": run["stroke_m"],
-        "velocity_m_per_s": run["velocity_m_per_s"],
-        "supply_top_v": u[:, 0], "supply_bottom_v": u[:, 1],
-        "voltage_top_v": run["voltage_top_v"], "voltage_bottom_v": run["voltage_bottom_v"],
-        "current_top_a": run["current_top_a"], "current_bottom_a": run["current_bottom_a"],
-        "leakage_top_a": run["leakage_top_a"], "leakage_bottom_a": run["leakage_bottom_a"],
-        "field_top_v_per_m": run["field_top_v_per_m"], "field_bottom_v_per_m": run["field_bottom_v_per_m"],
-        "strain_energy_j": run["strain_energy_j"],
-        "kinetic_energy_j": run["kinetic_energy_j"],
-        "input_power_w": run["input_power_w"],
-        "load_power_w": run["p_load_w"],
-        "actuator_force_n": run["actuator_force_n"],
-    }
-    if scene.has_leg:
-        cols["knee_angle_rad"] = run["knee_angle_rad"]
-        cols["knee_velocity_rad_per_s"] = run["knee_velocity_rad_per_s"]
-        cols["knee_torque_nm"] = run["knee_torque_nm"]
+    cols = {"t_s": run.t_s}
+    for name, out in _column_map(scene):
+        cols[name] = run[out] if out else u[:, 0 if name == "supply_top_v" else 1]
     return cols
 
 
-def _write_csv(path: Path, cols: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
+CSV_BYTES_PER_VALUE = 17  # '%.10g' plus the comma, the widest usual case ('-1.234567891e-05,')
+CHUNK_ROWS = 50_000  # recorded samples held in memory at a time by a streamed run
+CHUNK_STEPS = 2_000_000  # steps per compiled call of a streamed run (the progress bar's grain)
+
+
+def _write_csv_rows(writer, cols: dict, start: int = 0) -> None:
     keys = list(cols)
-    with path.open("w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(keys)
-        for row in zip(*(cols[k] for k in keys)):
-            w.writerow([f"{v:.10g}" for v in row])
+    for row in zip(*(cols[k][start:] for k in keys)):
+        writer.writerow([f"{v:.10g}" for v in row])
+
+
+def _run_chunks(args, scene, n_steps: int):
+    """The run as consecutive ``runs.Run`` pieces of at most ``CHUNK_STEPS`` steps (one piece for a
+    short run: the same call as before streaming), each continued from the last state and time;
+    stops after a fatal event."""
+    from sim_core import runs
+
+    per_chunk = args.record_every * max(1, min(CHUNK_ROWS, CHUNK_STEPS // args.record_every))
+    done, x = 0, None
+    while done < n_steps or done == 0:
+        k = min(per_chunk, n_steps - done)
+        run = runs.simulate(scene, args.solver, args.dt_s, k * args.dt_s, record_every=args.record_every, x0=x,
+                            t0_s=done * args.dt_s)
+        done += k
+        x = run.x_final
+        yield run, k
+        if not run.stable or len(run.t_s) < k // args.record_every + 1 or n_steps == 0:
+            return
+
+
+class _Streamed:
+    """Summary of a streamed run: samples, last time, stroke range, first time of each event."""
+
+    def __init__(self):
+        self.samples, self.t_end, self.d_min, self.d_max, self.events = 0, 0.0, float("inf"), -float("inf"), {}
+
+    def add(self, run, start: int) -> None:
+        d = run["stroke_m"][start:]
+        if len(d):
+            self.samples += len(d)
+            self.t_end = float(run.t_s[-1])
+            self.d_min, self.d_max = min(self.d_min, float(d.min())), max(self.d_max, float(d.max()))
+        for name, t in run.events:
+            self.events.setdefault(name, t)
+
+    @property
+    def stable(self) -> bool:
+        from sim_core import health
+
+        return not any(name in health.FATAL for name in self.events)
 
 
 def _cmd_simulate(args) -> int:
-    from sim_core import runs
+    from sim_core.output_paths import (OutputError, atomic_file, check_file, check_new_dir, missing_parents,
+                                       remove_new_tree)
     from sim_core.params import ConfigError, parse_override
     from sim_core.scene import load_scene
 
@@ -122,34 +169,115 @@ def _cmd_simulate(args) -> int:
         return _err(f"--duration-s / --dt-s = {args.duration_s / args.dt_s:.3g} steps is too many")
     if args.record_every < 1:
         return _err(f"--record-every ({args.record_every}) must be >= 1")
+    n_steps = int(round(args.duration_s / args.dt_s))
+    rows = n_steps // args.record_every + 1
+    n_cols = len(simulate_column_names(scene))
+    # every output is checked before the run: a bad path costs nothing, and nothing is half-written
     try:
-        run = runs.simulate(scene, args.solver, args.dt_s, args.duration_s, record_every=args.record_every)
-    except (ValueError, ConfigError) as exc:
+        if args.csv:
+            need = rows * n_cols * CSV_BYTES_PER_VALUE
+            every = max(2, math.ceil(args.record_every * need / max(1.0, 0.9 * _free_bytes(args.csv))))
+            check_file("--csv", args.csv, need, f"--record-every {every} or more would fit")
+        if args.bag:
+            check_new_dir("--bag", args.bag)
+    except OutputError as exc:
         return _err(str(exc))
-    cols = simulate_columns(scene, run, scene.drive)
-    if args.csv:
-        _write_csv(Path(args.csv), cols)
+    bag_writer = None
     if args.bag:
         try:
-            from dcdea_ros.bag_io import write_offline_bag
+            from dcdea_ros.bag_io import write_offline_bag as bag_writer
         except ImportError as exc:
             return _err(f"--bag needs the bag helpers (dcdea_ros.bag_io and rosbags): {exc}")
-        from sim_core.runs import outputs_series
+    stats = _Streamed()
+    bar = _bar(args, n_steps, scene.name)
 
-        # one message set per publish period of the live device (250 Hz), or per sample if coarser
-        stride = max(1, int(round(BAG_PUBLISH_PERIOD_S / (args.dt_s * args.record_every))))
-        series = outputs_series(run, scene, scene.drive, stride)
-        try:
-            counts = write_offline_bag(args.bag, scene, series, storage=args.bag_storage)
-        except (ValueError, OSError) as exc:
-            return _err(f"--bag {args.bag}: {exc}")
+    def pieces(csv_writer):
+        """Each piece's samples (the first piece's row 0 included, later ones' dropped: it repeats the
+        previous piece's last sample) into the CSV, the summary and, as Outputs, the bag."""
+        for j, (run, k) in enumerate(_run_chunks(args, scene, n_steps)):
+            start = 0 if j == 0 else 1
+            if csv_writer is not None:
+                _write_csv_rows(csv_writer, simulate_columns(scene, run, scene.drive), start)
+            stats.add(run, start)
+            if bar is not None:
+                bar.update(k)
+            yield run, start
+
+    def consume(csv_writer):
+        if bag_writer is None:
+            for _ in pieces(csv_writer):
+                pass
+            return None
+        return bag_writer(args.bag, scene, _bag_outputs(args, scene, pieces(csv_writer)), storage=args.bag_storage)
+
+    created = missing_parents(Path(args.bag)) if args.bag else []
+    counts = None
+    try:
+        if args.csv:
+            with atomic_file(args.csv) as fh:
+                w = csv.writer(fh)
+                w.writerow(simulate_column_names(scene))
+                counts = consume(w)
+        else:
+            counts = consume(None)
+    except Exception as exc:  # nothing half-written: the CSV's temporary file is gone, the new bag removed
+        if args.bag:
+            remove_new_tree(args.bag, created)
+        if isinstance(exc, OSError):
+            return _err(f"writing {' and '.join(o for o in (args.csv, args.bag) if o)}: {exc}")
+        if isinstance(exc, (ValueError, RuntimeError)):  # a bad solver, a bag writer's one-line error
+            return _err(str(exc))
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+    if counts is not None:
         print(f"bag {args.bag}: {sum(counts.values())} messages on {len(counts)} topics")
-    d = run["stroke_m"]
-    status = "stable" if run.stable else "UNSTABLE"
-    events = ", ".join(f"{n}@{t:.3f}s" for n, t in run.events) or "none"
-    print(f"{scene.name}: {len(run.t_s)} samples, {run.t_s[-1]:.3f} s, stroke {d.min() * 1e3:.3f}..{d.max() * 1e3:.3f}"
-          f" mm, {status}, events: {events}" + (f", csv {args.csv}" if args.csv else ""))
-    return 0 if run.stable else 1
+    status = "stable" if stats.stable else "UNSTABLE"
+    events = ", ".join(f"{n}@{t:.3f}s" for n, t in stats.events.items()) or "none"
+    print(f"{scene.name}: {stats.samples} samples, {stats.t_end:.3f} s, stroke {stats.d_min * 1e3:.3f}.."
+          f"{stats.d_max * 1e3:.3f} mm, {status}, events: {events}" + (f", csv {args.csv}" if args.csv else ""))
+    return 0 if stats.stable else 1
+
+
+def _bag_outputs(args, scene, pieces):
+    """Outputs at the live device's publish period (250 Hz) over the whole streamed run, or every
+    sample if the run is recorded more coarsely."""
+    from sim_core.runs import Run, outputs_series
+
+    stride = max(1, int(round(BAG_PUBLISH_PERIOD_S / (args.dt_s * args.record_every))))
+    index = 0  # index in the whole run of this piece's first new sample
+    for run, start in pieces:
+        first = start + (-index) % stride  # the first sample of this piece on the whole run's stride
+        if first < len(run.t_s):
+            tail = Run(run.scene, run.solver, run.t_s[first:], {k: v[first:] for k, v in run.y.items()})
+            yield from outputs_series(tail, scene, scene.drive, stride)
+        index += len(run.t_s) - start
+
+
+def _free_bytes(path) -> int:
+    import shutil
+
+    from sim_core.output_paths import missing_parents
+
+    p = Path(path)
+    missing = missing_parents(p)
+    base = missing[-1].parent if missing else (p.parent if str(p.parent) else Path("."))
+    try:
+        return shutil.disk_usage(base if str(base) else ".").free
+    except OSError:
+        return 0
+
+
+def _bar(args, n_steps: int, name: str):
+    """A progress bar over the steps of a streamed (long) run, on a terminal's stderr."""
+    if args.no_progress or n_steps <= CHUNK_STEPS:
+        return None
+    try:
+        from tqdm.auto import tqdm
+    except ImportError:
+        return None
+    return tqdm(total=n_steps, desc=f"simulate {name}", unit="step", unit_scale=True, disable=None, leave=False)
 
 
 # ------------------------------------------------------------------------------ bench, plot
@@ -210,6 +338,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--csv", default=None, help="CSV output path")
     m.add_argument("--bag", default=None, help="rosbag2 output directory (the live device's topics)")
     m.add_argument("--bag-storage", default="mcap", choices=("mcap", "sqlite3"), help="bag storage (default mcap)")
+    m.add_argument("--no-progress", action="store_true", help="no progress bar (shown for long runs on a terminal)")
     m.set_defaults(func=_cmd_simulate)
 
     b = sub.add_parser("bench", help="solver benchmarks (sim_core.bench)", add_help=False)
