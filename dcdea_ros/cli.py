@@ -4,6 +4,8 @@
     dcdea headline [--json] [--out DIR] [--quick]   the paper's stated results next to ours
     dcdea simulate --scene NAME [--set section.field=value ...] [--solver S] [--dt-s DT]
                    --duration-s T [--csv OUT] [--bag OUT]
+    dcdea sweep SPEC.yaml [--out DIR] [--scheduler local|ADDRESS] [--json]
+                                                     a design sweep (sim_core.sweep)
     dcdea bench ...                                  solver benchmarks (sim_core.bench)
     dcdea plot BAG --png OUT                         plot a recorded bag (dcdea_ros.plot_bag)
 
@@ -280,6 +282,33 @@ def _bar(args, n_steps: int, name: str):
     return tqdm(total=n_steps, desc=f"simulate {name}", unit="step", unit_scale=True, disable=None, leave=False)
 
 
+# ------------------------------------------------------------------------------------ sweep
+
+def _cmd_sweep(args) -> int:
+    import time
+
+    from sim_core import sweep
+    from sim_core.output_paths import OutputError, check_file
+    from sim_core.params import ConfigError
+
+    t0 = time.perf_counter()
+    try:
+        spec = sweep.load_spec(args.spec)
+        out = Path(args.out) if args.out else Path("out/sweep") / Path(args.spec).stem
+        check_file("--out", out / "sweep.csv")
+        res = sweep.run_sweep(spec, out, scheduler=args.scheduler, progress=not (args.no_progress or args.json),
+                              n_workers=args.workers)
+    except (ConfigError, OutputError) as exc:
+        return _err(str(exc))
+    wall = time.perf_counter() - t0
+    if args.json:
+        print(json.dumps({"rows": res.rows, "table": str(res.table), "wall_s": round(wall, 3)}))
+    else:
+        print(f"sweep {Path(args.spec).stem}: {res.rows} rows ({res.computed} computed now) in {wall:.1f} s, "
+              f"{res.table}")
+    return 0
+
+
 # ------------------------------------------------------------------------------ bench, plot
 
 def _cmd_bench(args) -> int:
@@ -340,6 +369,16 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--bag-storage", default="mcap", choices=("mcap", "sqlite3"), help="bag storage (default mcap)")
     m.add_argument("--no-progress", action="store_true", help="no progress bar (shown for long runs on a terminal)")
     m.set_defaults(func=_cmd_simulate)
+
+    w = sub.add_parser("sweep", help="a design sweep over parameter and drive paths (one row per scenario)")
+    w.add_argument("spec", metavar="SPEC.yaml", help="the sweep spec (sim_core.sweep)")
+    w.add_argument("--out", default=None, help="output directory (default out/sweep/<spec name>)")
+    w.add_argument("--scheduler", default=None, metavar="local|ADDRESS",
+                   help="run on Dask distributed: 'local' starts a LocalCluster, an address joins a scheduler")
+    w.add_argument("--workers", type=int, default=2, help="LocalCluster worker processes (default 2)")
+    w.add_argument("--json", action="store_true", help='one JSON object: {"rows", "table", "wall_s"}')
+    w.add_argument("--no-progress", action="store_true", help="no progress bar")
+    w.set_defaults(func=_cmd_sweep)
 
     b = sub.add_parser("bench", help="solver benchmarks (sim_core.bench)", add_help=False)
     b.add_argument("rest", nargs=argparse.REMAINDER)
