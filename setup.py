@@ -60,7 +60,7 @@ setup(
                                     "dcdea_ros", "dcdea_ros.*"]),
     include_package_data=True,
     data_files=data_files,
-    install_requires=["numpy", "scipy", "numba", "pyyaml", "matplotlib", "tqdm", "rosbags"],
+    install_requires=["numpy", "scipy", "numba", "pyyaml", "matplotlib", "tqdm", "rosbags", "dask[distributed]"],
     extras_require={
         "ros": ROS_REQUIRES,
         "test": ["pytest", "hypothesis", "mcap", "mcap-ros2-support"],
