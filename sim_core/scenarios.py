@@ -91,20 +91,21 @@ def last_cycle_energetics(scene: Scene, scenarios: Iterable[tuple[Mapping, Wavef
     unless ``x0_rows`` is given. Rows are grouped by frequency (the batch kernel takes one cycle
     and step count per call); the result keeps the row order. All rows must share the scene's
     fidelity (one state layout per batch)."""
-    cache: dict = {}
+    models: dict = {}  # one scene per distinct set of model overrides (the drive paths are cheap)
     P_rows, X0, waves = [], [], []
     for overrides, drive in scenarios:
-        key = (tuple(sorted((overrides or {}).items())), drive)
-        if key not in cache:
-            v = variant(scene, overrides, drive)
+        model_part, drive_part = split_overrides(overrides)
+        key = tuple(sorted(model_part.items()))
+        if key not in models:
+            v = variant(scene, model_part)
             if v.state_labels != scene.state_labels or not np.array_equal(v.F, scene.F):
-                raise ConfigError(f"{sorted(overrides)}: a batch varies parameters only, not the fidelity "
+                raise ConfigError(f"{sorted(model_part)}: a batch varies parameters only, not the fidelity "
                                   f"(states {v.state_labels} vs {scene.state_labels})")
-            cache[key] = v
-        v = cache[key]
+            models[key] = v
+        v = models[key]
         P_rows.append(v.P)
         X0.append(v.x0)
-        waves.append(v.drive)
+        waves.append(with_drive(scene.drive if drive is None else drive, drive_part))
     n = len(waves)
     out = np.full((n, len(BATCH_NAMES)), np.nan)
     if n == 0:
