@@ -4,6 +4,8 @@
     dcdea headline [--json] [--out DIR] [--quick]   the paper's stated results next to ours
     dcdea simulate --scene NAME [--set section.field=value ...] [--solver S] [--dt-s DT]
                    --duration-s T [--csv OUT] [--bag OUT]
+    dcdea fit RUN --scene NAME --fit section.field[,...] [--json] [--out DIR]
+                                                     fit parameters to a bag or CSV (sim_core.fit)
     dcdea sweep SPEC.yaml [--out DIR] [--scheduler local|ADDRESS] [--json]
                                                      a design sweep (sim_core.sweep)
     dcdea bench ...                                  solver benchmarks (sim_core.bench)
@@ -309,6 +311,129 @@ def _cmd_sweep(args) -> int:
     return 0
 
 
+# -------------------------------------------------------------------------------------- fit
+
+# dcdea/state label -> fit column (the state message carries every signal at one stamp)
+_STATE_TO_FIT = {"t_s": "t_s", "top_supply_voltage_v": "supply_top_v", "bottom_supply_voltage_v": "supply_bottom_v",
+                 "stroke_m": "stroke_m", "top_current_a": "current_top_a", "bottom_current_a": "current_bottom_a"}
+# scalar topic key (msg_defs.interface) -> fit column, for bags without dcdea/state
+_TOPIC_TO_FIT = {"stroke": "stroke_m", "top_supply_voltage": "supply_top_v", "bottom_supply_voltage": "supply_bottom_v",
+                 "top_current": "current_top_a", "bottom_current": "current_bottom_a"}
+
+
+def _bag_columns(path: Path) -> dict:
+    """Fit columns from a bag of our topics (any namespace): dcdea/state if recorded, else the
+    scalar topics on the stroke's log times (relative to its first sample)."""
+    import numpy as np
+
+    from dcdea_ros.bag_io import read_series
+    from msg_defs import interface as api
+
+    series = read_series(path)
+
+    def find(key):
+        name = api.topic(key).name
+        hits = [t for t in series if t.rstrip("/").endswith(name)]
+        return series[hits[0]] if len(hits) == 1 else None
+
+    state = find("state")
+    if state is not None and all(k in state.fields for k in ("t_s", "stroke_m", "top_supply_voltage_v",
+                                                              "bottom_supply_voltage_v")):
+        return {col: np.asarray(state.fields[label], dtype=float) for label, col in _STATE_TO_FIT.items()
+                if label in state.fields and np.all(np.isfinite(state.fields[label]))}
+    stroke = find("stroke")
+    if stroke is None:
+        raise ValueError(f"bag {path}: no dcdea/state and no (single) dcdea/stroke topic")
+    t = np.asarray(stroke.t_s, dtype=float)
+    cols = {"t_s": t - t[0]}
+    for key, col in _TOPIC_TO_FIT.items():
+        ts = find(key)
+        if ts is not None and len(ts.t_s):
+            cols[col] = np.interp(t, np.asarray(ts.t_s, dtype=float), np.asarray(ts.fields["data"], dtype=float))
+    return cols
+
+
+def _cmd_fit(args) -> int:
+    import time
+
+    import numpy as np
+    import yaml
+
+    from sim_core import fit, scenarios
+    from sim_core.output_paths import OutputError, atomic_file, check_file
+    from sim_core.params import ConfigError, parse_override
+    from sim_core.scene import load_scene
+
+    t0 = time.perf_counter()
+    run_path = Path(args.run)
+    out = Path(args.out) if args.out else Path("out/fit") / run_path.stem
+    paths = [p.strip() for p in args.fit.split(",") if p.strip()]
+    try:
+        overrides = dict(parse_override(text) for text in args.set or [])
+        scene = scenarios.variant(load_scene(args.scene), overrides)
+        stem = f"{scene.name}_fit"
+        files = {"scene": out / f"{stem}.yaml", "report": out / "fit.json", "png": out / "fit.png"}
+        for f in files.values():
+            check_file("--out", f)
+        if not run_path.exists():
+            raise ConfigError(f"RUN {run_path}: no such file or bag")
+        if run_path.suffix.lower() == ".csv":
+            data = fit.read_csv(run_path)
+        else:
+            try:
+                cols = _bag_columns(run_path)
+            except ImportError as exc:
+                return _err(f"RUN {run_path}: reading a bag needs dcdea_ros.bag_io and rosbags ({exc})")
+            except (ValueError, OSError, KeyError) as exc:
+                return _err(f"RUN {run_path}: not a readable bag of our topics ({exc})")
+            data = fit.from_columns(cols, str(run_path))
+        if args.dt_s <= 0:
+            raise ConfigError(f"--dt-s ({args.dt_s}) must be positive")
+        res = fit.fit(scene, data, paths, dt_s=args.dt_s, solver=args.solver)
+    except (ConfigError, OutputError) as exc:
+        return _err(str(exc))
+    doc = fit.scene_document(res.scene, res, name=stem)
+    text = yaml.safe_dump(doc, sort_keys=False)
+    with atomic_file(files["scene"]) as fh:
+        fh.write(text)
+    again = load_scene(str(files["scene"]))  # what dcdea simulate --scene and sim_node -p scene:= will load
+    if not (np.array_equal(again.P, res.scene.P) and np.array_equal(again.x0, res.scene.x0)):
+        return _err(f"{files['scene']}: the written scene does not reload to the fitted one (a bug; please report)")
+    fig = fit.draw(res, data)
+    with atomic_file(files["png"], "wb", newline=None) as fh:
+        fig.savefig(fh, format="png", dpi=110, bbox_inches="tight")
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    wall = time.perf_counter() - t0
+    report = {"fitted": res.fitted(), "residual_rms": res.residual_rms, "scene_file": str(files["scene"]),
+              "wall_s": round(wall, 3), "warnings": res.warnings, "png": str(files["png"]),
+              "correlation": {"paths": list(res.paths), "matrix": [[None if not np.isfinite(c) else round(float(c), 6)
+                                                                    for c in row] for row in res.corr]},
+              "noise": res.noise, "evaluations": res.n_eval, "samples": len(data.t_s), "signals": list(res.model),
+              "run": str(run_path), "scene": scene.name, "optimizer": res.message}
+    with atomic_file(files["report"]) as fh:
+        fh.write(json.dumps(report, indent=2) + "\n")
+    if args.json:
+        keys = ("fitted", "residual_rms", "scene_file", "wall_s", "warnings")
+        print(json.dumps({k: report[k] for k in keys}))
+        return 0
+    print(f"fit of {len(paths)} parameter(s) of {scene.name} to {run_path} ({len(data.t_s)} samples; "
+          f"{', '.join(res.model)}), {res.n_eval} runs, {wall:.1f} s")
+    w = max(len(p) for p in paths)
+    for p, f in res.fitted().items():
+        print(f"  {p:{w}s}  {f['value']:.6g}  95 % CI [{f['ci95'][0]:.6g}, {f['ci95'][1]:.6g}]"
+              f"  (start {f['start']:.6g})")
+    print("  correlation:")
+    for p, row in zip(paths, res.corr):
+        print(f"    {p:{w}s} " + " ".join(f"{c:+.3f}" for c in row))
+    print("  RMS residual: " + ", ".join(f"{k} {v:.3g}" for k, v in res.residual_rms.items()))
+    for msg in res.warnings:
+        print(f"  warning: {msg}")
+    print(f"wrote {files['scene']} (dcdea simulate --scene {files['scene']}), {files['png']}, {files['report']}")
+    return 0
+
+
 # ------------------------------------------------------------------------------ bench, plot
 
 def _cmd_bench(args) -> int:
@@ -379,6 +504,18 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--json", action="store_true", help='one JSON object: {"rows", "table", "wall_s"}')
     w.add_argument("--no-progress", action="store_true", help="no progress bar")
     w.set_defaults(func=_cmd_sweep)
+
+    f = sub.add_parser("fit", help="fit scene parameters to a recorded run (bag or CSV)")
+    f.add_argument("run", metavar="RUN", help="a bag of our topics, or a CSV with t_s, supply_top_v, supply_bottom_v, "
+                                              "stroke_m[, current_top_a, current_bottom_a]")
+    f.add_argument("--scene", required=True, help="scene name (config/scenes) or a scene YAML path: the start values")
+    f.add_argument("--fit", required=True, metavar="SECTION.FIELD[,...]", help="the parameters to fit")
+    f.add_argument("--set", action="append", metavar="PATH=VALUE", help="override a parameter or drive field first")
+    f.add_argument("--solver", default="ros2", choices=sorted(METHODS), help="fixed-step method (default ros2)")
+    f.add_argument("--dt-s", type=float, default=5e-4, help="simulation step [s] (default 0.5 ms)")
+    f.add_argument("--out", default=None, help="output directory (default out/fit/<run name>)")
+    f.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    f.set_defaults(func=_cmd_fit)
 
     b = sub.add_parser("bench", help="solver benchmarks (sim_core.bench)", add_help=False)
     b.add_argument("rest", nargs=argparse.REMAINDER)

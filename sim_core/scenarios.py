@@ -41,7 +41,7 @@ def split_overrides(overrides: Mapping | None) -> tuple[dict, dict]:
                 raise ConfigError(f"{path}: unknown drive field (known: {sorted(DRIVE_FIELDS)})")
             drive_part[name] = value
         else:
-            model_part[path] = value
+            model_part[path] = float(value) if isinstance(value, np.floating) else value
     return model_part, drive_part
 
 
