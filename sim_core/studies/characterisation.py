@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import model, runs
+from .. import model
 from ..scenarios import variant
 from ..scene import load_scene
 from ..waveforms import Waveform, constant_pair, sine_pair, square_pair
-from .common import (AMPLITUDE_V, SOLVER, Study, StudyResult, batch_grid, col, dt_for, progress_bar,
-                     pyplot, sine, stroke_and_panel)
+from .common import (AMPLITUDE_V, Study, StudyResult, batch_grid, col, dt_for, progress_bar, pyplot, simulate, sine,
+                     stroke_and_panel)
 
 __all__ = ["fig7", "fig8", "fig9", "fig10", "compute_fig7", "draw_fig7", "compute_fig8", "draw_fig8",
            "compute_fig9", "draw_fig9", "compute_fig10", "draw_fig10"]
@@ -103,7 +103,7 @@ def compute_fig8(quick: bool = False, progress: bool = True) -> StudyResult:
     tables = {}
     peak = {}
     for name, w in progress_bar(list(waves.items()), "fig8", progress):
-        r = runs.simulate(scene, SOLVER, dt, n_per / f, drive=w, record_every=max(1, int(round(1e-3 / dt))))
+        r = simulate(scene, n_per / f, w, quick, record_every=max(1, int(round(1e-3 / dt))))
         m = r.t_s >= r.t_s[-1] - 2.0 / f - 1e-9
         last = r.last_cycle(1.0 / f)
         peak[name] = float(np.max(np.abs(r["current_top_a"][last])))
@@ -136,8 +136,8 @@ def compute_fig9(quick: bool = False, progress: bool = True) -> StudyResult:
     scene = load_scene("bare")
     dt = 2e-5 if not quick else 1e-4
     hold = 2.0
-    r = runs.simulate(scene, SOLVER, dt, hold, drive=constant_pair(AMPLITUDE_V, 0.0),
-                      record_every=max(1, int(round(1e-4 / dt))))
+    r = simulate(scene, hold, constant_pair(AMPLITUDE_V, 0.0), quick, dt_s=dt,
+                 record_every=max(1, int(round(1e-4 / dt))))
     t = r.t_s
     i = r["current_top_a"]
     i_leak = r["leakage_top_a"]

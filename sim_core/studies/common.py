@@ -16,14 +16,14 @@ from typing import Callable
 
 import numpy as np
 
-from .. import scenarios
+from .. import runs, scenarios
 from ..kernels import BATCH_NAMES
 from ..scene import Scene
 from ..waveforms import Waveform, sine_pair
 
 __all__ = ["StudyResult", "Study", "jsonable", "write", "DEFAULT_OUT", "SETTLE_S", "MIN_CYCLES", "DT_FULL_S",
-           "DT_QUICK_S", "AMPLITUDE_V", "SOLVER", "cycles_for", "dt_for", "steps_for", "batch_grid", "col", "sine",
-           "parabolic_peak", "progress_bar", "pyplot", "stroke_and_panel"]
+           "DT_QUICK_S", "AMPLITUDE_V", "SOLVER", "cycles_for", "dt_for", "steps_for", "simulate", "batch_grid", "col",
+           "sine", "parabolic_peak", "progress_bar", "pyplot", "stroke_and_panel"]
 
 DEFAULT_OUT = Path("out/studies")
 SETTLE_S = 10.0
@@ -152,13 +152,24 @@ def steps_for(frequency_hz: float, quick: bool = False) -> int:
     return scenarios.steps_per_cycle(frequency_hz, dt_for(quick))
 
 
+# The studies' two ways into the core: every time series through ``simulate``, every grid through
+# ``batch_grid`` (so a change of method, e.g. to an adaptive solver, is made here once).
+
+def simulate(scene: Scene, duration_s: float, drive: Waveform, quick: bool, dt_s: float | None = None,
+             record_every: int = 1) -> runs.Run:
+    """``runs.simulate`` with the studies' method and step (``dt_for(quick)`` unless ``dt_s``)."""
+    return runs.simulate(scene, SOLVER, dt_for(quick) if dt_s is None else dt_s, duration_s, drive=drive,
+                         record_every=record_every)
+
+
 def batch_grid(scene: Scene, rows: list[tuple[dict, Waveform]], quick: bool = False,
-               x0_rows: np.ndarray | None = None) -> np.ndarray:
+               x0_rows: np.ndarray | None = None, settle_s: float | None = None,
+               min_cycles: int = MIN_CYCLES) -> np.ndarray:
     """Last-cycle energetics (``kernels.BATCH_NAMES`` columns) for each (overrides, waveform) row,
     overrides by named path (``{"load.damping_n_s_per_m": 10.0}``): ``scenarios.last_cycle_energetics``
-    with the studies' settings."""
-    return scenarios.last_cycle_energetics(scene, rows, SOLVER, dt_for(quick), SETTLE_S / (2.0 if quick else 1.0),
-                                           MIN_CYCLES, x0_rows)
+    with the studies' settings (``settle_s``/``min_cycles`` override the steady-state rule)."""
+    settle = SETTLE_S / (2.0 if quick else 1.0) if settle_s is None else settle_s
+    return scenarios.last_cycle_energetics(scene, rows, SOLVER, dt_for(quick), settle, min_cycles, x0_rows)
 
 
 def col(name: str) -> int:

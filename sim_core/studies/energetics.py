@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import runs, scenarios
 from ..energetics import cycle_energetics
 from ..scene import load_scene
 from ..waveforms import reduced_duty_pair, square_pair
-from .common import (AMPLITUDE_V, SOLVER, Study, StudyResult, batch_grid, col, cycles_for, dt_for, parabolic_peak,
-                     progress_bar, pyplot, sine, stroke_and_panel)
+from .common import (AMPLITUDE_V, Study, StudyResult, batch_grid, col, cycles_for, parabolic_peak, progress_bar, pyplot,
+                     simulate, sine, stroke_and_panel)
 
 __all__ = ["figs12_15", "fig16", "fig18", "compute_figs12_15", "draw_figs12_15", "compute_fig16", "draw_fig16",
            "compute_fig18", "draw_fig18"]
@@ -100,8 +99,8 @@ def compute_figs12_15(quick: bool = False, progress: bool = True) -> StudyResult
     summary["max_efficiency_at"] = {**summary[best]["max_efficiency_at"], "waveform": best}
     summary["square_power_exceeds_sine_everywhere"] = bool(np.all(grids["square"]["p"] > grids["sine"]["p"]))
     # the settle check: W_out at 1 Hz, c = 10 from MIN_CYCLES+2 vs 4x the cycles
-    chk = [scenarios.last_cycle_energetics(scene, [({}, square_pair(AMPLITUDE_V, 1.0))], SOLVER, dt_for(quick),
-                                           0.0, n)[0, iw] for n in (cycles_for(1.0, quick), 4 * cycles_for(1.0, quick))]
+    chk = [batch_grid(scene, [({}, square_pair(AMPLITUDE_V, 1.0))], quick, settle_s=0.0, min_cycles=n)[0, iw]
+           for n in (cycles_for(1.0, quick), 4 * cycles_for(1.0, quick))]
     summary["settle_check"] = {"cycles": [cycles_for(1.0, quick), 4 * cycles_for(1.0, quick)],
                                "w_out_rel_change": float(abs(chk[1] - chk[0]) / chk[1])}
     return StudyResult("figs12_15", summary, tables, quick=quick)
@@ -153,12 +152,11 @@ def compute_fig16(quick: bool = False, progress: bool = True) -> StudyResult:
     """Strain energy (eqs 22-24, Ogden exponents) and displacement over one cycle at f = 1 Hz,
     c = 10 N s/m, M = 10 g, square and sine, after the settling cycles."""
     scene = load_scene("mass_dashpot", {DAMPING: 10.0})
-    dt = dt_for(quick)
     n = cycles_for(1.0, quick)
     tables = {}
     summary = {}
     for name, w in progress_bar([("square", square_pair(AMPLITUDE_V, 1.0)), ("sine", sine(1.0))], "fig16", progress):
-        r = runs.simulate(scene, SOLVER, dt, n / w.frequency_hz, drive=w)
+        r = simulate(scene, n / w.frequency_hz, w, quick)
         ce = cycle_energetics(r, w)
         m = r.last_cycle(1.0)
         t = r.t_s[m]

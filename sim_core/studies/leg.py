@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import model, runs
+from .. import model
 from ..scene import load_scene
-from .common import SOLVER, Study, StudyResult, cycles_for, dt_for, progress_bar, pyplot
+from .common import Study, StudyResult, cycles_for, dt_for, progress_bar, pyplot, simulate
 
 __all__ = ["figs20_21", "compute_figs20_21", "draw_figs20_21"]
 
@@ -30,7 +30,7 @@ def compute_figs20_21(quick: bool = False, progress: bool = True) -> StudyResult
         w = scene.drive
         period = w.period_s
         n = cycles_for(w.frequency_hz, quick)
-        r = runs.simulate(scene, SOLVER, dt, n * period, drive=w, record_every=max(1, int(round(1e-3 / dt))))
+        r = simulate(scene, n * period, w, quick, record_every=max(1, int(round(1e-3 / dt))))
         m = r.last_cycle(period)
         t = r.t_s[m] - r.t_s[m][0]
         q = r["knee_angle_rad"][m]
