@@ -110,6 +110,18 @@ def test_local_cluster_gives_identical_rows(tmp_path):
     assert dask.table.read_bytes() == local.table.read_bytes()
 
 
+def test_an_address_joins_a_running_scheduler(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    spec = sweep.spec_from_dict({**BASE, "block_size": 3})
+    local = sweep.run_sweep(spec, tmp_path / "local", progress=False)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=None) as cluster:
+        joined = sweep.run_sweep(spec, tmp_path / "joined", scheduler=cluster.scheduler_address, progress=False)
+        assert len(cluster.scheduler.workers) == 2  # the sweep left the running cluster as it found it
+    assert joined.table.read_bytes() == local.table.read_bytes()
+    with pytest.raises(ConfigError, match="cannot reach"):
+        sweep.run_sweep(spec, tmp_path / "nowhere", scheduler="tcp://127.0.0.1:9", progress=False)
+
+
 def test_cli_sweep_json(tmp_path, capsys):
     import yaml
 
