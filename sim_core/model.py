@@ -4,8 +4,12 @@ Pure, compiled (numba) functions of ``(x, u, P, F)``:
 
 - ``x``: state, layout given by the scene (``F[F_I*]`` hold the index of each state or -1);
 - ``u``: the two supply voltages (top, bottom) [V], held constant by the caller;
-- ``P``: packed float parameters (index constants ``P_*`` below, filled by sim_core.scene);
-- ``F``: packed integer flags and state indices (``F_*``).
+- ``P``: packed float parameters (index constants ``P_*``, sim_core.layout; filled by sim_core.scene);
+- ``F``: packed integer codes and state indices (``F_*``; the codes are the IntEnums of
+  sim_core.layout and sim_core.loads.LoadKind).
+
+Each load's physics is in its own module (sim_core.loads); this module holds the rod and the
+membranes.
 
 The rhs has no time argument: inputs are held between calls, so every scene is autonomous
 over a step. Membrane i has sign s = +1 (top, I) or -1 (bottom, II); z = L/2 + s d.
@@ -13,46 +17,27 @@ over a step. Membrane i has sign s = +1 (top, I) or -1 (bottom, II); z = L/2 + s
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numba as nb
 import numpy as np
 
+from . import loads
+from .layout import (  # noqa: F401  (model.P_*, model.F_* stay the public names of the packed layout)
+    F_CAPACITANCE, F_ELECTRICAL, F_GRAVITY, F_I_D, F_I_Q_BOTTOM, F_I_Q_TOP, F_I_V, F_I_XI_BOTTOM, F_I_XI_TOP,
+    F_INERTIA, F_LOAD, F_MATERIAL, F_NAMES, MODEL_JIT, N_F, N_P, P_A, P_AL1, P_AL2, P_AL3, P_B, P_B_KNEE, P_C, P_C0,
+    P_E_BREAK, P_EB, P_EPS, P_ETA1, P_ETA2, P_G, P_GAMMA, P_H0, P_H_ANKLE, P_L, P_L1, P_L2, P_LAM_P, P_LEVER, P_M,
+    P_M_BODY, P_M_ROD, P_MU1, P_MU2, P_MU3, P_NAMES, P_Q0, P_R_EFF, P_RS, CapacitanceKind, ElectricalKind,
+    InertiaKind, MaterialKind,
+)
+
 __all__ = [
-    "P_NAMES", "F_NAMES", "N_P", "N_F", "OUT_NAMES", "N_OUT",
-    "rhs", "outputs", "membrane", "membrane_forces_v", "static_force", "stiffness",
+    "P_NAMES", "F_NAMES", "N_P", "N_F", "OUT_NAMES", "N_OUT", "MEMBRANE_FIELDS", "N_MB", "Membrane", "EPS0",
+    "rhs", "outputs", "membrane", "membrane_health", "membrane_forces_v", "static_force", "stiffness",
+    "quasi_static_velocity",
 ]
 
 EPS0 = 8.8541878128e-12
-
-P_NAMES = (
-    "a", "b", "L", "lam_p", "H0",
-    "mu1", "mu2", "al1", "al2", "mu3", "al3", "eta1", "eta2", "eps", "E_break",
-    "Rs", "C0", "gamma", "Eb",
-    "m_rod", "M", "c", "g",
-    "r_eff",
-    "l1", "l2", "h_ankle", "m_body", "lever", "q0", "b_knee",
-)
-F_NAMES = (
-    "electrical",  # 0 ideal, 1 rc, 2 rc_leak
-    "material",  # 0 elastic, 1 viscous, 2 maxwell
-    "capacitance",  # 0 constant, 1 deforming
-    "inertia",  # 0 quasi_static, 1 dynamic
-    "load",  # 0 none, 1 mass_dashpot, 2 payload, 3 leg
-    "gravity",  # 0 off, 1 on
-    "i_d", "i_v", "i_xi_top", "i_xi_bottom", "i_q_top", "i_q_bottom",
-)
-for _k, _n in enumerate(P_NAMES):
-    globals()["P_" + _n.upper()] = _k
-for _k, _n in enumerate(F_NAMES):
-    globals()["F_" + _n.upper()] = _k
-N_P = len(P_NAMES)
-N_F = len(F_NAMES)
-
-(P_A, P_B, P_L, P_LAM_P, P_H0, P_MU1, P_MU2, P_AL1, P_AL2, P_MU3, P_AL3, P_ETA1, P_ETA2, P_EPS,
- P_E_BREAK, P_RS, P_C0, P_GAMMA, P_EB, P_M_ROD, P_M, P_C, P_G, P_R_EFF, P_L1, P_L2, P_H_ANKLE,
- P_M_BODY, P_LEVER, P_Q0, P_B_KNEE) = range(N_P)
-(F_ELECTRICAL, F_MATERIAL, F_CAPACITANCE, F_INERTIA, F_LOAD, F_GRAVITY, F_I_D, F_I_V, F_I_XI_TOP,
- F_I_XI_BOTTOM, F_I_Q_TOP, F_I_Q_BOTTOM) = range(N_F)
 
 OUT_NAMES = (
     "stroke_m", "velocity_m_per_s",
@@ -73,10 +58,34 @@ OUT_NAMES = (
     "stiffness_n_per_m",
 )
 N_OUT = len(OUT_NAMES)
-for _k, _n in enumerate(OUT_NAMES):
-    globals()["O_" + _n.upper()] = _k
+(O_STROKE_M, O_VELOCITY_M_PER_S,
+ O_VOLTAGE_TOP_V, O_VOLTAGE_BOTTOM_V,
+ O_CURRENT_TOP_A, O_CURRENT_BOTTOM_A,
+ O_LEAKAGE_TOP_A, O_LEAKAGE_BOTTOM_A,
+ O_FIELD_TOP_V_PER_M, O_FIELD_BOTTOM_V_PER_M,
+ O_STRESS_TOP_PA, O_STRESS_BOTTOM_PA,
+ O_STRETCH_TOP, O_STRETCH_BOTTOM,
+ O_STRAIN_ENERGY_J, O_MAXWELL_ENERGY_J, O_KINETIC_ENERGY_J, O_POTENTIAL_ENERGY_J,
+ O_CAPACITOR_ENERGY_J,
+ O_INPUT_POWER_W,
+ O_ACTUATOR_FORCE_N,
+ O_P_VISCOUS_W, O_P_MAXWELL_W, O_P_LOAD_W, O_P_RESISTIVE_W, O_P_LEAKAGE_W, O_P_ELECTROSTATIC_W,
+ O_P_CAP_CONVERSION_W,
+ O_KNEE_ANGLE_RAD, O_KNEE_VELOCITY_RAD_PER_S, O_KNEE_TORQUE_NM,
+ O_CAPACITANCE_TOP_F, O_CAPACITANCE_BOTTOM_F,
+ O_STIFFNESS_N_PER_M) = range(N_OUT)
 
-_jit = nb.njit(cache=True, error_model="numpy", fastmath={"afn", "contract", "arcp", "reassoc"})
+# One membrane's state (``membrane``): force_up is its contribution to the net upward force on
+# the rod (eq 6 signs); the rest in the order of membrane_forces_v's out_m columns (MB_*).
+MEMBRANE_FIELDS = (
+    "force_up", "lam1", "dlam", "sin_t", "cos_t", "H", "phi", "E", "sigma", "sigma_visc", "lam_e", "C", "i_leak",
+)
+N_MB = len(MEMBRANE_FIELDS)
+(MB_FORCE_UP, MB_LAM1, MB_DLAM, MB_SIN_T, MB_COS_T, MB_H, MB_PHI, MB_E, MB_SIGMA, MB_SIGMA_VISC, MB_LAM_E, MB_C,
+ MB_I_LEAK) = range(N_MB)
+Membrane = namedtuple("Membrane", MEMBRANE_FIELDS)
+
+_jit = nb.njit(**MODEL_JIT)
 
 
 @_jit
@@ -145,32 +154,17 @@ def _kinematics(s, d, P):
 
 @_jit
 def _capacitance(lam1, cos_t, H, P, F):
-    if F[F_CAPACITANCE] == 0:
+    if F[F_CAPACITANCE] == CapacitanceKind.CONSTANT:
         return P[P_C0]
     area = math.pi * (P[P_B] ** 2 - P[P_A] ** 2) / cos_t
     return P[P_EPS] * area / H
 
 
 @_jit
-def _leg_geometry(d, P):
-    """Knee flexion q, hip height h(q), dh/dq and d2h/dq2 for the leg load."""
-    q = P[P_Q0] + d / P[P_LEVER]
-    k = P[P_L1] * P[P_L2]
-    h2 = P[P_L1] ** 2 + P[P_L2] ** 2 + 2.0 * k * math.cos(q)
-    h = math.sqrt(h2)
-    dh = -k * math.sin(q) / h
-    ddh = -k * math.cos(q) / h - (k * math.sin(q)) ** 2 / (h2 * h)
-    return q, h, dh, ddh
-
-
-@_jit
 def membrane(k, x, u, P, F, v):
-    """Membrane k (0 top, 1 bottom) at state x, velocity v: a tuple
-
-    (force_up, lam1, dlam, sin, cos, H, phi_dea, E, sigma_total, sigma_visc, lam_e, C, i_leak)
-
-    where force_up is its contribution to the net upward force on the rod (eq 6 signs).
-    """
+    """Membrane k (0 top, 1 bottom) at state x, velocity v: a ``Membrane`` (MEMBRANE_FIELDS):
+    force_up, lam1, dlam, sin_t, cos_t, H, phi (across the membrane), E, sigma (total), sigma_visc,
+    lam_e, C, i_leak, where force_up is its contribution to the net upward force on the rod."""
     s = 1.0 if k == 0 else -1.0
     d = x[F[F_I_D]]
     lam1, dlam, sin_t, cos_t, H = _kinematics(s, d, P)
@@ -185,15 +179,16 @@ def membrane(k, x, u, P, F, v):
         lam_e = lam1 / x[ixi]
         sigma += _maxwell_stress(lam_e, P)
     s_visc = 0.0
-    if F[F_MATERIAL] >= 1:
+    if F[F_MATERIAL] != MaterialKind.ELASTIC:
         s_visc = P[P_ETA2] * dlam * v / lam1  # eq (9) last term: eta2 * lam_dot / lam
         sigma += s_visc
     i_leak = 0.0
-    if F[F_ELECTRICAL] == 2:
+    if F[F_ELECTRICAL] == ElectricalKind.RC_LEAK:
         area = math.pi * (P[P_B] * P[P_B] - P[P_A] * P[P_A]) / cos_t  # eq (16), lateral cone area
         i_leak = P[P_GAMMA] * E * math.exp(E / P[P_EB]) * area  # eq (15)
     force = 2.0 * math.pi * P[P_R_EFF] * H * sigma * sin_t  # eq (7) (r_eff = a) or virtual work
-    return (-force if k == 0 else force), lam1, dlam, sin_t, cos_t, H, phi, E, sigma, s_visc, lam_e, C, i_leak
+    return Membrane((-force if k == 0 else force), lam1, dlam, sin_t, cos_t, H, phi, E, sigma, s_visc, lam_e, C,
+                    i_leak)
 
 
 @_jit
@@ -208,56 +203,37 @@ def membrane_health(k, x, u, P, F, v):
     ixi = F[F_I_XI_TOP + k]
     if ixi >= 0:
         sigma += _maxwell_stress(lam1 / x[ixi], P)
-    if F[F_MATERIAL] >= 1:
+    if F[F_MATERIAL] != MaterialKind.ELASTIC:
         sigma += P[P_ETA2] * dlam * v / lam1
     return lam1, sigma, E
 
 
 @_jit
 def membrane_forces_v(x, u, P, F, out_m, v):
-    """Both membranes at velocity v into out_m[2, 12] (the tuple of ``membrane`` without the
-    force); returns the net upward membrane force [N]."""
+    """Both membranes at velocity v into out_m[2, N_MB] (row k: membrane k, columns MB_*);
+    returns the net upward membrane force [N]."""
     net = 0.0
     for k in range(2):
         m = membrane(k, x, u, P, F, v)
-        net += m[0]
-        for j in range(12):
-            out_m[k, j] = m[j + 1]
+        net += m.force_up
+        for j in range(N_MB):
+            out_m[k, j] = m[j]
     return net
 
 
 @_jit
 def _load(d, v, P, F):
-    """Load on the rod: (effective mass, force up [N], half dm/dd, load power absorbed [W])."""
-    kind = F[F_LOAD]
+    """The rod and its load (sim_core.loads) at stroke d, velocity v: LoadTerms with mass_kg and
+    force_n the totals (effective mass, force up [N])."""
     g = P[P_G] if F[F_GRAVITY] == 1 else 0.0
-    m = P[P_M_ROD]
-    force = -P[P_M_ROD] * g
-    half_dm = 0.0
-    p_load = 0.0
-    if kind == 1:  # horizontal mass + dashpot, section 4
-        m += P[P_M]
-        force += -P[P_C] * v - P[P_M] * g
-        p_load = P[P_C] * v * v
-    elif kind == 2:  # vertical payload, section 3.5
-        m += P[P_M]
-        force += -P[P_M] * g
-    elif kind == 3:  # leg: hip mass on h(q), q = q0 + d/lever
-        q, h, dh, ddh = _leg_geometry(d, P)
-        mb = P[P_M_BODY] + P[P_M]
-        lev = P[P_LEVER]
-        m += mb * dh * dh / (lev * lev)
-        half_dm = mb * dh * ddh / (lev * lev * lev)
-        force += -mb * P[P_G] * dh / lev - P[P_B_KNEE] * v / (lev * lev)
-        p_load = P[P_B_KNEE] * v * v / (lev * lev)
-    return m, force, half_dm, p_load
+    return loads.terms(F[F_LOAD], d, v, P, g, P[P_M_ROD], -P[P_M_ROD] * g)
 
 
 @_jit
 def static_force(x, u, P, F, v):
     """Net force on the rod (membranes + load) at state x and velocity v, without inertia."""
-    fm = membrane(0, x, u, P, F, v)[0] + membrane(1, x, u, P, F, v)[0]
-    m, fl, half_dm, p_load = _load(x[F[F_I_D]], v, P, F)
+    fm = membrane(0, x, u, P, F, v).force_up + membrane(1, x, u, P, F, v).force_up
+    fl = _load(x[F[F_I_D]], v, P, F).force_n
     return fm + fl
 
 
@@ -276,26 +252,27 @@ def quasi_static_velocity(x, u, P, F):
 def rhs(x, u, P, F, dx):
     """Vector field dx = f(x, u): eqs (6), (10), (12)-(14). Writes into dx, returns nothing."""
     d = x[F[F_I_D]]
-    if F[F_INERTIA] == 1:
+    if F[F_INERTIA] == InertiaKind.DYNAMIC:
         v = x[F[F_I_V]]
     else:
         v = quasi_static_velocity(x, u, P, F)
     m0 = membrane(0, x, u, P, F, v)
     m1 = membrane(1, x, u, P, F, v)
     dx[F[F_I_D]] = v
-    if F[F_INERTIA] == 1:
-        m, fl, half_dm, p_load = _load(d, v, P, F)
+    if F[F_INERTIA] == InertiaKind.DYNAMIC:
+        fm = m0.force_up + m1.force_up
+        ld = _load(d, v, P, F)
         # eq (6) (+ the leg's configuration-dependent inertia term)
-        dx[F[F_I_V]] = (m0[0] + m1[0] + fl - half_dm * v * v) / m
+        dx[F[F_I_V]] = (fm + ld.force_n - ld.half_dm_dd * v * v) / ld.mass_kg
     for k in range(2):
         mk = m0 if k == 0 else m1
         ixi = F[F_I_XI_TOP + k]
         if ixi >= 0:
-            dx[ixi] = _xi_rate(x[ixi], mk[10], P)
+            dx[ixi] = _xi_rate(x[ixi], mk.lam_e, P)
         iq = F[F_I_Q_TOP + k]
         if iq >= 0:
-            i_supply = (u[k] - mk[6]) / P[P_RS]  # series resistor: i = (Phi_in - Q/C)/R_s
-            dx[iq] = i_supply - mk[12]  # eq (12): Q_dot = i - i_leak
+            i_supply = (u[k] - mk.phi) / P[P_RS]  # series resistor: i = (Phi_in - Q/C)/R_s
+            dx[iq] = i_supply - mk.i_leak  # eq (12): Q_dot = i - i_leak
 
 
 @_jit
@@ -315,13 +292,13 @@ def stiffness(x, u, P, F):
 @_jit
 def outputs(x, u, P, F, y):
     """Observables and power flows at (x, u) into y[N_OUT] (names in OUT_NAMES)."""
-    out_m = np.empty((2, 12))
+    out_m = np.empty((2, N_MB))
     dx = np.empty(x.shape[0])
     rhs(x, u, P, F, dx)
     d = x[F[F_I_D]]
     v = x[F[F_I_V]] if F[F_I_V] >= 0 else dx[F[F_I_D]]
     fm = membrane_forces_v(x, u, P, F, out_m, v)
-    m, fl, half_dm, p_load = _load(d, v, P, F)
+    ld = _load(d, v, P, F)
     vol = math.pi * (P[P_B] ** 2 - P[P_A] ** 2) * P[P_H0] / P[P_LAM_P] ** 2  # eq (24)
     kappa = 2.0 * P[P_R_EFF] / (P[P_A] + P[P_B])  # eq 7 force / virtual-work force
     es = 0.0
@@ -335,27 +312,27 @@ def outputs(x, u, P, F, y):
     p_in = 0.0
     e_cap = 0.0
     for k in range(2):
-        lam1 = out_m[k, 0]
-        dlam = out_m[k, 1]
-        phi = out_m[k, 5]
-        E = out_m[k, 6]
-        C = out_m[k, 10]
-        i_leak = out_m[k, 11]
+        lam1 = out_m[k, MB_LAM1]
+        dlam = out_m[k, MB_DLAM]
+        phi = out_m[k, MB_PHI]
+        E = out_m[k, MB_E]
+        C = out_m[k, MB_C]
+        i_leak = out_m[k, MB_I_LEAK]
         es += vol * _ogden_energy_density(lam1, P[P_LAM_P], P)  # eq (22)
         lam_dot_rel = dlam * v / lam1
         if F[F_I_XI_TOP + k] >= 0:
             ixi = F[F_I_XI_TOP + k]
-            lam_e = out_m[k, 9]
+            lam_e = out_m[k, MB_LAM_E]
             emx += kappa * vol * _maxwell_energy_density(lam_e, P)
             p_mx += kappa * vol * _maxwell_stress(lam_e, P) * dx[ixi] / x[ixi]
-        p_visc += kappa * vol * out_m[k, 8] * lam_dot_rel
+        p_visc += kappa * vol * out_m[k, MB_SIGMA_VISC] * lam_dot_rel
         # electrostatic part of eq (7) force times the rod velocity: mechanical power it delivers
         p_es += kappa * vol * P[P_EPS] * E * E * lam_dot_rel
         iq = F[F_I_Q_TOP + k]
         if iq >= 0:
             i_s = (u[k] - phi) / P[P_RS]
             p_res += i_s * i_s * P[P_RS]
-            if F[F_CAPACITANCE] == 1:
+            if F[F_CAPACITANCE] == CapacitanceKind.DEFORMING:
                 # dC/dt via the chain rule: C = eps A0 lam1^2 lam2^2 / H0  ->  dC/dd = 2 C dlam/lam1
                 p_conv += 0.5 * phi * phi * 2.0 * C * dlam * v / lam1
             e_cap += 0.5 * x[iq] * x[iq] / C
@@ -367,36 +344,28 @@ def outputs(x, u, P, F, y):
         y[O_CURRENT_TOP_A + k] = i_s
         y[O_LEAKAGE_TOP_A + k] = i_leak
         y[O_FIELD_TOP_V_PER_M + k] = E
-        y[O_STRESS_TOP_PA + k] = out_m[k, 7]
+        y[O_STRESS_TOP_PA + k] = out_m[k, MB_SIGMA]
         y[O_STRETCH_TOP + k] = lam1
         y[O_CAPACITANCE_TOP_F + k] = C
     y[O_STROKE_M] = d
     y[O_VELOCITY_M_PER_S] = v
     y[O_STRAIN_ENERGY_J] = es
     y[O_MAXWELL_ENERGY_J] = emx
-    y[O_KINETIC_ENERGY_J] = 0.5 * m * v * v if F[F_INERTIA] == 1 else 0.0
+    y[O_KINETIC_ENERGY_J] = 0.5 * ld.mass_kg * v * v if F[F_INERTIA] == InertiaKind.DYNAMIC else 0.0
     g = P[P_G] if F[F_GRAVITY] == 1 else 0.0
-    pot = (P[P_M_ROD] + (P[P_M] if F[F_LOAD] in (1, 2) else 0.0)) * g * d
-    q = 0.0
-    qd = 0.0
-    tau = 0.0
-    if F[F_LOAD] == 3:
-        q, h, dh, ddh = _leg_geometry(d, P)
-        pot += (P[P_M_BODY] + P[P_M]) * P[P_G] * h
-        qd = v / P[P_LEVER]
-        tau = fm * P[P_LEVER]
-    y[O_POTENTIAL_ENERGY_J] = pot
+    lo = loads.observe(F[F_LOAD], d, v, fm, P, (P[P_M_ROD] + ld.carried_kg) * g * d)
+    y[O_POTENTIAL_ENERGY_J] = lo.potential_j
     y[O_CAPACITOR_ENERGY_J] = e_cap
     y[O_INPUT_POWER_W] = p_in
     y[O_ACTUATOR_FORCE_N] = fm
     y[O_P_VISCOUS_W] = p_visc  # dissipated in the eta2 dashpot (>= 0)
     y[O_P_MAXWELL_W] = p_mx  # dissipated in the Maxwell dashpot (>= 0)
-    y[O_P_LOAD_W] = p_load
+    y[O_P_LOAD_W] = ld.power_w
     y[O_P_RESISTIVE_W] = p_res
     y[O_P_LEAKAGE_W] = p_leak
     y[O_P_ELECTROSTATIC_W] = p_es
     y[O_P_CAP_CONVERSION_W] = p_conv
-    y[O_KNEE_ANGLE_RAD] = q
-    y[O_KNEE_VELOCITY_RAD_PER_S] = qd
-    y[O_KNEE_TORQUE_NM] = tau
+    y[O_KNEE_ANGLE_RAD] = lo.joint_rad
+    y[O_KNEE_VELOCITY_RAD_PER_S] = lo.joint_rad_per_s
+    y[O_KNEE_TORQUE_NM] = lo.joint_torque_nm
     y[O_STIFFNESS_N_PER_M] = stiffness(x, u, P, F)

@@ -12,6 +12,9 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from . import loads
+from .layout import CapacitanceKind, ElectricalKind, ForceModel, InertiaKind, MaterialKind, choices
+
 __all__ = [
     "ConfigError",
     "ParamSpec",
@@ -117,9 +120,9 @@ class Electrical:
 
 @dataclass(frozen=True)
 class Load:
-    """What the rod drives. kind: none | mass_dashpot | payload | leg."""
+    """What the rod drives. kind: one of sim_core.loads.NAMES (none | mass_dashpot | payload | leg)."""
 
-    kind: str = _p("none", "", "load on the rod", choices=("none", "mass_dashpot", "payload", "leg"))
+    kind: str = _p("none", "", "load on the rod", choices=loads.NAMES)
     rod_mass_kg: float = _p(0.002, "kg", "rod + disks + spacers (assumed, not stated in the paper)", 1e-6, 10.0)
     mass_kg: float = _p(0.010, "kg", "load mass M (mass_dashpot) or payload (payload, leg)", 0.0, 10.0)
     damping_n_s_per_m: float = _p(10.0, "N*s/m", "load dashpot c (mass_dashpot)", 0.0, 1e5)
@@ -160,14 +163,14 @@ class Leg:
 class Fidelity:
     """Which physics the assembled model carries (see sim_core.scene)."""
 
-    electrical: str = _p("rc_leak", "", "electrical port", choices=("ideal", "rc", "rc_leak"))
-    material: str = _p("maxwell", "", "membrane material branches", choices=("elastic", "viscous", "maxwell"))
-    capacitance: str = _p("constant", "", "capacitance model", choices=("constant", "deforming"))
+    electrical: str = _p("rc_leak", "", "electrical port", choices=choices(ElectricalKind))
+    material: str = _p("maxwell", "", "membrane material branches", choices=choices(MaterialKind))
+    capacitance: str = _p("constant", "", "capacitance model", choices=choices(CapacitanceKind))
     force_model: str = _p(
         "eq7", "", "membrane force: eq 7 (stress at the inner radius) or virtual work of eqs 22-24",
-        choices=("eq7", "virtual_work"),
+        choices=choices(ForceModel),
     )
-    inertia: str = _p("dynamic", "", "rod inertia or quasi-static force balance", choices=("dynamic", "quasi_static"))
+    inertia: str = _p("dynamic", "", "rod inertia or quasi-static force balance", choices=choices(InertiaKind))
 
     def __post_init__(self):
         _validate(self, "fidelity")

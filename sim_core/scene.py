@@ -22,7 +22,8 @@ import numpy as np
 import yaml
 from scipy.optimize import brentq
 
-from . import model
+from . import layout, loads, model
+from .layout import CapacitanceKind, ElectricalKind, ForceModel, InertiaKind, MaterialKind
 from .params import ConfigError, ModelParams, apply_overrides, model_params_from_dict
 from .waveforms import PRESETS, Waveform
 
@@ -94,7 +95,8 @@ def _pack(params: ModelParams) -> tuple[np.ndarray, np.ndarray, tuple]:
         "Rs": e.series_resistance_ohm, "C0": e.capacitance_f, "gamma": e.low_field_conductivity_s_per_m,
         "Eb": e.leakage_field_v_per_m,
         "m_rod": ld.rod_mass_kg, "M": ld.mass_kg, "c": ld.damping_n_s_per_m, "g": ld.gravity_m_per_s2,
-        "r_eff": g.inner_radius_m if fid.force_model == "eq7" else 0.5 * (g.inner_radius_m + g.outer_radius_m),
+        "r_eff": (g.inner_radius_m if layout.code(ForceModel, fid.force_model) == ForceModel.EQ7
+                  else 0.5 * (g.inner_radius_m + g.outer_radius_m)),
         "l1": leg.thigh_length_m, "l2": leg.shank_length_m, "h_ankle": leg.ankle_height_m,
         "m_body": leg.body_mass_kg + leg.thigh_mass_kg + leg.shank_mass_kg, "lever": leg.lever_arm_m,
         "q0": leg.knee_flexion_at_rest_rad, "b_knee": leg.knee_damping_n_m_s,
@@ -103,22 +105,22 @@ def _pack(params: ModelParams) -> tuple[np.ndarray, np.ndarray, tuple]:
         P[k] = vals[name]
     labels = ["d_m"]
     F = np.full(model.N_F, -1, dtype=np.int64)
-    F[model.F_ELECTRICAL] = ("ideal", "rc", "rc_leak").index(fid.electrical)
-    F[model.F_MATERIAL] = ("elastic", "viscous", "maxwell").index(fid.material)
-    F[model.F_CAPACITANCE] = ("constant", "deforming").index(fid.capacitance)
-    F[model.F_INERTIA] = ("quasi_static", "dynamic").index(fid.inertia)
-    F[model.F_LOAD] = ("none", "mass_dashpot", "payload", "leg").index(ld.kind)
-    F[model.F_GRAVITY] = 1 if (ld.gravity_on or ld.kind == "leg") else 0
+    F[model.F_ELECTRICAL] = layout.code(ElectricalKind, fid.electrical)
+    F[model.F_MATERIAL] = layout.code(MaterialKind, fid.material)
+    F[model.F_CAPACITANCE] = layout.code(CapacitanceKind, fid.capacitance)
+    F[model.F_INERTIA] = layout.code(InertiaKind, fid.inertia)
+    F[model.F_LOAD] = layout.code(loads.LoadKind, ld.kind)
+    F[model.F_GRAVITY] = 1 if (ld.gravity_on or loads.by_name(ld.kind).GRAVITY_ALWAYS) else 0
     F[model.F_I_D] = 0
-    if fid.inertia == "dynamic":
+    if F[model.F_INERTIA] == InertiaKind.DYNAMIC:
         F[model.F_I_V] = len(labels)
         labels.append("v_m_per_s")
-    if fid.material == "maxwell":
+    if F[model.F_MATERIAL] == MaterialKind.MAXWELL:
         F[model.F_I_XI_TOP] = len(labels)
         labels.append("xi_top")
         F[model.F_I_XI_BOTTOM] = len(labels)
         labels.append("xi_bottom")
-    if fid.electrical != "ideal":
+    if F[model.F_ELECTRICAL] != ElectricalKind.IDEAL:
         F[model.F_I_Q_TOP] = len(labels)
         labels.append("q_top_c")
         F[model.F_I_Q_BOTTOM] = len(labels)
@@ -177,8 +179,7 @@ def build_scene(data: dict, overrides: dict | None = None, name: str = "scene") 
         params_data["fidelity"] = data["fidelity"]
     params = apply_overrides(model_params_from_dict(params_data), overrides)
     fid = params.fidelity
-    damping = (fid.material != "elastic" or (params.load.kind == "mass_dashpot" and params.load.damping_n_s_per_m > 0)
-               or (params.load.kind == "leg" and params.leg.knee_damping_n_m_s > 0))
+    damping = fid.material != "elastic" or loads.by_name(params.load.kind).damped(params)
     algebraic = fid.inertia == "quasi_static" and not damping
     if algebraic and fid.electrical != "ideal":
         raise ConfigError("fidelity.electrical: a quasi-static scene without damping needs the ideal electrical port")

@@ -69,7 +69,7 @@ def test_incompressibility(d):
     P = scene.P
     for k in range(2):
         m = model.membrane(k, np.array([d]), np.zeros(2), P, scene.F, 0.0)
-        lam1, H = m[1], m[5]
+        lam1, H = m.lam1, m.H
         assert H * lam1 * P[model.P_LAM_P] == pytest.approx(P[model.P_H0], rel=1e-14)  # eq (3)
 
 
