@@ -4,30 +4,46 @@ An event is raised on its rising edge (the first step its condition holds) with 
 ``non_finite`` and ``unstable`` are fatal: the stepper keeps the last finite state and
 reports; the others are warnings about the model's validity.
 
-``unstable`` has two detectors, both cheap (no extra rhs call):
+``unstable`` compares the step with the method's **own stability region** (no extra rhs call):
 
-- alternation: the velocity increment changes sign every step without decaying
-  (forward Euler beyond its real stability limit, R(h lambda) < -1);
-- kinematic residual (``check_step``, needs the step's start state and h): the stroke
-  increment must agree with the trapezoid of the velocity, d+ - d = h (v + v+)/2 + O(h^3).
-  When the residual exceeds half the size of the two terms for RESIDUAL_STEPS steps in a
-  row without decaying (and more than RESIDUAL_FLOOR_M), the stiff mode is not resolved:
-  Heun and RK4 grow *monotonically* beyond their limit (R(h lambda) > 1 on the negative
-  real axis, no alternation), and an explicit method can settle on a spurious finite
-  state far outside the model's validity that no alternation test sees. Accurate runs
-  (every method, 1e-5..1e-2 s, all scenes, tests/core/test_stability.py) stay below one
-  such step in a row; L-stable methods damp an unresolved stiff mode within a step.
+1. local eigenvalue estimate: along the step, the vector field is sampled at two points the
+   method evaluated anyway -- the step start and its last stage point (explicit RK, Rosenbrock),
+   or, for a one-stage method, two consecutive step starts under the same held input. With
+   dy = y_b - y_a and df = f(y_b) - f(y_a) ~ J dy (weighted inner product, state scales
+   ``SCALE_*``): Re lambda ~ <df, dy> / <dy, dy> (Rayleigh quotient), |lambda| ~ |df| / |dy|
+   (Hairer's stiffness estimate), lambda = Re + i sqrt(|lambda|^2 - Re^2). For a Rosenbrock
+   method the same two numbers of the Jacobian it uses (J dy) give its W-matrix's mu;
+2. the method's stability function R, evaluated from its coefficients at z = h lambda (explicit:
+   R(z) = 1 + z b^T (I - z A)^-1 1; Rosenbrock W-form: the stage rule on y' = lambda y with
+   J = mu). The step is **outside** when the mode decays in the true dynamics (Re lambda < 0),
+   the method amplifies it (|R(z)| > 1) and does not resolve it (|R(z) - e^z| >= |e^z|: the
+   step's amplification is no approximation of the exact one). The last clause separates an
+   instability from truncation error: near z = 0 forward Euler's |1 + z| exceeds 1 for any
+   weakly damped direction (and the estimate of a non-eigen direction has a spurious imaginary
+   part), but there R(z) = e^z + O(z^2), an accuracy matter, not a growing mode;
+3. the amplification is real: the weighted step increment |x+ - x| grows. ``unstable`` is raised
+   when 1-3 hold for ``UNSTABLE_STEPS`` steps in a row.
+
+A driven response (bang-bang, PWM: the velocity alternates at the input's period, its size set
+by the input) is never outside a stable method's region, and an A-stable method (``lie``,
+``ros2`` with its Jacobian) has |R(z)| <= 1 on the whole left half-plane, so it is never
+flagged on a decaying mode; a mode growing in the ODE itself (Re lambda > 0: pull-in) is
+physics, named ``pull_in``, not a numerical instability. Beyond its limit an explicit method
+amplifies the stiff mode by |R(h lambda)| > 1 per step (Euler alternating, Heun/RK4
+monotonically), the growing mode soon dominates the step, and the test names it.
+Differences below round-off (|dy| < ``ROUNDOFF_REL`` |x|) give no estimate.
 """
 from __future__ import annotations
 
+import cmath
 import math
 
 import numba as nb
 
 from . import model
 
-__all__ = ["EVENT_NAMES", "FATAL", "N_EVENTS", "check_step", "pull_in", "STRETCH_LIMIT", "ALTERNATION_STEPS",
-           "RESIDUAL_STEPS", "RESIDUAL_FLOOR_M", "HIST_SIZE"]
+__all__ = ["EVENT_NAMES", "FATAL", "N_EVENTS", "check_step", "pull_in", "STRETCH_LIMIT", "UNSTABLE_STEPS",
+           "HIST_SIZE", "MAX_STATES", "stability_function"]
 
 EVENT_NAMES = (
     "non_finite",  # a state became NaN/inf
@@ -36,52 +52,171 @@ EVENT_NAMES = (
     "loss_of_tension",  # a membrane's radial stress <= 0: it wrinkles, eq 7 no longer holds
     "dielectric_breakdown",  # |E| above material.dielectric_strength_v_per_m
     "pull_in",  # quasi-static stiffness <= 0 at the held input: no stable balance
-    "unstable",  # numerical instability: non-decaying velocity alternation or kinematic residual
+    "unstable",  # numerical instability: the step is outside the method's stability region, and grows
 )
 N_EVENTS = len(EVENT_NAMES)
 FATAL = frozenset({"non_finite", "unstable"})
 (EV_NON_FINITE, EV_STROKE, EV_STRETCH, EV_TENSION, EV_BREAKDOWN, EV_PULL_IN, EV_UNSTABLE) = range(N_EVENTS)
 STRETCH_LIMIT = 8.0
-ALTERNATION_STEPS = 6
-RESIDUAL_STEPS = 4
-RESIDUAL_FLOOR_M = 1e-9
-HIST_SIZE = 5  # detector state: previous v, previous dv, alternation count, previous residual, residual count
+UNSTABLE_STEPS = 4
+ROUNDOFF_REL = 1e-12
+# state scales of the weighted inner product (the same as runs.reference's atol scales)
+SCALE_D_M = 1e-3
+SCALE_V_M_PER_S = 1e-2
+SCALE_Q_C = 3e-6
+MAX_STATES = 8
+# detector state (flat, no array views in the hot path): [0] previous increment norm, [1] count,
+# [2] previous start stored (one-stage methods), [3:5] its input, [5] weights set, then blocks of
+# MAX_STATES: inverse state scales, the two field samples (fa, fb) and their points (ya, yb), the
+# previous start's field and the previous increment (one-stage methods)
+_W = 6
+_FA = _W + MAX_STATES
+_FB = _FA + MAX_STATES
+_YA = _FB + MAX_STATES
+_YB = _YA + MAX_STATES
+_PF = _YB + MAX_STATES
+_PD = _PF + MAX_STATES
+HIST_SIZE = _PD + MAX_STATES
 
 
 @nb.njit(cache=True, error_model="numpy", inline="always")
-def check_step(x_old, x, h, u, P, F, hist, flags):
+def _scale(q, F):
+    if q == F[model.F_I_D]:
+        return SCALE_D_M
+    if q == F[model.F_I_V]:
+        return SCALE_V_M_PER_S
+    if q == F[model.F_I_Q_TOP] or q == F[model.F_I_Q_BOTTOM]:
+        return SCALE_Q_C
+    return 1.0
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def stability_function(kind, A, w, C, gamma, z, mu, kap):
+    """R(z) of the method on y' = lambda y, z = h lambda; Rosenbrock (kind 1): with the W-matrix
+    built from J = mu / h (mu = z: exact Jacobian). kap: complex work [s]."""
+    s = w.shape[0]
+    R = 1.0 + 0.0j
+    for i in range(s):
+        acc = 1.0 + 0.0j
+        for j in range(i):
+            acc += A[i, j] * kap[j]
+        acc *= z
+        if kind == 1:
+            for j in range(i):
+                acc += C[i, j] * kap[j]
+            acc /= 1.0 - gamma * mu
+        kap[i] = acc
+        R += w[i] * acc
+    return R
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def _complex_rate(num_re, num_sq, den):
+    """lambda from <df, dy>, |df|^2 and |dy|^2: Re = <df,dy>/|dy|^2, |lambda| = |df|/|dy|."""
+    re = num_re / den
+    im2 = num_sq / den - re * re
+    return re + 1j * math.sqrt(im2) if im2 > 0.0 else re + 0.0j
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def _outside(kind, A, w, C, gamma, h, hist, J, kap, n):
+    """True when the step of size h is outside the method's stability region on the mode the
+    two field samples in hist, (ya, fa) and (yb, fb), see (see the module docstring)."""
+    dd = 0.0
+    xx = 0.0
+    dfdy = 0.0
+    dfdf = 0.0
+    for q in range(n):
+        sc = hist[_W + q]
+        dy = (hist[_YB + q] - hist[_YA + q]) * sc
+        df = (hist[_FB + q] - hist[_FA + q]) * sc
+        ya = hist[_YA + q] * sc
+        dd += dy * dy
+        xx += ya * ya
+        dfdy += df * dy
+        dfdf += df * df
+    if not dd > (ROUNDOFF_REL * ROUNDOFF_REL) * max(xx, 1.0):
+        return False
+    lam = _complex_rate(dfdy, dfdf, dd)
+    if not lam.real < 0.0:
+        return False
+    z = h * lam
+    mu = z
+    if kind == 1:  # the W-matrix's J along the same direction
+        jre = 0.0
+        jsq = 0.0
+        for r in range(n):
+            acc = 0.0
+            for q in range(n):
+                acc += J[r, q] * (hist[_YB + q] - hist[_YA + q])
+            acc *= hist[_W + r]
+            jre += acc * (hist[_YB + r] - hist[_YA + r]) * hist[_W + r]
+            jsq += acc * acc
+        mu = h * _complex_rate(jre, jsq, dd)
+    R = stability_function(kind, A, w, C, gamma, z, mu, kap)
+    exact = cmath.exp(z)
+    return abs(R) > 1.0 and abs(R - exact) >= abs(exact)
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def check_step(kind, A, w, C, gamma, x_old, x, h, u, P, F, ws, J, algebraic, hist, flags):
     """Set flags[k] = 1 for every event condition that holds after a step of size h from x_old
-    to x. hist (HIST_SIZE): the instability detectors' state, updated in place. The detectors
-    run before the validity checks, so a run that has left the model's range is still watched
-    for instability."""
-    for k in range(x.shape[0]):
+    to x, taken by the method (kind, A, w, C, gamma) with the workspace ws of
+    ``integrators.step_ws`` (its stages are read, never recomputed). hist (HIST_SIZE, zeros at
+    the start of a run): the instability detector's state, updated in place. The detector runs
+    before the validity checks, so a run that has left the model's range is still watched."""
+    n = x.shape[0]
+    for k in range(n):
         if not math.isfinite(x[k]):
             flags[EV_NON_FINITE] = 1
             return
+    if not algebraic:
+        if hist[5] == 0.0:
+            for q in range(n):
+                hist[_W + q] = 1.0 / _scale(q, F)
+            hist[5] = 1.0
+        K, xs, f0, fp, kap = ws[0], ws[1], ws[2], ws[4], ws[8]
+        s = w.shape[0]
+        outside = False
+        if s >= 2:  # the step start against the last stage point
+            for q in range(n):
+                hist[_YA + q] = x_old[q]
+                hist[_YB + q] = xs[q]
+            if kind == 0:
+                for q in range(n):
+                    hist[_FA + q] = K[0, q]
+                    hist[_FB + q] = K[s - 1, q]
+            else:
+                for q in range(n):
+                    hist[_FA + q] = f0[q]
+                    hist[_FB + q] = fp[q]
+            outside = _outside(kind, A, w, C, gamma, h, hist, J, kap, n)
+        else:  # one stage: the previous step start (same input) against this one
+            if hist[2] == 1.0 and hist[3] == u[0] and hist[4] == u[1]:
+                for q in range(n):
+                    hist[_YA + q] = x_old[q] - hist[_PD + q]
+                    hist[_FA + q] = hist[_PF + q]
+                    hist[_YB + q] = x_old[q]
+                    hist[_FB + q] = K[0, q] if kind == 0 else f0[q]
+                outside = _outside(kind, A, w, C, gamma, h, hist, J, kap, n)
+            hist[2] = 1.0
+            hist[3] = u[0]
+            hist[4] = u[1]
+            for q in range(n):
+                hist[_PF + q] = K[0, q] if kind == 0 else f0[q]
+                hist[_PD + q] = x[q] - x_old[q]
+        inc = 0.0
+        for q in range(n):
+            inc += ((x[q] - x_old[q]) * hist[_W + q]) ** 2
+        if outside and inc > hist[0]:
+            hist[1] += 1.0
+        else:
+            hist[1] = 0.0
+        hist[0] = inc
+        if hist[1] >= UNSTABLE_STEPS:
+            flags[EV_UNSTABLE] = 1
     iv = F[model.F_I_V]
-    if iv >= 0:  # kinematic residual: d's increment against the trapezoid of v
-        i_d = F[model.F_I_D]
-        dd = x[i_d] - x_old[i_d]
-        tr = 0.5 * h * (x_old[iv] + x[iv])
-        res = abs(dd - tr)
-        if res > 0.5 * (abs(dd) + abs(tr)) and res > RESIDUAL_FLOOR_M and res >= 0.9 * hist[3]:
-            hist[4] += 1.0
-        else:
-            hist[4] = 0.0
-        hist[3] = res
-        if hist[4] >= RESIDUAL_STEPS:
-            flags[EV_UNSTABLE] = 1
     v = x[iv] if iv >= 0 else 0.0
-    if iv >= 0:  # step-to-step velocity alternation
-        dv = v - hist[0]
-        if dv * hist[1] < 0.0 and abs(dv) >= 0.98 * abs(hist[1]) and abs(dv) > 1e-9:
-            hist[2] += 1.0
-        else:
-            hist[2] = 0.0
-        if hist[2] >= ALTERNATION_STEPS:
-            flags[EV_UNSTABLE] = 1
-        hist[0] = v
-        hist[1] = dv
     d = x[F[model.F_I_D]]
     half = 0.5 * P[model.P_L]
     if abs(d) >= 0.95 * half:

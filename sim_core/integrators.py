@@ -143,14 +143,17 @@ def jacobian_fd_ws(x, u, P, F, f0, J, xp, fp):
 def workspace(n_states: int, n_stages: int = 4):
     """Preallocated buffers for ``step_ws``: (K[s, n], xs, f0, xp, fp, LU[n, n], piv, lu_key).
 
-    lu_key = (h, gamma, valid) of the factorised W = I - gamma h J held in LU."""
-    return _workspace(n_states, n_stages)
+    lu_key = (h, gamma, valid) of the factorised W = I - gamma h J held in LU. After a step,
+    xs holds the last stage's point and, for Rosenbrock methods, fp the vector field there (the
+    stability check of ``health.check_step`` reads them; the compiled loops' workspace has a
+    ninth buffer, kap[s], complex work for that check)."""
+    return _workspace(n_states, n_stages)[:8]
 
 
 @_jit
 def _workspace(n, s):
     return (np.zeros((s, n)), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty((n, n)),
-            np.zeros(n, dtype=np.int64), np.zeros(3))
+            np.zeros(n, dtype=np.int64), np.zeros(3), np.zeros(s, dtype=np.complex128))
 
 
 @_jit
@@ -158,7 +161,7 @@ def step_w(kind, A, w, C, gamma, x, u, P, F, h, x_new, J, refresh):
     """One step; for Rosenbrock methods J is the Jacobian buffer, recomputed when ``refresh``
     (a W-method: ROS2 keeps order 2 with an outdated J; stability then rests on J's quality).
     Allocates its work buffers; the compiled loops call ``step_ws`` with preallocated ones."""
-    K, xs, f0, xp, fp, LU, piv, lu_key = _workspace(x.shape[0], w.shape[0])
+    K, xs, f0, xp, fp, LU, piv, lu_key, kap = _workspace(x.shape[0], w.shape[0])
     step_ws(kind, A, w, C, gamma, x, u, P, F, h, x_new, J, refresh, K, xs, f0, xp, fp, LU, piv, lu_key)
 
 
@@ -203,6 +206,9 @@ def step_ws(kind, A, w, C, gamma, x, u, P, F, h, x_new, J, refresh, K, xs, f0, x
             else:
                 _stage_point(x, h, A, K, i, xs)
                 model.rhs(xs, u, P, F, K[i])
+                if i == s - 1:  # the field at the last stage point, kept for the stability check
+                    for q in range(n):
+                        fp[q] = K[i, q]
                 for j in range(i):
                     for q in range(n):
                         K[i, q] += C[i, j] * K[j, q]

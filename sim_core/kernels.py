@@ -85,7 +85,7 @@ def advance(kind, A, w, C, gamma, x, u, P, F, h, n_steps, algebraic, hist, flags
         refresh, since = _jacobian_due(u, counter[1:3], int(counter[0]), jac_every)
         counter[0] = since
         _one_step(kind, A, w, C, gamma, x, u, P, F, h, xn, algebraic, J, refresh, ws)
-        health.check_step(x, xn, h, u, P, F, hist, flags)
+        health.check_step(kind, A, w, C, gamma, x, xn, h, u, P, F, ws, J, algebraic, hist, flags)
         if flags[health.EV_NON_FINITE]:
             taken = k
             break
@@ -141,7 +141,7 @@ def run(kind, A, w, C, gamma, x0, P, F, wp, t0, n_steps, h, rec_every, algebraic
         wave_value(wp, t, u)
         refresh, since = _jacobian_due(u, u_prev, since, jac_every)
         _one_step(kind, A, w, C, gamma, x, u, P, F, h, xn, algebraic, J, refresh, ws)
-        health.check_step(x, xn, h, u, P, F, hist, flags)
+        health.check_step(kind, A, w, C, gamma, x, xn, h, u, P, F, ws, J, algebraic, hist, flags)
         tn = t0 + (n + 1) * h
         for k in range(health.N_EVENTS):
             if flags[k] and math.isnan(ev_time[k]):
@@ -256,7 +256,7 @@ def _cycle_metrics(kind, A, w, C, gamma, x0, P, F, wp, n_cycles, steps_per_cycle
         _one_step(kind, A, w, C, gamma, x, u, P, F, h, xn, algebraic, J, refresh, ws)
         u_held[0] = u[0]
         u_held[1] = u[1]
-        health.check_step(x, xn, h, u, P, F, hist, flags)
+        health.check_step(kind, A, w, C, gamma, x, xn, h, u, P, F, ws, J, algebraic, hist, flags)
         if flags[health.EV_NON_FINITE] or flags[health.EV_UNSTABLE]:  # fatal: NaN metrics, never garbage
             for k in range(res.shape[0]):
                 res[k] = np.nan

@@ -25,10 +25,12 @@ import itertools
 
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from sim_core import health, model, runs
 from sim_core.scene import load_scene
-from sim_core.waveforms import reduced_duty_pair
+from sim_core.simulator import Simulator
+from sim_core.waveforms import reduced_duty_pair, square_pair
 
 SOLVERS = ("euler", "heun", "rk4", "lie", "ros2")
 ORDER = {"euler": 1, "heun": 2, "rk4": 4, "lie": 1, "ros2": 2}
@@ -211,3 +213,116 @@ def test_detector_state_is_reset_per_run():
     a = runs.simulate(scene, "rk4", 1e-3, duration_s=0.5)
     b = runs.simulate(scene, "rk4", 1e-3, duration_s=0.5)
     assert a.events == b.events
+
+
+# ---------------------------------------------------------------------------------------------
+# Issue 9 item 1: no false `unstable` under valid drives (bang-bang at the control rate, PWM,
+# random in-range commands), while the genuine instabilities stay named (above and below).
+# The explicit methods run inside their stable step: half the largest stable step measured in
+# docs/SOLVERS.md ("Stable step-size region"), as sub-steps of the 1 ms control period.
+SCENES = ("bare", "mass_dashpot", "payload", "leg_squat", "leg_energy_recovery", "quasi_static")
+EXPLICIT_SUBSTEPS = {"bare": 10, "mass_dashpot": 2, "payload": 1, "leg_squat": 1, "leg_energy_recovery": 1,
+                     "quasi_static": 1}
+V_MAX = 4000.0  # sim_node's default max_voltage_v: every command in [0, V_MAX] is in range
+CONTROL_DT = 1e-3
+
+
+def _configs(scene_name):
+    """(solver, n_substeps, jac_every): the L-stable methods at the control period (also with
+    a reused Jacobian) and the explicit ones inside their stable step."""
+    out = [("ros2", 1, 1), ("lie", 1, 1), ("ros2", 1, 10), ("lie", 1, 10)]
+    out += [(s, EXPLICIT_SUBSTEPS[scene_name], 1) for s in ("euler", "heun", "rk4")]
+    return out
+
+
+ALL_CONFIGS = [(name,) + cfg for name in SCENES for cfg in _configs(name)]
+
+
+def _fatal_under(scene_name, solver, n_sub, jac_every, commands):
+    sim = Simulator(load_scene(scene_name), solver, n_substeps=n_sub, jac_every=jac_every)
+    for k, u in enumerate(commands):
+        new = sim.step(u, CONTROL_DT)
+        if any(e.fatal for e in new):
+            return k, [(e.name, e.t_s, e.detail) for e in new]
+    return None
+
+
+def test_issue_reproduction_no_longer_trips():
+    """The report's exact sequences: mass_dashpot tripped at step 91, leg_energy_recovery at 1342."""
+    for name in ("mass_dashpot", "leg_energy_recovery"):
+        assert _fatal_under(name, "ros2", 1, 1, [(V_MAX * (k % 2), 0.0) for k in range(3000)]) is None, name
+
+
+@pytest.mark.parametrize("scene_name,solver,n_sub,jac_every", ALL_CONFIGS)
+@pytest.mark.parametrize("pattern", ["top", "antagonistic", "both"])
+def test_bang_bang_at_control_rate_is_not_fatal(scene_name, solver, n_sub, jac_every, pattern):
+    def u(k):
+        on = V_MAX * (k % 2)
+        return {"top": (on, 0.0), "antagonistic": (on, V_MAX - on), "both": (on, on)}[pattern]
+
+    assert _fatal_under(scene_name, solver, n_sub, jac_every, [u(k) for k in range(2000)]) is None
+
+
+@pytest.mark.parametrize("scene_name", SCENES)
+@pytest.mark.parametrize("f,duty", [(10.0, 0.05), (10.0, 0.95), (100.0, 0.5), (500.0, 0.05), (500.0, 0.95)])
+def test_pwm_offline_is_not_fatal(scene_name, f, duty):
+    """PWM 10-500 Hz, duty 0.05-0.95, offline (the fixed-step loop samples the drive each step):
+    ros2 and lie at 1 ms and 0.1 ms, the explicit methods inside their stable step."""
+    scene = load_scene(scene_name)
+    wave = square_pair(V_MAX, f, duty, duty, 0.0, 0.5)
+    h_expl = CONTROL_DT / EXPLICIT_SUBSTEPS[scene_name]
+    for solver, dt in [("ros2", 1e-3), ("lie", 1e-3), ("ros2", 1e-4), ("euler", h_expl), ("heun", h_expl),
+                       ("rk4", h_expl)]:
+        run = runs.simulate(scene, solver, dt, duration_s=0.6, drive=wave, record_every=50)
+        assert run.stable, (solver, dt, run.events)
+
+
+@settings(max_examples=40, deadline=None)
+@given(cfg=st.sampled_from(ALL_CONFIGS),
+       segments=st.lists(st.tuples(st.floats(0.0, V_MAX), st.floats(0.0, V_MAX), st.integers(1, 40)),
+                         min_size=1, max_size=60),
+       pwm=st.tuples(st.floats(10.0, 500.0), st.floats(0.05, 0.95)))
+def test_random_in_range_commands_are_never_fatal(cfg, segments, pwm):
+    """Hypothesis: any in-range command sequence (levels held 1-40 control periods), then a PWM
+    at a drawn frequency and duty sampled at the control rate, never raises a fatal event
+    with a stable method."""
+    scene_name, solver, n_sub, jac_every = cfg
+    commands = [(a, b) for a, b, n in segments for _ in range(n)]
+    f, duty = pwm
+    commands += [(V_MAX if (k * CONTROL_DT * f) % 1.0 < duty else 0.0, 0.0) for k in range(500)]
+    assert _fatal_under(scene_name, solver, n_sub, jac_every, commands) is None
+
+
+# the genuine instabilities of docs/SOLVERS.md ("Stable step-size region"): the first failing
+# step of the 6-per-decade grid, each named `unstable` (not only non_finite)
+BEYOND = [("mass_dashpot", {}, "euler", 1.47e-3), ("mass_dashpot", {}, "heun", 1.47e-3),
+          ("mass_dashpot", {}, "rk4", 2.15e-3), ("bare", {}, "euler", 4.64e-4), ("bare", {}, "rk4", 6.81e-4),
+          ("payload", {}, "heun", 1e-2), ("leg_energy_recovery", {}, "rk4", 1.47e-2),
+          ("mass_dashpot", {"load.damping_n_s_per_m": 100.0, "load.mass_kg": 0.5e-3}, "euler", 4.64e-5)]
+
+
+@pytest.mark.parametrize("scene_name,overrides,solver,dt", BEYOND)
+def test_beyond_the_limit_is_named_unstable(scene_name, overrides, solver, dt):
+    scene = load_scene(scene_name, overrides=overrides)
+    run = runs.simulate(scene, solver, dt, duration_s=2.0, record_every=100)
+    assert "unstable" in [n for n, _ in run.events], run.events
+
+
+def test_stability_function_matches_the_methods():
+    """The detector's R(z) from the coefficients: explicit RK polynomials, ROS2 / lie rational
+    (and |R| <= 1 on the negative real axis for the L-stable ones, also with a stale J)."""
+    from sim_core.integrators import METHODS, tableau_arrays
+
+    kap = np.zeros(4, dtype=complex)
+    z = -1.3 + 0.4j
+    expect = {"euler": 1 + z, "heun": 1 + z + z * z / 2, "rk4": 1 + z + z ** 2 / 2 + z ** 3 / 6 + z ** 4 / 24,
+              "lie": 1 / (1 - z)}
+    for name, R in expect.items():
+        kind, A, w, C, gamma = tableau_arrays(METHODS[name])
+        assert abs(health.stability_function(kind, A, w, C, gamma, z, z, kap) - R) < 1e-12, name
+    kind, A, w, C, gamma = tableau_arrays(METHODS["ros2"])
+    for x in np.linspace(-1e4, 0.0, 401):
+        assert abs(health.stability_function(kind, A, w, C, gamma, x + 0j, x + 0j, kap)) <= 1.0 + 1e-12
+    # ROS2's R(z) ~ e^z to 2nd order
+    zz = 1e-3 + 0j
+    assert abs(health.stability_function(kind, A, w, C, gamma, zz, zz, kap) - np.exp(zz)) < 1e-8
