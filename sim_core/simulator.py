@@ -6,7 +6,10 @@ Health events come back as labelled ``HealthEvent`` objects on their rising edge
 event (non-finite state, numerical instability) the simulator enters its **safe state**: it
 returns to the scene's rest state (discharged, at balance: a garbage state left by an
 unstable step is never kept), forces both inputs to 0 V and switches to the L-stable ``ros2``
-method with 10 sub-steps, and says so in ``safe_state`` (``reset()`` leaves it).
+method with 10 sub-steps, and says so in ``safe_state``. ``solver``, ``n_substeps`` and
+``jac_every`` always name what is in use (the fallback in the safe state; the ``configured_*``
+attributes keep what was asked for); ``reset()`` leaves the safe state and restores the
+configured solver, sub-steps and Jacobian rule.
 """
 from __future__ import annotations
 
@@ -88,16 +91,24 @@ class Simulator:
             raise ValueError(f"solver: {solver!r} is not one of {sorted(METHODS)}")
         if int(n_substeps) < 1:
             raise ValueError(f"n_substeps: {n_substeps!r} must be >= 1")
-        self.scene = scene
-        self.solver = solver
-        self.n_substeps = int(n_substeps)
         if int(jac_every) < 1:
             raise ValueError(f"jac_every: {jac_every!r} must be >= 1")
-        self.jac_every = int(jac_every)
-        self._tab = tableau_arrays(METHODS[solver])
+        self.scene = scene
+        self.configured_solver = solver
+        self.configured_n_substeps = int(n_substeps)
+        self.configured_jac_every = int(jac_every)
         self.reset()
 
+    def _use(self, solver: str, n_substeps: int, jac_every: int) -> None:
+        self.solver = solver
+        self.n_substeps = n_substeps
+        self.jac_every = jac_every
+        self._tab = tableau_arrays(METHODS[solver])
+
     def reset(self) -> None:
+        """Rest state at t = 0, no events, out of the safe state, with the configured solver,
+        sub-steps and Jacobian rule (not the safe state's fallback)."""
+        self._use(self.configured_solver, self.configured_n_substeps, self.configured_jac_every)
         self._x = self.scene.x0.copy()
         self.t_s = 0.0
         self._u = np.zeros(2)
@@ -120,9 +131,7 @@ class Simulator:
         balance), both inputs forced to 0 V, and the L-stable ROS2 method at 10 sub-steps."""
         self.safe_state = True
         self._x[:] = self.scene.x0
-        self._tab = tableau_arrays(METHODS["ros2"])
-        self.n_substeps = max(self.n_substeps, 10)
-        self.jac_every = 1
+        self._use("ros2", max(self.n_substeps, 10), 1)
         self._jac_counter[:] = [0.0, np.nan, np.nan]
         self._hist[:] = 0.0
 
@@ -152,7 +161,8 @@ class Simulator:
             if not rising >> k & 1:
                 continue
             name = health.EVENT_NAMES[k]
-            new.append(HealthEvent(name, self.t_s, _DETAIL[name] + f" (solver {self.solver}, step {h:g} s, "
+            fallback = " (safe-state fallback)" if self.safe_state else ""
+            new.append(HealthEvent(name, self.t_s, _DETAIL[name] + f" (solver {self.solver}{fallback}, step {h:g} s, "
                                    f"{taken}/{self.n_substeps} sub-steps)", name in health.FATAL))
         self.events.extend(new)
         if any(ev.fatal for ev in new) and not self.safe_state:

@@ -85,3 +85,45 @@ def test_sine_pairs():
     o = sine_pair(3000.0, 1.0, "offset")
     assert o.value(0.0) == pytest.approx((1500.0, 1500.0))
     assert constant_pair(10.0, 20.0).value(3.0) == (10.0, 20.0)
+
+
+def _trip(sim):
+    """Drive sim (rk4 at 1 ms on mass_dashpot c = 30 N s/m: beyond RK4's limit) into its safe state."""
+    for _ in range(500):
+        sim.step((3000.0, 0.0), 1e-3)
+        if sim.safe_state:
+            return
+    raise AssertionError("no safe state")
+
+
+def test_safe_state_names_the_fallback_and_reset_restores_the_configured_solver():
+    """Issue 9 item 2: in the safe state solver/n_substeps/jac_every name the fallback in use
+    (ros2, >= 10 sub-steps, J every step) and events say so; reset() restores what was configured,
+    and the restored simulator steps exactly like a fresh one."""
+    scene = load_scene("mass_dashpot", overrides={"load.damping_n_s_per_m": 30.0})
+    sim = Simulator(scene, "rk4", n_substeps=1, jac_every=7)
+    h_cfg = 1e-3
+    _trip(sim)
+    assert (sim.solver, sim.n_substeps, sim.jac_every) == ("ros2", 10, 1)
+    assert (sim.configured_solver, sim.configured_n_substeps, sim.configured_jac_every) == ("rk4", 1, 7)
+    fatal = [e for e in sim.events if e.fatal]
+    assert fatal and "solver rk4" in fatal[0].detail and f"step {h_cfg:g} s" in fatal[0].detail
+    for _ in range(400):  # a later event in the safe state names the solver in use
+        new = sim.step((6000.0, 0.0), 1e-3)
+        if new:
+            assert all("solver ros2 (safe-state fallback)" in e.detail and "/10 sub-steps" in e.detail for e in new)
+    sim.reset()
+    assert not sim.safe_state and sim.events == [] and sim.t_s == 0.0
+    assert (sim.solver, sim.n_substeps, sim.jac_every) == ("rk4", 1, 7)
+    fresh = Simulator(scene, "rk4", n_substeps=1, jac_every=7)
+    for k in range(50):
+        u = (2000.0 * (k % 2), 0.0)
+        sim.step(u, 1e-3)
+        fresh.step(u, 1e-3)
+        assert np.array_equal(sim.x, fresh.x)
+    # and a Rosenbrock configuration comes back with its Jacobian rule too
+    sim2 = Simulator(scene, "lie", n_substeps=2, jac_every=5)
+    sim2._enter_safe_state()
+    assert (sim2.solver, sim2.n_substeps, sim2.jac_every) == ("ros2", 10, 1)
+    sim2.reset()
+    assert (sim2.solver, sim2.n_substeps, sim2.jac_every) == ("lie", 2, 5)
