@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -29,11 +30,83 @@ __all__ = [
     "parameter_specs",
     "apply_overrides",
     "parse_override",
+    "load_yaml",
+    "number",
 ]
 
 
 class ConfigError(ValueError):
     """A configuration value or key is invalid; the message names the field and the value."""
+
+
+def number(value: Any, name: str) -> float:
+    """``value`` as a float: a float, an int (not a bool) or text that Python's float() reads
+    ('35e6', '1e-3', ' 1.0E5 ', '1_000'); ConfigError naming ``name`` otherwise. NaN and inf pass:
+    the caller refuses them where a range applies."""
+    if isinstance(value, bool):
+        raise ConfigError(f"{name}: {value!r} is not a number")
+    if isinstance(value, (int, float)):
+        try:
+            return float(value)
+        except OverflowError:
+            raise ConfigError(f"{name}: an integer of {len(str(abs(value)))} digits is too large for a float") from None
+    if isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            pass
+    raise ConfigError(f"{name}: {value!r} is not a number")
+
+
+def finite_number(value: Any, name: str, lo: float | None = None, hi: float | None = None, unit: str = "",
+                  lo_open: bool = False) -> float:
+    """``number(value)``, refused when NaN or infinite or outside [lo, hi] ((lo, hi] with lo_open)."""
+    x = number(value, name)
+    if not math.isfinite(x):
+        raise ConfigError(f"{name}: {value!r} is not finite")
+    unit = f" {unit}" if unit else ""
+    if lo is not None and (x <= lo if lo_open else x < lo):
+        raise ConfigError(f"{name}: {value!r} must be {'above' if lo_open else 'at least'} {lo}{unit}")
+    if hi is not None and x > hi:
+        raise ConfigError(f"{name}: {value!r} is above the maximum {hi}{unit}")
+    return x
+
+
+# YAML as users type numbers. PyYAML follows YAML 1.1, where 35e6, 1e-3 and 1.0e5 are strings (a
+# float needs a dot and a signed exponent) and 012 is octal. This loader reads every plain scalar
+# that is a Python decimal literal as the number Python reads: integers as int, the rest as float.
+# Quoted scalars stay strings; .inf/.nan, booleans and null keep their YAML meaning.
+_INT_RE = re.compile(r"^[-+]?[0-9](?:_?[0-9])*$")
+_FLOAT_RE = re.compile(r"^[-+]?(?:(?:[0-9](?:_?[0-9])*)?\.[0-9](?:_?[0-9])*|[0-9](?:_?[0-9])*\.?)"
+                       r"(?:[eE][-+]?[0-9](?:_?[0-9])*)?$")
+_INT_TAG, _FLOAT_TAG = "tag:dcdea_ros,2026:int", "tag:dcdea_ros,2026:float"
+
+
+def _yaml_loader():
+    import yaml
+
+    class Loader(yaml.SafeLoader):
+        pass
+
+    Loader.yaml_implicit_resolvers = {k: list(v) for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+    for ch in "0123456789+-.":
+        Loader.yaml_implicit_resolvers.setdefault(ch, [])[:0] = [(_INT_TAG, _INT_RE), (_FLOAT_TAG, _FLOAT_RE)]
+    Loader.add_constructor(_INT_TAG, lambda loader, node: int(loader.construct_scalar(node)))
+    Loader.add_constructor(_FLOAT_TAG, lambda loader, node: float(loader.construct_scalar(node)))
+    return Loader
+
+
+_LOADER = None
+
+
+def load_yaml(text: str) -> Any:
+    """yaml.safe_load with numbers read as Python reads them (35e6 -> 35000000.0); raises yaml.YAMLError."""
+    global _LOADER
+    import yaml
+
+    if _LOADER is None:
+        _LOADER = _yaml_loader()
+    return yaml.load(text, Loader=_LOADER)
 
 
 def _p(default, unit, description, lo=None, hi=None, choices=None):
@@ -208,9 +281,8 @@ def _coerce(cls, section: str, values: dict[str, Any]):
             raise ConfigError(f"{section}.{key}: unknown parameter (known: {sorted(known)})")
     kwargs = {}
     for key, value in values.items():
-        default = known[key].default
-        if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
-            value = float(value)
+        if isinstance(known[key].default, float):
+            value = number(value, f"{section}.{key}")  # int or float text as a float; range checked by the class
         kwargs[key] = value
     return cls(**kwargs)
 
@@ -227,16 +299,17 @@ def model_params_from_dict(data: dict[str, Any] | None) -> ModelParams:
 
 
 def parse_override(text: str) -> tuple[str, Any]:
-    """Parse 'section.field=value' (value as YAML scalar) into (path, value)."""
+    """Parse 'section.field=value' (value as a YAML scalar, numbers as Python reads them: 35e6,
+    1e-3, 1.0e5) into (path, value)."""
     import yaml
 
     if "=" not in text:
         raise ConfigError(f"override {text!r}: expected section.field=value")
     path, raw = text.split("=", 1)
     try:
-        value = yaml.safe_load(raw)
+        value = load_yaml(raw)
     except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: cannot parse value {raw!r}: {exc}") from None
+        raise ConfigError(f"{path}: cannot parse value {raw!r}: {' '.join(str(exc).split())}") from None
     return path.strip(), value
 
 

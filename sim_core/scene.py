@@ -24,7 +24,7 @@ from scipy.optimize import brentq
 
 from . import layout, loads, model
 from .layout import CapacitanceKind, ElectricalKind, ForceModel, InertiaKind, MaterialKind
-from .params import ConfigError, ModelParams, apply_overrides, model_params_from_dict
+from .params import ConfigError, ModelParams, apply_overrides, finite_number, load_yaml, model_params_from_dict
 from .waveforms import PRESETS, Waveform
 
 __all__ = ["Scene", "load_scene", "list_scenes", "build_scene", "config_dir", "initial_state"]
@@ -174,7 +174,11 @@ def build_scene(data: dict, overrides: dict | None = None, name: str = "scene") 
     unknown = set(data) - _SCENE_KEYS
     if unknown:
         raise ConfigError(f"{name}.{sorted(unknown)[0]}: unknown scene key (known: {sorted(_SCENE_KEYS)})")
-    params_data = dict(data.get("parameters") or {})
+    params_data = data.get("parameters") or {}
+    if not isinstance(params_data, dict):
+        raise ConfigError(f"{name}.parameters: expected a mapping of sections (geometry, material, ...), "
+                          f"got {params_data!r}")
+    params_data = dict(params_data)
     if "fidelity" in data:
         params_data["fidelity"] = data["fidelity"]
     params = apply_overrides(model_params_from_dict(params_data), overrides)
@@ -185,9 +189,7 @@ def build_scene(data: dict, overrides: dict | None = None, name: str = "scene") 
         raise ConfigError("fidelity.electrical: a quasi-static scene without damping needs the ideal electrical port")
     P, F, labels = _pack(params)
     x0 = initial_state(P, F, len(labels))
-    duration = data.get("duration_s", 8.0)
-    if not isinstance(duration, (int, float)) or isinstance(duration, bool) or duration <= 0:
-        raise ConfigError(f"{name}.duration_s: {duration!r} must be a positive number")
+    duration = finite_number(data.get("duration_s", 8.0), f"{name}.duration_s", lo=0.0, unit="s", lo_open=True)
     return Scene(
         name=str(data.get("name", name)), description=str(data.get("description", "")), params=params,
         drive=_drive(data.get("drive"), name), duration_s=float(duration), dropped=str(data.get("dropped", "")),
@@ -203,7 +205,7 @@ def load_scene(name_or_path: str, overrides: dict | None = None) -> Scene:
         if not path.exists():
             raise ConfigError(f"scene: {name_or_path!r} is not a scene file nor one of {list_scenes()}")
     try:
-        data = yaml.safe_load(path.read_text())
+        data = load_yaml(path.read_text())
     except yaml.YAMLError as exc:
-        raise ConfigError(f"scene {str(path)!r}: not valid YAML: {exc}") from None
+        raise ConfigError(f"scene {str(path)!r}: not valid YAML: {' '.join(str(exc).split())}") from None
     return build_scene(data, overrides, name=path.stem)

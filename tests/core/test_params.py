@@ -97,3 +97,99 @@ def test_in_range_values_accepted_out_of_range_refused(spec, frac):
         assert "outer_radius_m" in str(exc)
     with pytest.raises(pm.ConfigError, match=spec.path.split(".")[1]):
         pm.apply_overrides(pm.ModelParams(), {spec.path: spec.max * 2 + 1.0})
+
+
+# -- numbers as users type them (issue 9 item 3) ------------------------------------------------------------------
+
+@pytest.mark.parametrize("text", ["35e6", "3.5e7", "35000000", "3.5E+07", "35_000_000", "35e+6", "3.5e7 "])
+def test_set_reads_numbers_as_python_does(text):
+    path, value = pm.parse_override(f"electrical.series_resistance_ohm={text}")
+    assert value == float(text)
+    p = pm.apply_overrides(pm.ModelParams(), {path: value})
+    assert p.electrical.series_resistance_ohm == float(text) and isinstance(p.electrical.series_resistance_ohm, float)
+
+
+@pytest.mark.parametrize("text,expected", [("1e-3", 1e-3), ("1.0e5", 1.0e5), (".5", 0.5), ("5.", 5.0), ("-2E-3", -2e-3),
+                                           ("012", 12), ("7", 7), ("1_000.5", 1000.5)])
+def test_yaml_numbers_follow_python_not_yaml_1_1(text, expected):
+    value = pm.load_yaml(text)
+    assert value == expected and type(value) is type(expected)
+
+
+def test_yaml_keeps_its_other_scalars():
+    assert pm.load_yaml("{a: .inf, b: yes, c: null, d: '35e6', e: rc_leak, f: 0x10}") == {
+        "a": float("inf"), "b": True, "c": None, "d": "35e6", "e": "rc_leak", "f": 16}
+
+
+def _spellings(x: float) -> list[str]:
+    """Ways a user may write x: repr, exponent with and without sign/dot, upper case, fixed, integer."""
+    out = [repr(x), f"{x:e}", f"{x:E}", f"{x:.17g}", repr(x).replace("e+", "e"), f"{x:.6e}".replace("e+", "e")]
+    mant, _, exp = f"{x:.17e}".partition("e")
+    out.append(f"{mant.rstrip('0').rstrip('.')}e{int(exp)}")  # 3.5e7: no dot when integral mantissa, no sign
+    if x == int(x) and abs(x) < 1e16:
+        out.append(str(int(x)))
+    return out
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(allow_nan=False, allow_infinity=False))
+def test_hypothesis_every_float_spelling_reads_as_float_does(x):
+    for text in _spellings(x):
+        assert pm.load_yaml(text) == float(text), text
+        assert pm.parse_override(f"a.b={text}")[1] == float(text), text
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.sampled_from(_float_specs), st.floats(0.0, 1.0))
+def test_hypothesis_scene_files_accept_every_spelling_of_an_in_range_value(spec, frac):
+    value = spec.min + frac * (spec.max - spec.min)
+    section, key = spec.path.split(".")
+    for text in _spellings(value):
+        data = pm.load_yaml(f"parameters:\n  {section}: {{{key}: {text}}}\n")
+        try:
+            p = pm.model_params_from_dict(data["parameters"])
+        except pm.ConfigError as exc:  # only the cross-field geometry rule may refuse an in-range value
+            assert "outer_radius_m" in str(exc)
+            continue
+        assert getattr(getattr(p, section), key) == float(text)
+
+
+def test_integers_for_floats_in_scene_files(tmp_path):
+    f = tmp_path / "s.yaml"
+    f.write_text("parameters:\n  load: {kind: payload, mass_kg: 1e-2, gravity_on: true}\n"
+                 "  electrical: {series_resistance_ohm: 30000000}\nduration_s: 5\n")
+    scene = load_scene(str(f))
+    assert scene.params.load.mass_kg == 0.01 and scene.params.electrical.series_resistance_ohm == 3e7
+    assert scene.duration_s == 5.0 and isinstance(scene.duration_s, float)
+
+
+@pytest.mark.parametrize("text,match", [(".nan", "not finite"), (".inf", "not finite"), ("-1", "above 0"),
+                                        ("0", "above 0"), ("soon", "not a number"), ("true", "not a number")])
+def test_duration_refuses_nan_inf_and_non_positive(tmp_path, text, match):
+    f = tmp_path / "s.yaml"
+    f.write_text(f"duration_s: {text}\n")
+    with pytest.raises(pm.ConfigError, match=match) as exc:
+        load_scene(str(f))
+    assert "duration_s" in str(exc.value) and "\n" not in str(exc.value)
+
+
+@pytest.mark.parametrize("text", [".nan", ".inf", "-.inf", "nan", "inf", "1e400"])
+def test_model_parameters_refuse_nan_and_inf_naming_the_field(text):
+    path, value = pm.parse_override(f"load.mass_kg={text}")
+    with pytest.raises(pm.ConfigError, match=r"load\.mass_kg: .*not finite"):
+        pm.apply_overrides(pm.ModelParams(), {path: value})
+
+
+def test_huge_integer_is_one_line_not_a_traceback():
+    with pytest.raises(pm.ConfigError, match=r"geometry\.prestretch: an integer of 401 digits is too large"):
+        pm.apply_overrides(pm.ModelParams(), {"geometry.prestretch": 10 ** 400})
+
+
+@pytest.mark.parametrize("text", ["parameters: [1, 2]", "parameters: soft", "parameters: 3", "parameters: {load: 3}"])
+def test_parameters_not_a_mapping_is_one_clear_line(tmp_path, text):
+    f = tmp_path / "odd.yaml"
+    f.write_text(text + "\n")
+    with pytest.raises(pm.ConfigError, match="expected a mapping") as exc:
+        load_scene(str(f))
+    msg = str(exc.value)
+    assert ("parameters" in msg or "load" in msg) and "\n" not in msg
