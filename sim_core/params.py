@@ -64,7 +64,7 @@ def finite_number(value: Any, name: str, lo: float | None = None, hi: float | No
     x = number(value, name)
     if not math.isfinite(x):
         raise ConfigError(f"{name}: {value!r} is not finite")
-    unit = f" {unit}" if unit else ""
+    unit = f" {unit}" if unit not in ("", "1") else ""
     if lo is not None and (x <= lo if lo_open else x < lo):
         raise ConfigError(f"{name}: {value!r} must be {'above' if lo_open else 'at least'} {lo}{unit}")
     if hi is not None and x > hi:
@@ -320,6 +320,9 @@ def apply_overrides(params: ModelParams, overrides: dict[str, Any] | None) -> Mo
     data = params.to_dict()
     for path, value in overrides.items():
         parts = path.split(".")
+        if parts[0] == "drive":
+            raise ConfigError(f"{path}: a drive path applies to a scene (load_scene / build_scene overrides, or "
+                              f"sim_core.waveforms.apply_drive_overrides), not to the model parameters")
         if len(parts) != 2 or parts[0] not in data:
             raise ConfigError(f"{path}: unknown parameter (expected section.field, sections {sorted(data)})")
         if parts[1] not in data[parts[0]]:

@@ -16,7 +16,6 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import yaml
@@ -25,13 +24,13 @@ from scipy.optimize import brentq
 from . import layout, loads, model
 from .layout import CapacitanceKind, ElectricalKind, ForceModel, InertiaKind, MaterialKind
 from .params import ConfigError, ModelParams, apply_overrides, finite_number, load_yaml, model_params_from_dict
-from .waveforms import PRESETS, Waveform
+from .params import parameter_specs
+from .waveforms import Waveform, apply_drive_overrides, drive_from_dict, drive_specs
 
-__all__ = ["Scene", "load_scene", "list_scenes", "build_scene", "config_dir", "initial_state"]
+__all__ = ["Scene", "load_scene", "list_scenes", "build_scene", "config_dir", "initial_state", "override_specs",
+           "split_overrides"]
 
 _SCENE_KEYS = {"name", "description", "fidelity", "parameters", "drive", "duration_s", "dropped", "observables"}
-_DRIVE_KEYS = {"preset", "kind", "amplitude_v", "frequency_hz", "duty_ratio_top", "duty_ratio_bottom",
-               "phase_top", "phase_bottom"}
 
 
 def config_dir() -> Path:
@@ -152,23 +151,23 @@ def initial_state(P: np.ndarray, F: np.ndarray, n: int) -> np.ndarray:
     return state_at(brentq(force, lo, hi, xtol=1e-15, rtol=1e-14))
 
 
-def _drive(spec: Any, scene_name: str) -> Waveform:
-    if spec is None:
-        return PRESETS["characterisation_0p25hz"]
-    if not isinstance(spec, dict):
-        raise ConfigError(f"{scene_name}.drive: expected a mapping, got {spec!r}")
-    unknown = set(spec) - _DRIVE_KEYS
-    if unknown:
-        raise ConfigError(f"{scene_name}.drive.{sorted(unknown)[0]}: unknown key (known: {sorted(_DRIVE_KEYS)})")
-    if "preset" in spec:
-        if spec["preset"] not in PRESETS:
-            raise ConfigError(f"{scene_name}.drive.preset: {spec['preset']!r} is not one of {sorted(PRESETS)}")
-        return PRESETS[spec["preset"]]
-    args = dict(spec)
-    return Waveform(**args)
+def split_overrides(overrides: dict | None) -> tuple[dict, dict]:
+    """{path: value} -> (model overrides "section.field", drive overrides "drive.field")."""
+    model_ov, drive_ov = {}, {}
+    for path, value in (overrides or {}).items():
+        (drive_ov if str(path).startswith("drive.") else model_ov)[path] = value
+    return model_ov, drive_ov
+
+
+def override_specs(scene: Scene | None = None) -> list:
+    """Every path an override (``--set``) reaches: the model parameters, then the drive's, as
+    params.ParamSpec with the scene's values as defaults."""
+    return parameter_specs(scene.params if scene else None) + drive_specs(scene.drive if scene else None)
 
 
 def build_scene(data: dict, overrides: dict | None = None, name: str = "scene") -> Scene:
+    """A Scene from a scene file's mapping; ``overrides`` {path: value} replace model parameters
+    ("section.field") and drive fields ("drive.field", see sim_core.waveforms.DRIVE_SCHEMA)."""
     if not isinstance(data, dict):
         raise ConfigError(f"{name}: a scene file must be a mapping, got {type(data).__name__}")
     unknown = set(data) - _SCENE_KEYS
@@ -181,7 +180,11 @@ def build_scene(data: dict, overrides: dict | None = None, name: str = "scene") 
     params_data = dict(params_data)
     if "fidelity" in data:
         params_data["fidelity"] = data["fidelity"]
-    params = apply_overrides(model_params_from_dict(params_data), overrides)
+    model_ov, drive_ov = split_overrides(overrides)
+    params = apply_overrides(model_params_from_dict(params_data), model_ov)
+    drive = drive_from_dict(data.get("drive"), f"{name}.drive")  # the file's fault names the scene
+    if drive_ov:
+        drive = apply_drive_overrides(drive, drive_ov)  # an override's names its path
     fid = params.fidelity
     damping = fid.material != "elastic" or loads.by_name(params.load.kind).damped(params)
     algebraic = fid.inertia == "quasi_static" and not damping
@@ -192,7 +195,7 @@ def build_scene(data: dict, overrides: dict | None = None, name: str = "scene") 
     duration = finite_number(data.get("duration_s", 8.0), f"{name}.duration_s", lo=0.0, unit="s", lo_open=True)
     return Scene(
         name=str(data.get("name", name)), description=str(data.get("description", "")), params=params,
-        drive=_drive(data.get("drive"), name), duration_s=float(duration), dropped=str(data.get("dropped", "")),
+        drive=drive, duration_s=float(duration), dropped=str(data.get("dropped", "")),
         state_labels=labels, P=P, F=F, x0=x0, algebraic=algebraic,
     )
 

@@ -7,6 +7,11 @@ drive is undefined for two membranes (E^2 makes a +-A sine on both cancel), so w
 ``half_wave`` (top = A max(sin, 0), bottom = A max(-sin, 0): a +-A sine split by polarity,
 the analogue of the paper's square pair; used for every headline number) and ``offset``
 (top = A (1 + sin)/2, bottom = A (1 - sin)/2). See docs/MODEL.md.
+
+The drive is a parameter like the model's: ``DRIVE_SCHEMA`` gives each field of a scene's
+``drive:`` mapping its unit, range and description, and the same fields are the override paths
+``drive.<field>`` (``--set drive.frequency_hz=2``), read by ``drive_from_dict`` and
+``apply_drive_overrides`` (docs/CORE_API.md, 'The drive as parameters').
 """
 from __future__ import annotations
 
@@ -16,9 +21,11 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-__all__ = ["Waveform", "square_pair", "sine_pair", "constant_pair", "PRESETS", "wave_value", "EDGE_EPS"]
+__all__ = ["Waveform", "square_pair", "sine_pair", "constant_pair", "PRESETS", "wave_value", "EDGE_EPS",
+           "KINDS", "DRIVE_SCHEMA", "drive_specs", "drive_fields", "drive_from_dict", "apply_drive_overrides"]
 
 KIND_SQUARE, KIND_SINE_HALF, KIND_SINE_OFFSET, KIND_CONSTANT = 0, 1, 2, 3
+KINDS = ("square", "sine_half_wave", "sine_offset", "constant")  # position = the packed code above
 EDGE_EPS = 1e-9  # an instant within 1e-9 of an edge (in cycles) counts as after it
 
 
@@ -36,7 +43,7 @@ class Waveform:
     def __post_init__(self):
         from .params import ConfigError
 
-        if self.kind not in ("square", "sine_half_wave", "sine_offset", "constant"):
+        if self.kind not in KINDS:
             raise ConfigError(f"waveform.kind: {self.kind!r} is not square, sine_half_wave, sine_offset or constant")
         if not (math.isfinite(self.amplitude_v) and self.amplitude_v >= 0):
             raise ConfigError(f"waveform.amplitude_v: {self.amplitude_v!r} must be finite and >= 0")
@@ -46,6 +53,12 @@ class Waveform:
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ConfigError(f"waveform.{name}: {v!r} must be in [0, 1]")
+        for name in ("phase_top", "phase_bottom"):
+            if not math.isfinite(getattr(self, name)):
+                raise ConfigError(f"waveform.{name}: {getattr(self, name)!r} is not finite")
+        if self.amplitude_bottom_v is not None and not (math.isfinite(self.amplitude_bottom_v)
+                                                        and self.amplitude_bottom_v >= 0):
+            raise ConfigError(f"waveform.amplitude_bottom_v: {self.amplitude_bottom_v!r} must be finite and >= 0")
 
     @property
     def period_s(self) -> float:
@@ -53,8 +66,7 @@ class Waveform:
 
     @property
     def packed(self) -> np.ndarray:
-        kind = {"square": KIND_SQUARE, "sine_half_wave": KIND_SINE_HALF, "sine_offset": KIND_SINE_OFFSET,
-                "constant": KIND_CONSTANT}[self.kind]
+        kind = KINDS.index(self.kind)
         bottom = self.amplitude_v if self.amplitude_bottom_v is None else self.amplitude_bottom_v
         return np.array([kind, self.amplitude_v, self.frequency_hz, self.duty_ratio_top, self.duty_ratio_bottom,
                          self.phase_top, self.phase_bottom, bottom], dtype=float)
@@ -141,3 +153,93 @@ PRESETS = {
     # Fig 21: 2 s cycle; Phi_I on 0-1 s, both off 1-1.2 s, Phi_II on 1.2-2 s
     "leg_energy_recovery": square_pair(3000.0, 0.5, 0.5, 0.4, 0.0, 0.6),
 }
+
+
+# The drive's fields as parameters: (field, unit, description, min, max); kind is a choice, the rest
+# floats. The ranges are those of the controller node's parameters: a supply up to 20 kV, a cycle
+# of 1e-4..1000 Hz, duty ratios and phases as fractions of the cycle.
+DRIVE_SCHEMA = (
+    ("kind", "", "square pair, rectified (half-wave) sine, offset sine, or constant", None, None),
+    ("amplitude_v", "V", "on-level of the square pair / sine amplitude / constant top level", 0.0, 20000.0),
+    ("frequency_hz", "Hz", "cycle frequency (ignored by constant)", 1e-4, 1000.0),
+    ("duty_ratio_top", "1", "fraction of the cycle the top membrane is on (square)", 0.0, 1.0),
+    ("duty_ratio_bottom", "1", "fraction of the cycle the bottom membrane is on (square)", 0.0, 1.0),
+    ("phase_top", "1", "start of the top on-phase, in cycles (square)", 0.0, 1.0),
+    ("phase_bottom", "1", "start of the bottom on-phase, in cycles (square)", 0.0, 1.0),
+    ("amplitude_bottom_v", "V", "bottom channel level (absent or null: same as amplitude_v)", 0.0, 20000.0),
+)
+_DRIVE_FIELDS = tuple(f[0] for f in DRIVE_SCHEMA)
+DEFAULT_PRESET = "characterisation_0p25hz"  # a scene without drive: gets this one
+
+
+def drive_fields(wave: Waveform) -> dict:
+    """The drive: mapping that describes ``wave`` (what a scene file would write)."""
+    out = {f: getattr(wave, f) for f in _DRIVE_FIELDS}
+    if out["amplitude_bottom_v"] is None:
+        del out["amplitude_bottom_v"]
+    return out
+
+
+def drive_specs(wave: Waveform | None = None) -> list:
+    """The drive's override paths as params.ParamSpec ("drive.frequency_hz", ...), defaults from ``wave``
+    (default: the preset a scene without a drive gets)."""
+    from .params import ParamSpec
+
+    fields = drive_fields(wave or PRESETS[DEFAULT_PRESET])
+    return [ParamSpec(path=f"drive.{name}", default=fields.get(name), unit=unit, description=text, min=lo, max=hi,
+                      kind="str" if name == "kind" else "float", choices=KINDS if name == "kind" else None)
+            for name, unit, text, lo, hi in DRIVE_SCHEMA]
+
+
+def drive_from_dict(spec: dict | None, name: str = "drive") -> Waveform:
+    """A Waveform from a scene's drive: mapping: ``preset`` (optional) gives the starting fields, the
+    other keys (DRIVE_SCHEMA) replace them; each checked against its range; ConfigError names
+    ``name.field`` and the value. Numbers may be ints or text Python's float() reads."""
+    from .params import ConfigError, finite_number
+
+    if spec is None:
+        spec = {"preset": DEFAULT_PRESET}
+    if not isinstance(spec, dict):
+        raise ConfigError(f"{name}: expected a mapping, got {spec!r}")
+    known = ("preset",) + _DRIVE_FIELDS
+    for key in spec:
+        if key not in known:
+            raise ConfigError(f"{name}.{key}: unknown key (known: {sorted(known)})")
+    fields: dict = {"kind": "square"}
+    if "preset" in spec:
+        preset = spec["preset"]
+        if not isinstance(preset, str) or preset not in PRESETS:
+            raise ConfigError(f"{name}.preset: {preset!r} is not one of {sorted(PRESETS)}")
+        fields = drive_fields(PRESETS[preset])
+    fields.update({k: v for k, v in spec.items() if k != "preset"})
+    kind = fields["kind"]
+    if kind not in KINDS:
+        raise ConfigError(f"{name}.kind: {kind!r} is not one of {list(KINDS)}")
+    if "amplitude_v" not in fields:
+        raise ConfigError(f"{name}.amplitude_v: missing (the drive's level, V)")
+    if "frequency_hz" not in fields:
+        if kind != "constant":
+            raise ConfigError(f"{name}.frequency_hz: missing (a {kind} drive needs its cycle frequency, Hz)")
+        fields["frequency_hz"] = 1.0
+    values = {}
+    for field, unit, _, lo, hi in DRIVE_SCHEMA[1:]:
+        if field in fields and not (field == "amplitude_bottom_v" and fields[field] is None):
+            values[field] = finite_number(fields[field], f"{name}.{field}", lo, hi, unit)
+    return Waveform(kind, **values)
+
+
+def apply_drive_overrides(drive: Waveform | dict | None, overrides: dict | None) -> Waveform:
+    """``drive`` (a Waveform, or a scene's drive: mapping) with {"drive.field": value} replaced
+    ("drive.preset" first restarts from that preset), validated as a scene file's drive."""
+    from .params import ConfigError
+
+    spec = drive_fields(drive) if isinstance(drive, Waveform) else dict(drive or {"preset": DEFAULT_PRESET})
+    overrides = overrides or {}
+    for path in overrides:
+        if not path.startswith("drive.") or path[len("drive."):] not in ("preset",) + _DRIVE_FIELDS:
+            raise ConfigError(f"{path}: unknown drive parameter (known: drive.preset, "
+                              f"{', '.join('drive.' + f for f in _DRIVE_FIELDS)})")
+    if "drive.preset" in overrides:
+        spec = {"preset": overrides["drive.preset"]}
+    spec.update({path[len("drive."):]: v for path, v in overrides.items() if path != "drive.preset"})
+    return drive_from_dict(spec, "drive")
