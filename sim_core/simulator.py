@@ -126,10 +126,12 @@ class Simulator:
         self._jac_counter[:] = [0.0, np.nan, np.nan]
         self._hist[:] = 0.0
 
-    def step(self, u, dt_s: float) -> tuple:
+    def step(self, u, dt_s: float, n_steps: int = 1) -> tuple:
         """Hold u = (top, bottom) supply voltages [V] for dt_s [s]; return the new HealthEvents.
 
-        The lean real-time path: no Outputs are built (call ``outputs()`` when publishing)."""
+        The lean real-time path: no Outputs are built (call ``outputs()`` when publishing).
+        ``n_steps``: that many steps of dt_s at the same u in the same compiled call (the same
+        numbers as n_steps calls; a lockstep device advances a controller period at once)."""
         u0, u1 = float(u[0]), float(u[1])
         if not (math.isfinite(u0) and math.isfinite(u1)):
             raise ValueError(f"u: {[u0, u1]} is not finite (the caller must filter commands)")
@@ -141,10 +143,13 @@ class Simulator:
         self._u[1] = u1
         kind, A, w, C, gamma = self._tab
         h = dt_s / self.n_substeps
+        n_steps = int(n_steps)
+        if n_steps < 1:
+            raise ValueError(f"n_steps: {n_steps!r} must be >= 1")
         taken, rising = kernels.advance(kind, A, w, C, gamma, self._x, self._u, self.scene.P, self.scene.F, h,
-                                        self.n_substeps, self.scene.algebraic, self._hist, self._flags, self._J,
-                                        self.jac_every, self._jac_counter, self._active)
-        self.t_s += dt_s
+                                        self.n_substeps * n_steps, self.scene.algebraic, self._hist, self._flags,
+                                        self._J, self.jac_every, self._jac_counter, self._active)
+        self.t_s += dt_s * n_steps
         if not rising:
             return ()
         new = []
@@ -153,7 +158,7 @@ class Simulator:
                 continue
             name = health.EVENT_NAMES[k]
             new.append(HealthEvent(name, self.t_s, _DETAIL[name] + f" (solver {self.solver}, step {h:g} s, "
-                                   f"{taken}/{self.n_substeps} sub-steps)", name in health.FATAL))
+                                   f"{taken}/{self.n_substeps * n_steps} sub-steps)", name in health.FATAL))
         self.events.extend(new)
         if any(ev.fatal for ev in new) and not self.safe_state:
             self._enter_safe_state()
