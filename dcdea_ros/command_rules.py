@@ -121,7 +121,8 @@ class ChannelGuard:
         if (not self.flooding and self._window_count > self.rules.flood_rate_hz * self.rules.flood_window_s):
             self.flooding = True
             self.floods += 1
-            self.arrival_rate_hz = self._window_count / max(t_s - self._window_start_t_s, self.rules.flood_window_s * 1e-3)
+            span = max(t_s - self._window_start_t_s, self.rules.flood_window_s * 1e-3)
+            self.arrival_rate_hz = self._window_count / span
 
     def value(self, t_s: float) -> tuple[float, bool]:
         """The value to apply at simulated time ``t_s`` and whether a timeout began just now."""
@@ -139,6 +140,18 @@ class ChannelGuard:
         # a flood that stopped is no longer a flood
         self.flooding = False
         return max(0.0, min(self.held_v, ramped)), started
+
+    def constant_until_s(self, t_s: float) -> float:
+        """Simulated time before which ``value`` stays what it is at ``t_s`` (no new command
+        assumed): the start of the command timeout, ``t_s`` itself while the ramp runs, inf when
+        nothing can change (no command yet, timeout disabled, ramp finished at 0 V)."""
+        if self.last_accept_t_s is None or self.rules.command_timeout_s <= 0:
+            return math.inf
+        start = self.last_accept_t_s + self.rules.command_timeout_s
+        if t_s < start:
+            return start
+        ramped = self.held_v - self.rules.timeout_ramp_v_per_s * (t_s - start)
+        return math.inf if ramped <= 0.0 else t_s
 
     @property
     def timed_out(self) -> bool:
@@ -173,6 +186,10 @@ class CommandGuard:
 
     def submit(self, index: int, raw: float, t_s: float, published: int = 1) -> str:
         return self.channels[index].submit(raw, t_s, published)
+
+    def constant_until_s(self, t_s: float) -> float:
+        """Simulated time before which ``values`` stays what it is at ``t_s`` (see ChannelGuard)."""
+        return min(ch.constant_until_s(t_s) for ch in self.channels)
 
     def values(self, t_s: float) -> tuple[tuple[float, float], list[str]]:
         """(top, bottom) to apply at ``t_s`` and the names of channels whose timeout began now."""

@@ -29,7 +29,9 @@ from sim_core.params import ConfigError, parameter_specs
 from sim_core.scene import load_scene
 from sim_core.simulator import Simulator
 
-from dcdea_ros.command_rules import BAD_VERDICTS, CommandGuard, InputRules, Verdict
+from dcdea_ros.command_rules import CommandGuard, InputRules, Verdict
+from dcdea_ros.diagnostics import DiagnosticsReporter
+from dcdea_ros.lockstep import HANDSHAKE, STOPPED, DeviceStepper, LockstepGate, ZeroRepeat
 from dcdea_ros.pacing import Pacer, name_os_thread
 from dcdea_ros.shutdown import run_node
 from dcdea_ros.ros_params import (NodeParam, choices_validator, declare_model_params, declare_node_params,
@@ -136,12 +138,11 @@ class SimNode(Node):
         self._publish_cr = self._publish_and_control_rates()
         self._dt_ns = int(round(1e9 / self.cfg["control_rate_hz"]))
         self._dt_s = self._dt_ns * 1e-9
-        self._k = 0  # steps taken; simulated time = k * dt
         self._lock = threading.Condition()
         self.guard = CommandGuard(self._rules())
-        # each channel's counters at the last diagnostics report: "since the last report" = the difference
-        self._reported_counts = [g.counters() for g in self.guard.channels]
-        self._cmd_seq = [0, 0]
+        self.stepper = DeviceStepper(self.sim, self.guard, self._dt_ns, self._lock)  # k: steps taken
+        self.gate = LockstepGate(self.cfg["lockstep_period_steps"], self.cfg["lockstep_channels"],
+                                 self.cfg["lockstep_timeout_s"], self.cfg["lockstep_wait_for_controller"])
         self._last_psn: list[int | None] = [None, None]
         self._stop = threading.Event()
         self._reset_requested = False
@@ -149,17 +150,9 @@ class SimNode(Node):
         self._throttle = _Throttle(self.get_logger(), self.cfg["warn_throttle_s"])
         self.pacer = Pacer(self._dt_s, self.cfg["real_time_factor"], self.cfg["max_lag_s"])
         self._epoch_ns = 0
-        self._matched_at_clock0: tuple[int, ...] = ()
-        self._hw = self.get_fully_qualified_name()
-
-        # counters for diagnostics
-        self.stats: dict[str, Any] = {
-            "published": 0, "non_finite_outputs": 0, "step_errors": 0, "lockstep_handshakes": 0,
-            "lockstep_timeouts": 0, "events_total": 0, "resets": 0, "clock_published": 0,
-        }
-        self.events_by_name: dict[str, int] = {}
-        self.last_event = None
-        self._window = {"wall": time.monotonic(), "steps": 0, "published": 0, "cpu": time.process_time()}
+        self.reporter = DiagnosticsReporter(self.get_fully_qualified_name(), self.scene.name, self.cfg, self.pacer,
+                                            self.guard, self._dt_s, self.gate if self.cfg["lockstep"] else None)
+        self.stats = self.reporter.stats  # counters for diagnostics
         self._last_good_values: dict[str, float] | None = None
         self._out_msgs = convert.OutputMessages(self.scene.has_leg, self.cfg["joint_prefix"])
 
@@ -179,6 +172,7 @@ class SimNode(Node):
         self._clock_pub = (self.create_publisher(Clock, topic("clock").name, qos_for(topic("clock")))
                            if self.cfg["publish_clock"] else None)
         self._clock_msg = convert.clock_message(0)
+        self._zero_repeat = ZeroRepeat(self._matched_at_t0, self._publish_clock) if self._clock_pub else None
         self._cmd_topics = [topic(f"{ch}_voltage_cmd") for ch in CHANNELS]
         self._subs = [
             self.create_subscription(Float64, t.name, (lambda msg, info, i=i: self._on_command(i, msg, info)),
@@ -215,6 +209,8 @@ class SimNode(Node):
                 if p.name in _LIVE:
                     self.cfg[p.name] = p.value
             self.guard.set_rules(self._rules())
+            self.gate.timeout_s = self.cfg["lockstep_timeout_s"]
+            self.gate.channels = self.cfg["lockstep_channels"]
             self._throttle.period_s = self.cfg["warn_throttle_s"]
             self.pacer.max_lag_s = self.cfg["max_lag_s"]
             self._publish_cr = self._publish_and_control_rates()
@@ -239,10 +235,9 @@ class SimNode(Node):
             published = psn - self._last_psn[index]
         self._last_psn[index] = psn
         with self._lock:
-            verdict = self.guard.submit(index, raw, self._k * self._dt_s, published)
-            self._cmd_seq[index] += 1
+            verdict = self.guard.submit(index, raw, self.stepper.t_s, published)
             flooding = self.guard.channels[index].flooding
-            self._lock.notify_all()
+        self.gate.command_arrived(index)
         ch = CHANNELS[index]
         if verdict != Verdict.ACCEPTED:
             if verdict == Verdict.REJECTED_NON_FINITE:
@@ -277,7 +272,11 @@ class SimNode(Node):
         return k * self._dt_ns + (0 if self.cfg["publish_clock"] else self._epoch_ns)
 
     def sim_time_s(self) -> float:
-        return self._k * self._dt_s
+        return self.stepper.t_s
+
+    @property
+    def events_by_name(self) -> dict[str, int]:
+        return self.reporter.events_by_name
 
     # ---------------------------------------------------------------- stepping thread
     def start(self) -> None:
@@ -285,6 +284,7 @@ class SimNode(Node):
 
     def stop(self) -> None:
         self._stop.set()
+        self.gate.stop()
         with self._lock:
             self._lock.notify_all()
         if self._thread.is_alive():
@@ -298,10 +298,6 @@ class SimNode(Node):
             if not self._stop.is_set() and self.context.ok():
                 self.get_logger().fatal("stepping thread failed:\n" + traceback.format_exc())
                 self._stop.set()
-
-    def _channels_ready(self, per_channel) -> bool:
-        """The lockstep_channels rule: every channel ("both") or at least one ("any")."""
-        return all(per_channel) if self.cfg["lockstep_channels"] == "both" else any(per_channel)
 
     def _hold_until(self, ready, progress) -> None:
         """Poll ``ready()`` every 10 ms until it holds or the node stops; log ``progress()`` every 5 s."""
@@ -318,7 +314,7 @@ class SimNode(Node):
 
         def ready():
             clock_ok = self._clock_pub is None or self._clock_pub.get_subscription_count() > 0
-            return clock_ok and self._channels_ready(counts())
+            return clock_ok and self.gate.ready(counts())
 
         self._hold_until(ready, lambda: f"lockstep: waiting for command publishers (matched {counts()})")
 
@@ -354,10 +350,10 @@ class SimNode(Node):
         if self.cfg["lockstep"] and self.cfg["lockstep_wait_for_controller"]:
             self._wait_for_controller()
         diag_next = time.monotonic()
-        seq_at_tick = self._tick_clock()
-        self._publish_outputs(self.sim.outputs())
+        self._tick_clock()
+        self._publish_outputs()
         self.pacer.start(time.monotonic())
-        self._window.update(wall=time.monotonic(), steps=0, published=0, cpu=time.process_time())
+        self.reporter.restart_window()
         last_step_wall = time.monotonic()
         while not self._stop.is_set():
             now = time.monotonic()
@@ -365,16 +361,15 @@ class SimNode(Node):
                 self._publish_diagnostics()
                 diag_next = now + 1.0 / self.cfg["diagnostics_rate_hz"]
             if self.cfg["lockstep"]:
-                if self._k % self.cfg["lockstep_period_steps"] == 0:
-                    if not self._await_commands(seq_at_tick):
-                        break
+                if self.gate.is_handshake(self.stepper.k) and not self._handshake():
+                    break
                 rtf = self.cfg["real_time_factor"]
                 if rtf > 0:
                     wait = last_step_wall + self._dt_s / rtf - time.monotonic()
                     if wait > 0 and self._stop.wait(wait):
                         break
                 last_step_wall = time.monotonic()
-                seq_at_tick = self._step()
+                self._step()
                 self.pacer.steps_done += 1
                 continue
             n = self.pacer.due(now)
@@ -386,127 +381,100 @@ class SimNode(Node):
             batch = n if self.cfg["real_time_factor"] > 0 else 200
             for _ in range(batch):
                 self.pacer.record_step(time.monotonic(), n == 1)
-                seq_at_tick = self._step()
+                self._step()
                 if self._stop.is_set():
                     break
             if self.cfg["real_time_factor"] <= 0:
                 time.sleep(0)  # let the executor thread take commands and parameter sets
 
-    def _await_commands(self, seq_at_tick: list[int]) -> bool:
-        """Lockstep handshake: fresh commands since the last /clock, or the timeout (counted).
-
-        The very first handshake has no timeout when ``lockstep_wait_for_controller`` is set: the
-        controller is still being discovered (its /clock subscription may match after its
-        publishers, its first answer may go out before its publishers matched our subscriptions).
-        So at t=0 only, the node repeats /clock(0) whenever a reader of /clock or a writer of a
-        command matches, and every 0.5 s. Later handshakes never repeat /clock: once the controller
-        has answered, /clock and the commands are reliable and the awaited /clock is the last one
-        sent (nothing overwrites it), so it arrives; a repeat would only invite a second answer
-        that, arriving after the next /clock, completes the next handshake with stale commands.
-        """
-        first = self._k == 0 and self.cfg["lockstep_wait_for_controller"]
-        deadline = math.inf if first else time.monotonic() + self.cfg["lockstep_timeout_s"]
-        repeat = self._k == 0 and self._clock_pub is not None
-        last_repeat = time.monotonic()
-        with self._lock:
-            while not self._stop.is_set():
-                if self._channels_ready([self._cmd_seq[i] > seq_at_tick[i] for i in range(2)]):
-                    self.stats["lockstep_handshakes"] += 1
-                    return True
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    self.stats["lockstep_timeouts"] += 1
-                    break
-                self._lock.wait(min(left, 0.01 if repeat else 0.1))  # finite: Condition.wait(inf) overflows
-                if repeat and not self._stop.is_set():
-                    matched = self._matched_at_t0()
-                    now = time.monotonic()
-                    if any(n > m for n, m in zip(matched, self._matched_at_clock0)) or now - last_repeat >= 0.5:
-                        # the controller may have missed /clock(0) or its answer (discovery): say it again
-                        self._matched_at_clock0 = matched
-                        last_repeat = now
-                        self._publish_clock()
-        if self._stop.is_set():
+    def _handshake(self) -> bool:
+        """Wait at a lockstep handshake (dcdea_ros.lockstep); False when the node stops."""
+        first = self.stepper.k == 0
+        repeat = self._zero_repeat if first else None
+        verdict = self.gate.wait(first, on_idle=repeat)
+        if verdict == HANDSHAKE:
+            return True
+        if verdict == STOPPED or self._stop.is_set():
             return False
         self._throttle("warning", "lockstep_timeout",
                        f"lockstep: no fresh commands within {self.cfg['lockstep_timeout_s']:g} s at "
                        f"t={self.sim_time_s():.6f} s; advancing anyway "
-                       f"({self.stats['lockstep_timeouts']} timeouts so far)")
+                       f"({self.gate.timeouts} timeouts so far)")
         return True
 
     def _publish_clock(self) -> None:
         """/clock for the current step, refilling one message (rclpy serialises at publish)."""
-        sec, nsec = divmod(self._stamp_ns(self._k), 1_000_000_000)
+        sec, nsec = divmod(self._stamp_ns(self.stepper.k), 1_000_000_000)
         self._clock_msg.clock.sec = sec
         self._clock_msg.clock.nanosec = nsec
         self._clock_pub.publish(self._clock_msg)
 
-    def _tick_clock(self) -> list[int]:
-        """Publish /clock for the current step (if owned); return the command counters before it."""
-        with self._lock:
-            seq = list(self._cmd_seq)
+    def _tick_clock(self) -> None:
+        """Mark the lockstep gate at a handshake step, then publish /clock for the current step (if owned)."""
+        k = self.stepper.k
+        if self.gate.is_handshake(k):
+            self.gate.mark_tick()
         if self._clock_pub is not None:
-            if self._k == 0:
-                self._matched_at_clock0 = self._matched_at_t0()  # before publishing (see _await_commands)
+            if k == 0 and self._zero_repeat is not None:
+                self._zero_repeat.arm()  # before publishing (see dcdea_ros.lockstep)
             self._publish_clock()
             self.stats["clock_published"] += 1
-        return seq
 
     def _matched_at_t0(self) -> tuple[int, ...]:
         """Readers of /clock and writers of the commands matched so far (the t=0 repeat trigger)."""
         clock = self._clock_pub.get_subscription_count() if self._clock_pub is not None else 0
         return (clock, *(sub.get_publisher_count() for sub in self._subs))
 
-    def _step(self) -> list[int]:
-        t_s = self._k * self._dt_s
+    def _apply_requests(self) -> None:
+        """Reset / reset_statistics requested by the services, at a step boundary."""
         with self._lock:
             if self._reset_requested:
                 self._reset_requested = False
                 self.sim.reset()
                 self.stats["resets"] += 1
-                self.get_logger().info(f"model reset at t={t_s:.6f} s")
+                self.get_logger().info(f"model reset at t={self.sim_time_s():.6f} s")
             if self._reset_stats_requested:
                 self._reset_stats_requested = False
                 self.pacer.reset_statistics()
-            u, started = self.guard.values(t_s)
-        for ch in started:
-            self._throttle("warning", f"{ch}_timeout",
-                           f"no {ch} command for {self.cfg['command_timeout_s']:g} s: ramping to 0 V at "
-                           f"{self.cfg['timeout_ramp_v_per_s']:g} V/s")
-        try:
-            events = self.sim.step(u, self._dt_s)
-        except Exception as exc:  # noqa: BLE001 - keep running on the held state, loudly
-            self.stats["step_errors"] += 1
-            self._throttle("error", "step_error", f"advance failed at t={t_s:.6f} s: {exc!r}; state held")
-            events = ()
-        self._k += 1
-        seq = list(self._cmd_seq)
+
+    def _on_timeout_started(self, ch: str) -> None:
+        self._throttle("warning", f"{ch}_timeout",
+                       f"no {ch} command for {self.cfg['command_timeout_s']:g} s: ramping to 0 V at "
+                       f"{self.cfg['timeout_ramp_v_per_s']:g} V/s")
+
+    def _on_step_error(self, exc: Exception, t_s: float) -> None:
+        self.stats["step_errors"] += 1
+        self._throttle("error", "step_error", f"advance failed at t={t_s:.6f} s: {exc!r}; state held")
+
+    def _step(self, n: int = 1) -> None:
+        self._apply_requests()
+        k0 = self.stepper.k
+        events = self.stepper.advance(n, self._on_timeout_started, self._on_step_error)
         try:
             if events:
                 self._on_events(events)
-            seq = self._tick_clock()
+            self._tick_clock()
             pr, cr = self._publish_cr
-            if math.floor(self._k * pr / cr + 1e-9) > math.floor((self._k - 1) * pr / cr + 1e-9):
-                self._publish_outputs(self.sim.outputs())
+            k = self.stepper.k
+            if math.floor(k * pr / cr + 1e-9) > math.floor(k0 * pr / cr + 1e-9):
+                self._publish_outputs()
         except Exception:  # noqa: BLE001 - a publish after shutdown ends the loop; anything else is logged
             if self._stop.is_set() or not self.context.ok():
                 raise
             self.stats["step_errors"] += 1
             self._throttle("error", "step_error", "publishing failed:\n" + traceback.format_exc())
-        return seq
 
     def _on_events(self, events) -> None:
         for ev in events:
-            self.stats["events_total"] += 1
-            self.events_by_name[ev.name] = self.events_by_name.get(ev.name, 0) + 1
-            self.last_event = ev
+            self.reporter.count_event(ev)
             level = "error" if ev.fatal else "warning"
             extra = " -> safe state (inputs forced to 0 V; call the reset service)" if ev.fatal else ""
             self._throttle(level, f"event_{ev.name}", f"solver event {ev.name} at t={ev.t_s:.6f} s: "
                            f"{ev.detail}{extra}")
         self._publish_diagnostics()
 
-    def _publish_outputs(self, out) -> None:
+    def _publish_outputs(self) -> None:
+        out = self.sim.outputs()
         values = convert.output_values(out)
         values["t_s"] = self.sim_time_s()  # the device's time: never jumps back on a model reset
         bad = convert.non_finite_fields(values)
@@ -519,87 +487,18 @@ class SimNode(Node):
             values = dict(self._last_good_values)
         else:
             self._last_good_values = values
-        stamp = self._stamp_ns(self._k)
+        stamp = self._stamp_ns(self.stepper.k)
         for key, msg in self._out_msgs.fill(values, stamp).items():
             self._pubs[key].publish(msg)
         self.stats["published"] += 1
 
     # ---------------------------------------------------------------- diagnostics
     def diagnostics_reports(self) -> list[convert.StatusReport]:
-        now, cpu = time.monotonic(), time.process_time()
-        w = self._window
-        span = max(now - w["wall"], 1e-9)
-        steps = self.pacer.steps_done - w["steps"]
-        published = self.stats["published"] - w["published"]
-        cpu_share = (cpu - w["cpu"]) / span
-        lat_w, lat = self.pacer.lateness_window.summary_ms(), self.pacer.lateness.summary_ms()
-        per = self.pacer.period_error.summary_ms()
-        self._window = {"wall": now, "steps": self.pacer.steps_done, "published": self.stats["published"],
-                        "cpu": cpu}
-        self.pacer.lateness_window.reset()
-        name = self._hw
-        sim_level, sim_msg = convert.OK, "running"
-        if self.sim.safe_state:
-            sim_level, sim_msg = convert.ERROR, "safe state: inputs forced to 0 V (call dcdea/reset)"
-        elif self.stats["non_finite_outputs"] or self.stats["step_errors"]:
-            sim_level, sim_msg = convert.ERROR, "non-finite outputs or step errors (see values)"
-        elif self.pacer.resyncs:
-            sim_level, sim_msg = convert.WARN, "clock lock re-anchored (resync) at least once"
-        reports = [convert.StatusReport(f"{name}: simulator", sim_level, sim_msg, name, {
-            "scene": self.scene.name, "solver": self.sim.solver, "sim_time_s": f"{self.sim_time_s():.6f}",
-            "steps": self.pacer.steps_done, "control_rate_hz": self.cfg["control_rate_hz"],
-            "achieved_steps_per_wall_s": round(steps / span, 2),
-            "publish_rate_hz": self.cfg["publish_rate_hz"],
-            "achieved_publish_per_wall_s": round(published / span, 2),
-            "real_time_factor": self.cfg["real_time_factor"],
-            "achieved_real_time_factor": round(steps * self._dt_s / span, 4),
-            "overruns": self.pacer.overruns, "overrun_steps": self.pacer.overrun_steps,
-            "resyncs": self.pacer.resyncs,
-            "lateness_window_p50_ms": lat_w["p50_ms"], "lateness_window_p99_ms": lat_w["p99_ms"],
-            "lateness_window_max_ms": lat_w["max_ms"],
-            "lateness_p50_ms": lat["p50_ms"], "lateness_p99_ms": lat["p99_ms"], "lateness_max_ms": lat["max_ms"],
-            "period_error_p50_ms": per["p50_ms"], "period_error_p99_ms": per["p99_ms"],
-            "period_error_max_ms": per["max_ms"],
-            "cpu_share": round(cpu_share, 4), "safe_state": self.sim.safe_state,
-            "published": self.stats["published"], "non_finite_outputs": self.stats["non_finite_outputs"],
-            "step_errors": self.stats["step_errors"], "resets": self.stats["resets"],
-        })]
-        ev_level = convert.ERROR if self.sim.safe_state else (convert.WARN if self.events_by_name else convert.OK)
-        ev_msg = "no solver events" if not self.events_by_name else \
-            f"last: {self.last_event.name} at t={self.last_event.t_s:.6f} s"
-        reports.append(convert.StatusReport(f"{name}: solver events", ev_level, ev_msg, name, {
-            "events_total": self.stats["events_total"], **{f"count_{k}": v for k, v in self.events_by_name.items()},
-            "last_detail": self.last_event.detail if self.last_event else "",
-        }))
-        for i, ch in enumerate(CHANNELS):
-            g = self.guard.channels[i]
-            c = g.counters()
-            last, self._reported_counts[i] = self._reported_counts[i], c
-            bad = [k for k in BAD_VERDICTS if c[k] > last[k]]
-            level, msg = convert.OK, "ok" if g.received else "no command received yet (holding 0 V)"
-            if g.timed_out:
-                level, msg = convert.WARN, "command timeout: ramping to 0 V"
-            elif g.flooding:
-                level, msg = convert.WARN, f"command flood ({g.arrival_rate_hz:.0f} Hz)"
-            elif bad:
-                problems = bad + (["timeout"] if c["timeouts"] > last["timeouts"] else [])
-                level, msg = convert.WARN, "bad commands since the last report: " + ", ".join(problems)
-            reports.append(convert.StatusReport(f"{name}: {ch} command", level, msg, name, c))
-        clk_level = convert.WARN if self.stats["lockstep_timeouts"] else convert.OK
-        reports.append(convert.StatusReport(f"{name}: clock", clk_level,
-                                            "lockstep" if self.cfg["lockstep"] else "free-running", name, {
-            "publish_clock": self.cfg["publish_clock"], "lockstep": self.cfg["lockstep"],
-            "lockstep_period_steps": self.cfg["lockstep_period_steps"],
-            "lockstep_handshakes": self.stats["lockstep_handshakes"],
-            "lockstep_timeouts": self.stats["lockstep_timeouts"],
-            "clock_published": self.stats["clock_published"],
-            "stamp_epoch_ns": 0 if self.cfg["publish_clock"] else self._epoch_ns,
-        }))
-        return reports
+        return self.reporter.reports(self.sim, self.sim_time_s(), self._epoch_ns)
 
     def _publish_diagnostics(self) -> None:
         reports = self.diagnostics_reports()
-        stamp = self._stamp_ns(self._k) if self.cfg["publish_clock"] else self.get_clock().now().nanoseconds
+        stamp = self._stamp_ns(self.stepper.k) if self.cfg["publish_clock"] else self.get_clock().now().nanoseconds
         self._diag_pub.publish(convert.diagnostic_array(stamp, reports))
 
 

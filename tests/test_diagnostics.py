@@ -1,0 +1,86 @@
+"""dcdea_ros.diagnostics without DDS: the status entries the device publishes, from its counters."""
+
+from __future__ import annotations
+
+from dcdea_ros.command_rules import CommandGuard, InputRules
+from dcdea_ros.diagnostics import DiagnosticsReporter
+from dcdea_ros.lockstep import LockstepGate
+from dcdea_ros.pacing import Pacer
+from msg_defs import convert
+from sim_core.scene import load_scene
+from sim_core.simulator import HealthEvent, Simulator
+
+CFG = {"control_rate_hz": 1000.0, "publish_rate_hz": 250.0, "real_time_factor": 1.0, "publish_clock": False,
+       "lockstep": True, "lockstep_period_steps": 10}
+
+
+class Clocks:
+    def __init__(self):
+        self.wall, self.cpu = 100.0, 5.0
+
+
+def _reporter(gate=None):
+    clocks = Clocks()
+    pacer = Pacer(1e-3)
+    guard = CommandGuard(InputRules(4000.0, 0.5, 10000.0, 2000.0))
+    rep = DiagnosticsReporter("/dev", "mass_dashpot", dict(CFG), pacer, guard, 1e-3, gate,
+                              clock=lambda: clocks.wall, cpu=lambda: clocks.cpu)
+    return rep, pacer, guard, clocks
+
+
+def _by_suffix(reports):
+    return {r.name.split(": ", 1)[1]: r for r in reports}
+
+
+def test_rates_over_the_window_and_all_ok():
+    gate = LockstepGate(10)
+    rep, pacer, guard, clocks = _reporter(gate)
+    sim = Simulator(load_scene("mass_dashpot"))
+    guard.submit(0, 1000.0, 0.0)
+    guard.submit(1, 0.0, 0.0)
+    pacer.steps_done += 500
+    rep.stats["published"] += 125
+    gate.handshakes = 50
+    clocks.wall += 0.25
+    clocks.cpu += 0.05
+    r = _by_suffix(rep.reports(sim, 0.5, epoch_ns=7))
+    assert set(r) == {"simulator", "solver events", "top command", "bottom command", "clock"}
+    assert all(x.level == convert.OK for x in r.values()), [(x.name, x.message) for x in r.values()]
+    v = r["simulator"].values
+    assert v["achieved_steps_per_wall_s"] == 2000.0 and v["achieved_real_time_factor"] == 2.0
+    assert v["achieved_publish_per_wall_s"] == 500.0 and v["cpu_share"] == 0.2
+    assert v["scene"] == "mass_dashpot" and v["sim_time_s"] == "0.500000"
+    assert r["clock"].values["lockstep_handshakes"] == 50 and r["clock"].values["stamp_epoch_ns"] == 7
+    assert r["top command"].values["held_v"] == 1000.0
+    # the next window starts where this one ended
+    clocks.wall += 1.0
+    assert _by_suffix(rep.reports(sim, 0.5))["simulator"].values["achieved_steps_per_wall_s"] == 0.0
+
+
+def test_bad_commands_warn_for_one_report_then_ok():
+    rep, _, guard, _ = _reporter()
+    sim = Simulator(load_scene("mass_dashpot"))
+    guard.submit(0, float("nan"), 0.0)
+    guard.submit(0, 5000.0, 0.0)
+    top = _by_suffix(rep.reports(sim, 0.0))["top command"]
+    assert top.level == convert.WARN and "rejected_non_finite" in top.message and "clamped_over_limit" in top.message
+    assert _by_suffix(rep.reports(sim, 0.0))["top command"].level == convert.OK
+    assert "no command received" in _by_suffix(rep.reports(sim, 0.0))["bottom command"].message
+
+
+def test_events_timeouts_and_safe_state():
+    gate = LockstepGate(10)
+    rep, _, guard, _ = _reporter(gate)
+    sim = Simulator(load_scene("mass_dashpot"))
+    rep.count_event(HealthEvent("pull_in", 0.25, "quasi-static stiffness <= 0", False))
+    gate.timeouts = 2
+    r = _by_suffix(rep.reports(sim, 0.3))
+    assert r["solver events"].level == convert.WARN and "pull_in at t=0.250000" in r["solver events"].message
+    assert r["solver events"].values["count_pull_in"] == 1
+    assert r["clock"].level == convert.WARN and r["clock"].values["lockstep_timeouts"] == 2
+    sim.safe_state = True
+    r = _by_suffix(rep.reports(sim, 0.3))
+    assert r["simulator"].level == convert.ERROR and r["solver events"].level == convert.ERROR
+    rep.stats["step_errors"] += 1
+    sim.safe_state = False
+    assert _by_suffix(rep.reports(sim, 0.3))["simulator"].level == convert.ERROR
