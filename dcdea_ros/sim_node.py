@@ -48,8 +48,10 @@ SIM_PARAMS: tuple[NodeParam, ...] = (
               choices=("euler", "heun", "rk4", "lie", "ros2")),
     NodeParam("n_substeps", 1, "1", "solver sub-steps per control period", 1, 1000, read_only=True),
     NodeParam("control_rate_hz", 1000.0, "Hz", "model steps per simulated second", 10.0, 20000.0, read_only=True),
-    NodeParam("publish_rate_hz", 250.0, "Hz", "output publish rate in simulated time (capped at control_rate_hz)",
-              1.0, 20000.0),
+    NodeParam("publish_rate_hz", 250.0, "Hz", "output publish rate in simulated time (capped at control_rate_hz; "
+              "in lockstep: lockstep_publish_rate_hz)", 1.0, 20000.0),
+    NodeParam("publish_topics", "", "", "comma-separated output topic keys to publish (e.g. 'state,rod_state'); "
+              "empty = every output topic", read_only=True),
     NodeParam("diagnostics_rate_hz", 1.0, "Hz", "diagnostics publish rate (wall clock); events publish at once",
               0.1, 100.0),
     NodeParam("max_voltage_v", 4000.0, "V", "commands above are clamped to it (below 0: clamped to 0)",
@@ -71,6 +73,10 @@ SIM_PARAMS: tuple[NodeParam, ...] = (
               "(counted)", 0.001, 3600.0),
     NodeParam("lockstep_channels", "both", "", "which fresh commands complete a handshake",
               choices=("both", "any")),
+    NodeParam("lockstep_publish_rate_hz", 0.0, "Hz", "in lockstep, output publish rate in simulated time (a whole "
+              "number of control steps per publish); 0 = once per handshake", 0.0, 20000.0, read_only=True),
+    NodeParam("lockstep_clock_every_step", False, "", "in lockstep, publish /clock at every control step (default: "
+              "at the handshake instants only)", read_only=True),
     NodeParam("lockstep_wait_for_controller", True, "", "in lockstep, do not start stepping until a publisher "
               "of each required command topic is matched and the first handshake is answered (no timeout)",
               read_only=True),
@@ -136,6 +142,7 @@ class SimNode(Node):
         self.add_post_set_parameters_callback(self._on_params_set)
 
         self._publish_cr = self._publish_and_control_rates()
+        self._lockstep_publish_every = self._lockstep_publish_steps()
         self._dt_ns = int(round(1e9 / self.cfg["control_rate_hz"]))
         self._dt_s = self._dt_ns * 1e-9
         self._lock = threading.Condition()
@@ -156,17 +163,13 @@ class SimNode(Node):
         self._last_good_values: dict[str, float] | None = None
         self._out_msgs = convert.OutputMessages(self.scene.has_leg, self.cfg["joint_prefix"])
 
-        self._pubs = {t.key: self.create_publisher(Float64, t.name, qos_for(t)) for t in SCALAR_OUTPUTS}
         from diagnostic_msgs.msg import DiagnosticArray
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray
-        self._pubs["rod_state"] = self.create_publisher(JointState, topic("rod_state").name,
-                                                        qos_for(topic("rod_state")))
-        self._pubs["state"] = self.create_publisher(Float64MultiArray, topic("state").name, qos_for(topic("state")))
-        if self.scene.has_leg:
-            self._pubs["joint_states"] = self.create_publisher(JointState, topic("joint_states").name,
-                                                               qos_for(topic("joint_states")))
+        types = {"rod_state": JointState, "state": Float64MultiArray, "joint_states": JointState}
+        self._pubs = {key: self.create_publisher(types.get(key, Float64), topic(key).name, qos_for(topic(key)))
+                      for key in self._output_keys()}
         self._diag_pub = self.create_publisher(DiagnosticArray, topic("diagnostics").name,
                                                qos_for(topic("diagnostics")))
         self._clock_pub = (self.create_publisher(Clock, topic("clock").name, qos_for(topic("clock")))
@@ -198,6 +201,32 @@ class SimNode(Node):
     def _rules(self) -> InputRules:
         return InputRules(self.cfg["max_voltage_v"], self.cfg["command_timeout_s"], self.cfg["timeout_ramp_v_per_s"],
                           self.cfg["flood_rate_hz"])
+
+    def _lockstep_publish_steps(self) -> int:
+        """Control steps per output publish in lockstep (lockstep_publish_rate_hz; 0: the handshake period)."""
+        rate = self.cfg["lockstep_publish_rate_hz"]
+        if rate <= 0:
+            return self.cfg["lockstep_period_steps"]
+        steps = self.cfg["control_rate_hz"] / rate
+        if abs(steps - round(steps)) > 1e-9 or round(steps) < 1:
+            raise ConfigError(f"lockstep_publish_rate_hz: {rate:g} must divide control_rate_hz "
+                              f"{self.cfg['control_rate_hz']:g} (a whole number of control steps per publish)")
+        return int(round(steps))
+
+    def _output_keys(self) -> list[str]:
+        """The output topics to publish (publish_topics; empty: all of this scene's)."""
+        available = [t.key for t in SCALAR_OUTPUTS] + ["rod_state", "state"]
+        if self.scene.has_leg:
+            available.append("joint_states")
+        text = self.cfg["publish_topics"].strip()
+        if not text:
+            return available
+        keys = [k.strip() for k in text.split(",") if k.strip()]
+        for k in keys:
+            if k not in available:
+                raise ConfigError(f"publish_topics: {k!r} is not an output topic of scene {self.scene.name!r} "
+                                  f"(one of {', '.join(available)})")
+        return keys
 
     def _publish_and_control_rates(self) -> tuple[float, float]:
         """(publish rate capped at the control rate, control rate): the decimation of ``_step``."""
@@ -322,6 +351,8 @@ class SimNode(Node):
         """Volatile readers only get what is published after the writer matched them: hold t=0 until
         ``lockstep_wait_for_subscribers`` readers of dcdea/state are matched (on the writer's side)."""
         need = self.cfg["lockstep_wait_for_subscribers"]
+        if "state" not in self._pubs:
+            raise ConfigError("lockstep_wait_for_subscribers: needs 'state' in publish_topics")
         pub = self._pubs["state"]
         if need <= 0 or pub.get_subscription_count() >= need:
             return
@@ -361,16 +392,18 @@ class SimNode(Node):
                 self._publish_diagnostics()
                 diag_next = now + 1.0 / self.cfg["diagnostics_rate_hz"]
             if self.cfg["lockstep"]:
-                if self.gate.is_handshake(self.stepper.k) and not self._handshake():
+                k = self.stepper.k
+                if self.gate.is_handshake(k) and not self._handshake():
                     break
+                n = self._lockstep_chunk(k)
                 rtf = self.cfg["real_time_factor"]
                 if rtf > 0:
-                    wait = last_step_wall + self._dt_s / rtf - time.monotonic()
+                    wait = last_step_wall + n * self._dt_s / rtf - time.monotonic()
                     if wait > 0 and self._stop.wait(wait):
                         break
                 last_step_wall = time.monotonic()
-                self._step()
-                self.pacer.steps_done += 1
+                self._step(n)
+                self.pacer.steps_done += n
                 continue
             n = self.pacer.due(now)
             if n == 0:
@@ -386,6 +419,14 @@ class SimNode(Node):
                     break
             if self.cfg["real_time_factor"] <= 0:
                 time.sleep(0)  # let the executor thread take commands and parameter sets
+
+    def _lockstep_chunk(self, k: int) -> int:
+        """Control steps from ``k`` to the next instant someone asked for: the next handshake, the next
+        output publish, or the next step (lockstep_clock_every_step)."""
+        if self.cfg["lockstep_clock_every_step"]:
+            return 1
+        every = self._lockstep_publish_every
+        return min(self.gate.next_handshake(k), (k // every + 1) * every) - k
 
     def _handshake(self) -> bool:
         """Wait at a lockstep handshake (dcdea_ros.lockstep); False when the node stops."""
@@ -410,11 +451,14 @@ class SimNode(Node):
         self._clock_pub.publish(self._clock_msg)
 
     def _tick_clock(self) -> None:
-        """Mark the lockstep gate at a handshake step, then publish /clock for the current step (if owned)."""
+        """Mark the lockstep gate at a handshake step, then publish /clock for the current step (if
+        owned; in lockstep only at handshakes unless lockstep_clock_every_step)."""
         k = self.stepper.k
-        if self.gate.is_handshake(k):
+        handshake = self.gate.is_handshake(k)
+        if handshake:
             self.gate.mark_tick()
-        if self._clock_pub is not None:
+        lean = self.cfg["lockstep"] and not self.cfg["lockstep_clock_every_step"]
+        if self._clock_pub is not None and (handshake or not lean):
             if k == 0 and self._zero_repeat is not None:
                 self._zero_repeat.arm()  # before publishing (see dcdea_ros.lockstep)
             self._publish_clock()
@@ -454,9 +498,13 @@ class SimNode(Node):
             if events:
                 self._on_events(events)
             self._tick_clock()
-            pr, cr = self._publish_cr
             k = self.stepper.k
-            if math.floor(k * pr / cr + 1e-9) > math.floor(k0 * pr / cr + 1e-9):
+            if self.cfg["lockstep"]:
+                due = k % self._lockstep_publish_every == 0
+            else:
+                pr, cr = self._publish_cr
+                due = math.floor(k * pr / cr + 1e-9) > math.floor(k0 * pr / cr + 1e-9)
+            if due:
                 self._publish_outputs()
         except Exception:  # noqa: BLE001 - a publish after shutdown ends the loop; anything else is logged
             if self._stop.is_set() or not self.context.ok():
@@ -488,8 +536,9 @@ class SimNode(Node):
         else:
             self._last_good_values = values
         stamp = self._stamp_ns(self.stepper.k)
-        for key, msg in self._out_msgs.fill(values, stamp).items():
-            self._pubs[key].publish(msg)
+        msgs = self._out_msgs.fill(values, stamp)
+        for key, pub in self._pubs.items():
+            pub.publish(msgs[key])
         self.stats["published"] += 1
 
     # ---------------------------------------------------------------- diagnostics

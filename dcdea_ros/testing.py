@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import math
 import os
 import signal
 import subprocess
@@ -37,6 +38,7 @@ __all__ = [
     "VirtualDevice",
     "DeviceRun",
     "ESSENTIAL_TOPICS",
+    "TRANSPORTS",
     "virtual_device",
     "dcdea_device",
     "claim_domain_id",
@@ -47,6 +49,9 @@ __all__ = [
     "wait_until",
 ]
 
+#: ``"dds"``: sim_node and the recorder as processes over DDS; ``"inprocess"``: the same device
+#: stepped in the test's process (``dcdea_ros.inprocess``), no DDS, a bag only when asked.
+TRANSPORTS = ("dds", "inprocess")
 DOMAIN_RANGE = range(120, 230)  # Fast DDS maps domains <= 232 onto valid UDP ports
 _LOCK_DIR = Path(tempfile.gettempdir()) / "dcdea_ros_domains"
 
@@ -257,7 +262,9 @@ class VirtualDevice:
     250 Hz, the device's default), ``bag`` (directory; default a temporary one), ``record``
     (``"essential"``: ``ESSENTIAL_TOPICS``, or ``"all"`` device topics), ``storage``, ``solver``, ``real_time_factor``
     (0 = as fast as possible), ``lockstep_timeout_s`` (wall time before the simulator advances
-    without commands; counted in ``stats``), ``sim_params`` (extra sim_node parameters).
+    without commands; counted in ``stats``), ``sim_params`` (extra sim_node parameters),
+    ``publish_topics`` (the output topic keys the device publishes, or ``"all"``; default: the
+    recorded ones, and all of them when a controller program of your own is attached).
 
     Drive it with :meth:`drive` (a function ``(t_s, state) -> (top_v, bottom_v)``, a
     ``sim_core`` ``Waveform`` or a constant pair), evaluated in this process once per controller
@@ -270,8 +277,11 @@ class VirtualDevice:
                  publish_rate_hz: float | None = None, bag: str | os.PathLike | None = None,
                  storage: str = "mcap", solver: str = "ros2", real_time_factor: float = 0.0,
                  lockstep_timeout_s: float = 10.0, sim_params: dict[str, Any] | None = None,
-                 record: str = "essential",
-                 startup_timeout_s: float = 120.0) -> None:
+                 record: str = "essential", publish_topics: Sequence[str] | str | None = None,
+                 transport: str = "dds", startup_timeout_s: float = 120.0) -> None:
+        if transport not in TRANSPORTS:
+            raise ValueError(f"transport: {transport!r} is not one of {list(TRANSPORTS)}")
+        self.transport = transport
         steps = control_rate_hz / controller_rate_hz
         if abs(steps - round(steps)) > 1e-9 or round(steps) < 1:
             raise ValueError(f"controller_rate_hz {controller_rate_hz:g} must divide control_rate_hz "
@@ -296,6 +306,7 @@ class VirtualDevice:
         if record not in ("essential", "all"):
             raise ValueError(f"record must be 'essential' or 'all', got {record!r}")
         self.record = record
+        self.publish_topics = publish_topics
         self.startup_timeout_s = float(startup_timeout_s)
         self._tmp: tempfile.TemporaryDirectory | None = None
         self.bag = Path(bag) if bag is not None else None
@@ -341,6 +352,9 @@ class VirtualDevice:
 
     # -- lifecycle --
     def __enter__(self) -> "VirtualDevice":
+        if self.transport == "inprocess":
+            self.domain_id = -1  # no domain: nothing leaves this process
+            return self
         self._claim = claim_domain_id()
         self.domain_id = self._claim.domain_id
         if self.bag is None:
@@ -373,11 +387,31 @@ class VirtualDevice:
             names.append(api.absolute_name("/", t.name))
         return names
 
+    def _publish_topics(self) -> list[str]:
+        """The device's output topics: all of them for a controller program of the user's (it may read
+        any), else the recorded ones (our driver and controller_node read only dcdea/state, /clock)."""
+        from msg_defs import interface as api
+
+        if self._controller_command is not None or self.publish_topics == "all":
+            keys = [t.key for t in api.TOPICS if t.direction == "out"]
+        elif self.publish_topics is not None:
+            keys = list(self.publish_topics)
+        else:
+            keys = [t.key for t in api.TOPICS if t.direction == "out" and (self.record == "all"
+                                                                           or t.key in ESSENTIAL_TOPICS)]
+        if "state" not in keys:
+            keys.append("state")  # the harness reads every sample from dcdea/state
+        keys = [k for k in keys if k not in ("diagnostics", "clock")]
+        if not _scene_has_leg(self.scene):
+            keys = [k for k in keys if k != "joint_states"]
+        return keys
+
     def _sim_args(self) -> list[str]:
         params = {
             "scene": self.scene, "solver": self.solver, "control_rate_hz": self.control_rate_hz,
             "publish_rate_hz": self.publish_rate_hz, "publish_clock": True, "use_sim_time": False,
             "lockstep": True, "lockstep_period_steps": self.period_steps, "lockstep_channels": "both",
+            "lockstep_publish_rate_hz": self.publish_rate_hz, "publish_topics": ",".join(self._publish_topics()),
             "lockstep_timeout_s": self.lockstep_timeout_s, "real_time_factor": self.real_time_factor,
             "command_timeout_s": 0.0, "diagnostics_rate_hz": 1.0,
             # t=0 only once the recorder's and our dcdea/state readers are matched (see DeviceRun)
@@ -393,6 +427,8 @@ class VirtualDevice:
             raise RuntimeError("use VirtualDevice as a context manager (with ... as dev:)")
         if self._driver is None and self._controller_params is None:
             raise RuntimeError("call drive(...) or attach_controller(...) before run()")
+        if self.transport == "inprocess":
+            return self._run_inprocess(duration_s)
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from std_msgs.msg import Float64, Float64MultiArray
 
@@ -491,6 +527,58 @@ class VirtualDevice:
             raise RuntimeError(f"recorder failed ({rc}):\n{rec.output}")
         return self._read(duration_s, seen, labels)
 
+    def _inprocess_driver(self) -> Callable[[float, dict], tuple[float, float]]:
+        """drive(...)'s law, or what our controller_node would answer (on /clock at the controller rate)."""
+        if self._driver is not None:
+            return self._driver
+        if self._controller_command is not None:
+            raise ValueError("attach_controller(command=...) runs a ROS program: it needs transport='dds'")
+        from dcdea_ros.controller_node import CONTROLLER_PARAMS, preset_values, waveform_from_params
+
+        cfg = {p.name: p.default for p in CONTROLLER_PARAMS}
+        explicit = dict(self._controller_params or {})
+        preset = explicit.get("preset", cfg["preset"])
+        if preset:  # a preset gives the defaults; fields set explicitly still win (as in controller_node)
+            cfg.update(preset_values(preset))
+        cfg.update(explicit)
+        waveform = waveform_from_params(cfg)
+        period_ns = max(1, int(round(1e9 / float(cfg["publish_rate_hz"]))))
+        duration, enabled = float(cfg["duration_s"]), bool(cfg["enabled"])
+
+        def controller(t_s: float, _state: dict) -> tuple[float, float]:
+            t = (int(round(t_s * 1e9)) // period_ns) * period_ns * 1e-9  # controller_node's tick time
+            if (duration > 0 and t >= duration) or not enabled:
+                return 0.0, 0.0
+            return tuple(waveform.value(t))
+
+        return controller
+
+    def _run_inprocess(self, duration_s: float) -> DeviceRun:
+        from dcdea_ros.inprocess import InProcessDevice
+
+        params = {"command_timeout_s": 0.0, **self.sim_params}
+        dev = InProcessDevice(self.scene, overrides=self.overrides, solver=self.solver,
+                              n_substeps=int(params.get("n_substeps", 1)), control_rate_hz=self.control_rate_hz,
+                              period_steps=self.period_steps,
+                              publish_every=int(round(self.control_rate_hz / self.publish_rate_hz)), params=params)
+        record = [t.key for t in _recorded_specs(self.record)]
+        result = dev.run(self._inprocess_driver(), duration_s, bag=self.bag, storage=self.storage, record=record)
+        self.last_wall_s = result.wall_s
+        from msg_defs import interface as api
+
+        labels = [label for label, _ in api.STATE_FIELDS]
+        if self.bag is not None:
+            run = self._read(duration_s, result.samples, labels)
+        else:
+            end_ns = int(round(duration_s * 1e9))
+            keys = sorted(k for k in result.samples if k <= end_ns)
+            run = DeviceRun({label: _column(result.samples, keys, i) for i, label in enumerate(labels)})
+            run.bag, run.bag_missing, run.wall_s = None, 0, result.wall_s
+        run.stats = {"lockstep_handshakes": float(result.handshakes), "lockstep_timeouts": 0.0,
+                     "achieved_real_time_factor": duration_s / result.wall_s if result.wall_s > 0 else math.inf,
+                     "simulator_calls": float(result.calls)}
+        return run
+
     def _read(self, duration_s: float, seen: dict[int, tuple[float, ...]], labels: list[str]) -> DeviceRun:
         """Arrays of the states this process received (every one: the simulator waits for us), checked
         against the bag; ``bag_missing`` counts samples the recorder did not get."""
@@ -519,6 +607,24 @@ class VirtualDevice:
         run.bag_missing = sum(1 for k in keys if k not in in_bag)
         run.stats = _lockstep_stats(series.get("/diagnostics"))
         return run
+
+
+def _recorded_specs(record: str):
+    from msg_defs import interface as api
+
+    return [t for t in api.TOPICS if record == "all" or t.key in ESSENTIAL_TOPICS]
+
+
+def _column(samples: dict[int, tuple[float, ...]], keys: list[int], i: int):
+    import numpy as np
+
+    return np.array([samples[k][i] for k in keys], dtype=float)
+
+
+def _scene_has_leg(scene: str) -> bool:
+    from sim_core.scene import load_scene
+
+    return load_scene(scene).has_leg
 
 
 def _lockstep_stats(diag) -> dict:

@@ -16,12 +16,17 @@ pytestmark = pytest.mark.ros
 SCENE = "leg_energy_recovery"
 
 
-def test_lockstep_run_equals_the_offline_core_run(tmp_path):
-    """In lockstep the device computes exactly what sim_core computes offline for the same drive."""
+@pytest.mark.parametrize("controller_hz,publish_hz", [(100.0, 1000.0), (100.0, 100.0), (1000.0, 1000.0)])
+def test_lockstep_run_equals_the_offline_core_run(tmp_path, controller_hz, publish_hz):
+    """In lockstep the device computes exactly what sim_core computes offline for the same drive,
+    at every handshake and publish rate (a controller period is one compiled call between two
+    handshakes), and /clock goes out at the handshake instants only."""
     drive = reduced_duty_pair(3000.0, 0.5, 0.4)  # edges on multiples of the 10 ms controller period
-    with virtual_device(SCENE, controller_rate_hz=100.0, publish_rate_hz=1000.0, bag=tmp_path / "bag") as dev:
+    with virtual_device(SCENE, controller_rate_hz=controller_hz, publish_rate_hz=publish_hz,
+                        bag=tmp_path / "bag") as dev:
         run = dev.drive(drive).run(2.0)
-    ref = simulate(load_scene(SCENE), "ros2", 1e-3, 2.0, drive=drive)
+    every = int(round(1000.0 / publish_hz))
+    ref = simulate(load_scene(SCENE), "ros2", 1e-3, 2.0, drive=drive, record_every=every)
     np.testing.assert_allclose(run["t_s"], ref.t_s, rtol=0, atol=1e-9)
     np.testing.assert_allclose(run["stroke_m"], ref["stroke_m"], rtol=0, atol=1e-12)
     np.testing.assert_allclose(run["knee_angle_rad"], ref["knee_angle_rad"], rtol=0, atol=1e-12)
@@ -37,6 +42,12 @@ def test_lockstep_run_equals_the_offline_core_run(tmp_path):
     # (the simulator holds t=0 until the recorder is matched: lockstep_wait_for_subscribers)
     assert run.bag_missing == 0
     _check_bag_starts_at_t0(run.bag)
+    from dcdea_ros.bag_io import read_series
+
+    clock_ns = np.round(read_series(run.bag, topics=["/clock"])["/clock"]["clock_s"] * 1e9).astype(np.int64)
+    handshake_ns = int(round(1e9 / controller_hz))
+    assert np.all(clock_ns % handshake_ns == 0), "/clock between two handshakes"
+    assert set(clock_ns.tolist()) >= set(range(0, int(2.0e9), handshake_ns))
 
 
 def _check_bag_starts_at_t0(bag) -> None:
@@ -188,3 +199,25 @@ def test_the_pytest_fixture(dcdea_device):
     assert run["t_s"][0] == 0.0 and run["t_s"][-1] == pytest.approx(0.2)
     assert run["stroke_m"][-1] < run["stroke_m"][0]
     assert dev.bag.exists()
+
+
+@pytest.mark.parametrize("controller_hz", [100.0, 1000.0])
+def test_dds_and_inprocess_runs_of_the_same_drive_agree(tmp_path, controller_hz):
+    """transport="inprocess" is the same device without DDS: a feedback law closed over each gives
+    the same arrays (to 1e-12; the same keys, the same samples)."""
+    target_m = 4.0e-3
+
+    def bang_bang(t_s, state):
+        return (3000.0, 0.0) if state["stroke_m"] < target_m else (0.0, 3000.0)
+
+    runs = {}
+    for transport in ("dds", "inprocess"):
+        with virtual_device(SCENE, transport=transport, controller_rate_hz=controller_hz,
+                            bag=tmp_path / transport) as dev:
+            runs[transport] = dev.drive(bang_bang).run(1.0)
+    a, b = runs["dds"], runs["inprocess"]
+    assert set(a) == set(b) and len(a["t_s"]) == len(b["t_s"])
+    for key in a:
+        np.testing.assert_allclose(a[key], b[key], rtol=0, atol=1e-12, err_msg=key)
+    assert np.any(a["top_supply_voltage_v"] == 3000.0) and np.any(a["bottom_supply_voltage_v"] == 3000.0)
+    assert a.bag_missing == 0 and b.bag_missing == 0

@@ -1,0 +1,88 @@
+"""The in-process lockstep device (dcdea_ros.inprocess; virtual_device(transport="inprocess")):
+the offline core run to 1e-12, the command rules, a bag when asked. The DDS twin of these runs is
+compared in tests/test_testing_harness.py."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dcdea_ros.inprocess import InProcessDevice
+from dcdea_ros.testing import virtual_device
+from sim_core.runs import simulate
+from sim_core.scene import load_scene
+from sim_core.waveforms import PRESETS, reduced_duty_pair
+
+SCENE = "leg_energy_recovery"
+
+
+@pytest.mark.parametrize("controller_hz,publish_hz", [(100.0, 100.0), (100.0, 1000.0), (1000.0, 1000.0)])
+def test_inprocess_run_equals_the_offline_core_run(controller_hz, publish_hz):
+    drive = reduced_duty_pair(3000.0, 0.5, 0.4)
+    with virtual_device(SCENE, transport="inprocess", controller_rate_hz=controller_hz,
+                        publish_rate_hz=publish_hz) as dev:
+        run = dev.drive(drive).run(2.0)
+    ref = simulate(load_scene(SCENE), "ros2", 1e-3, 2.0, drive=drive, record_every=int(round(1000.0 / publish_hz)))
+    np.testing.assert_allclose(run["t_s"], ref.t_s, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(run["stroke_m"], ref["stroke_m"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(run["knee_angle_rad"], ref["knee_angle_rad"], rtol=0, atol=1e-12)
+    assert run.bag is None and run.bag_missing == 0 and run.wall_s > 0
+    assert run.stats["lockstep_handshakes"] == 2.0 * controller_hz
+    # one compiled call per publish period (the drive's value is held between handshakes)
+    assert run.stats["simulator_calls"] == 2.0 * publish_hz
+
+
+def test_inprocess_runs_repeat_exactly_and_attach_controller_matches_drive():
+    with virtual_device(SCENE, transport="inprocess", controller_rate_hz=100.0) as dev:
+        a = dev.attach_controller(preset="leg_energy_recovery").run(1.5)
+    with virtual_device(SCENE, transport="inprocess", controller_rate_hz=100.0) as dev:
+        b = dev.drive(PRESETS["leg_energy_recovery"]).run(1.5)
+    assert set(a) == set(b)
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    with virtual_device(SCENE, transport="inprocess") as dev:
+        dev.attach_controller(["my_controller"])
+        with pytest.raises(ValueError, match="transport='dds'"):
+            dev.run(0.1)
+
+
+def test_inprocess_applies_the_command_rules():
+    """Clamp, NaN hold and the watchdog ramp: the same rules as sim_node's (dcdea_ros.command_rules)."""
+    dev = InProcessDevice("mass_dashpot", period_steps=10, params={"max_voltage_v": 3000.0,
+                                                                   "command_timeout_s": 0.05,
+                                                                   "timeout_ramp_v_per_s": 10000.0})
+    answers = iter([(5000.0, -1.0), (float("nan"), 2000.0)])
+
+    def driver(t_s, state):
+        return next(answers, (None, None))
+
+    def law(t_s, state):
+        top, bottom = driver(t_s, state)
+        if top is None:  # the controller stops answering: emulate with the last value held by the rules
+            return float("nan"), float("nan")
+        return top, bottom
+
+    res = dev.run(law, 0.5)
+    tops = {t: v[3] for t, v in res.samples.items()}
+    bottoms = {t: v[4] for t, v in res.samples.items()}
+    assert tops[10_000_000] == 3000.0 and bottoms[10_000_000] == 0.0  # clamped to [0, max]
+    assert tops[20_000_000] == 3000.0 and bottoms[20_000_000] == 2000.0  # NaN: the last good value held
+    # NaN only from then on: 0.05 s after the last good command (top: t=0) the watchdog ramps the
+    # held value down at 10 kV/s, step by step (a sample shows the value of the step ending at it)
+    assert tops[50_000_000] == 3000.0
+    assert tops[60_000_000] == pytest.approx(3000.0 - 10000.0 * 0.009, abs=1e-6)
+    assert tops[400_000_000] == 0.0 and bottoms[400_000_000] == 0.0
+    assert dev.guard.channels[0].rejected_non_finite > 0 and dev.guard.channels[0].clamped_over_limit == 1
+
+
+def test_inprocess_writes_a_bag_when_asked(tmp_path):
+    from dcdea_ros.bag_io import read_series
+
+    with virtual_device(SCENE, transport="inprocess", controller_rate_hz=100.0, bag=tmp_path / "bag") as dev:
+        run = dev.drive(PRESETS["leg_energy_recovery"]).run(0.5)
+    assert run.bag == tmp_path / "bag" and run.bag_missing == 0  # value-checked by the harness
+    series = read_series(run.bag)
+    assert np.min(series["/dcdea/state"]["t_s"]) == 0.0
+    assert len(series["/clock"]["clock_s"]) == 51
+    assert len(series["/dcdea/top/voltage_cmd"]["data"]) == 50
+    assert "/joint_states" in series and "/dcdea/rod_state" in series
