@@ -13,20 +13,36 @@ uses it; a bag, when asked, is written with ``dcdea_ros.bag_io``'s writer.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+import numpy as np
+
 from msg_defs import interface as api
+from sim_core import model
 from sim_core.scene import load_scene
-from sim_core.simulator import Simulator
+from sim_core.simulator import Simulator, outputs_from_vector
 
 from dcdea_ros.command_rules import CommandGuard, InputRules
 from dcdea_ros.lockstep import DeviceStepper
 
-__all__ = ["InProcessDevice", "InProcessResult"]
+__all__ = ["InProcessDevice", "InProcessResult", "state_index"]
 
 Driver = Callable[[float, dict], Sequence[float]]
+
+
+def state_index(has_leg: bool) -> np.ndarray:
+    """Where each ``STATE_FIELDS`` value sits in ``[t, u_top, u_bottom, 0, *model outputs]``.
+
+    Found by feeding ``msg_defs.output_values`` distinct numbers (so it follows the converters,
+    never a copy of them): a sample is then one numpy gather instead of an ``Outputs`` object and
+    a dict per publish."""
+    y = np.arange(10.0, 10.0 + model.N_OUT)
+    values = api.output_values(outputs_from_vector(-1.0, y, (-2.0, -3.0), has_leg))
+    where = {-1.0: 0, -2.0: 1, -3.0: 2, 0.0: 3, **{float(v): 4 + j for j, v in enumerate(y)}}
+    return np.array([where[v] for v in values.values()], dtype=np.int64)
 
 
 @dataclasses.dataclass
@@ -64,16 +80,20 @@ class InProcessDevice:
                                              float(cfg["timeout_ramp_v_per_s"]), float(cfg["flood_rate_hz"])))
         self.stepper = DeviceStepper(self.sim, self.guard, self.dt_ns)
         self._labels = [label for label, _ in api.STATE_FIELDS]
-        self._last_good: dict[str, float] | None = None
+        self._state_index = state_index(self.scene.has_leg)
+        self._last_good: tuple[float, ...] | None = None
 
-    def _values(self) -> dict[str, float] | None:
-        """The state the device would publish now (the last good one over non-finite outputs)."""
-        values = api.output_values(self.sim.outputs())
-        values["t_s"] = self.stepper.t_s
-        if api.non_finite_fields(values):
-            return dict(self._last_good) if self._last_good is not None else None
-        self._last_good = values
-        return values
+    def _row(self) -> tuple[float, ...] | None:
+        """The dcdea/state sample the device would publish now (the last good one over non-finite
+        outputs; None before any good one): ``msg_defs.output_values`` of the Simulator's outputs,
+        gathered from the raw output vector in one indexing (``state_index``)."""
+        u = self.stepper.u_applied
+        z = np.concatenate(((self.stepper.t_s, u[0], u[1], 0.0), self.sim.output_vector()))
+        row = tuple(z[self._state_index].tolist())
+        if not math.isfinite(sum(row)) and any(not math.isfinite(v) for v in row):
+            return self._last_good
+        self._last_good = row
+        return row
 
     def run(self, driver: Driver, duration_s: float, bag: str | Path | None = None, storage: str = "mcap",
             record: Sequence[str] = ("state", "rod_state", "joint_states", "top_voltage_cmd",
@@ -93,11 +113,11 @@ class InProcessDevice:
                 handshake = k % self.period_steps == 0
                 if writer is not None and handshake:
                     writer.clock(t_ns)
-                values = self._values() if k % self.publish_every == 0 else None
-                if values is not None:
-                    samples[t_ns] = tuple(values[label] for label in self._labels)
+                row = self._row() if k % self.publish_every == 0 else None
+                if row is not None:
+                    samples[t_ns] = row
                     if writer is not None:
-                        writer.outputs(self.sim.outputs(), values["t_s"], t_ns)
+                        writer.outputs(self.sim.outputs(), row[0], t_ns)
                 if t_ns >= end_ns:
                     break
                 if handshake:

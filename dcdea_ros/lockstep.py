@@ -162,6 +162,7 @@ class DeviceStepper:
         self.k = 0
         self._lock = lock if lock is not None else threading.Lock()
         self.calls = 0
+        self.u_applied = (0.0, 0.0)  # the supply voltages of the last step (0 V in the safe state)
 
     @property
     def t_s(self) -> float:
@@ -183,6 +184,7 @@ class DeviceStepper:
                 for ch in started:
                     on_timeout(ch)
             m = left if until == math.inf else max(1, min(left, math.floor((until - t_s) / self.dt_s - 1e-6)))
+            self.u_applied = (0.0, 0.0) if self.sim.safe_state else (float(u[0]), float(u[1]))
             try:
                 events.extend(self.sim.step(u, self.dt_s, m) if m > 1 else self.sim.step(u, self.dt_s))
             except Exception as exc:  # noqa: BLE001 - the caller decides (the node: keep running, loudly)

@@ -247,7 +247,7 @@ class DeviceRun(dict):
     """
 
     bag: Path
-    wall_s: float  # wall time from the first handshake to the end of the run
+    wall_s: float  # wall time from the first handshake (the first state after t=0) to the end of the run
     bag_missing: int
     stats: dict
 
@@ -442,6 +442,7 @@ class VirtualDevice:
         done = threading.Event()
         end_ns = int(round(duration_s * 1e9))
         seen: dict[int, tuple[float, ...]] = {}
+        started: list[float] = []  # wall time of the first handshake (the first state after t=0)
 
         with ros_context(self.domain_id, "dcdea_testing_driver") as node:
             cmd_pubs: list[Any] = []
@@ -454,6 +455,8 @@ class VirtualDevice:
 
             def on_state(msg: Float64MultiArray) -> None:
                 t_ns = int(round(msg.data[0] * 1e9))
+                if t_ns > 0 and not started:
+                    started.append(time.perf_counter())
                 seen[t_ns] = tuple(msg.data)
                 if t_ns >= end_ns:
                     done.set()
@@ -515,7 +518,7 @@ class VirtualDevice:
                 _spin_until(node, lambda: recorder_matched(cmd_names), self.startup_timeout_s,
                             "the recorder to match the controller's commands", [sim, rec, ctl])
                 subscribe_state()
-            wall_start = time.perf_counter()
+            wall_start = started[0] if started else time.perf_counter()
             _spin_until(node, done.is_set, max(60.0, duration_s * 600.0), f"simulated time {duration_s:g} s",
                         self._procs)
             self.last_wall_s = time.perf_counter() - wall_start
@@ -669,11 +672,22 @@ def _yaml_is_str(text: str) -> bool:
         return False
 
 
-def _spin_until(node: Any, predicate: Callable[[], bool], timeout_s: float, what: str,
-                procs: Sequence[RosProcess] = ()) -> None:
+def _executor(context):
+    """rclpy's C++ events executor where there is one (a fraction of the Python one's cost per
+    message), else the single-threaded one."""
     import rclpy
 
-    executor = rclpy.executors.SingleThreadedExecutor(context=node.context)
+    try:
+        from rclpy.experimental import EventsExecutor
+    except ImportError:
+        return rclpy.executors.SingleThreadedExecutor(context=context)
+    return EventsExecutor(context=context)
+
+
+def _spin_until(node: Any, predicate: Callable[[], bool], timeout_s: float, what: str,
+                procs: Sequence[RosProcess] = ()) -> None:
+
+    executor = _executor(node.context)
     executor.add_node(node)
     try:
         deadline = time.monotonic() + timeout_s

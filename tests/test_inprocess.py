@@ -86,3 +86,17 @@ def test_inprocess_writes_a_bag_when_asked(tmp_path):
     assert len(series["/clock"]["clock_s"]) == 51
     assert len(series["/dcdea/top/voltage_cmd"]["data"]) == 50
     assert "/joint_states" in series and "/dcdea/rod_state" in series
+
+
+def test_state_rows_are_msg_defs_output_values():
+    """The in-process sample gather equals msg_defs.output_values of the Simulator's outputs."""
+    from msg_defs import interface as api
+
+    for scene in (SCENE, "mass_dashpot"):
+        dev = InProcessDevice(scene, period_steps=5)
+        dev.guard.submit(0, 2500.0, 0.0)
+        dev.stepper.advance(37)
+        values = api.output_values(dev.sim.outputs())
+        values["t_s"] = dev.stepper.t_s
+        assert dev._row() == tuple(values.values())
+        assert list(values) == [label for label, _ in api.STATE_FIELDS]

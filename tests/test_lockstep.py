@@ -160,6 +160,8 @@ def test_stepper_reports_a_step_error_and_keeps_time():
     stepper, _, _ = _stepper(0.0)
 
     class Broken:
+        safe_state = False
+
         def step(self, u, dt, n=1):
             raise RuntimeError("boom")
 
