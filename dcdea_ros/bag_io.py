@@ -28,6 +28,7 @@ import io
 import math
 import os
 import sqlite3
+import struct
 import time
 from collections import defaultdict
 from collections.abc import Callable, Iterable, Iterator
@@ -41,6 +42,8 @@ from rosbags.interfaces import QosReliability, QosTime
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer, WriterError
 from rosbags.rosbag2.metadata import dump_qos_v9
 from rosbags.typesys import Stores, get_typestore
+
+from dcdea_ros import cdr
 
 __all__ = [
     "BagWriteError",
@@ -70,6 +73,9 @@ DEFAULT_CHUNK_INTERVAL_S = 1.0
 #: A chunk is also written out when its uncompressed size exceeds this [bytes] (rosbags' own
 #: limit is 1 MiB; MCAP's usual chunk size is 768 KiB..4 MiB).
 DEFAULT_CHUNK_SIZE_BYTES = 768 * 1024
+#: The ROS 2 distribution the bags are written for (metadata.yaml ``ros_distro``; the type hashes
+#: and message definitions are Kilted's).
+ROS_DISTRO = "kilted"
 #: Storage plugin names accepted by ``storage=`` (the rosbag2 names).
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
 
@@ -171,10 +177,20 @@ def canonical_cdr(data: bytes, typename: str, store=None) -> bytes:
 
     ``serialize_message`` (and so possibly DDS) leaves uninitialised alignment bytes and may
     append garbage past the real length (e.g. ``JointState(effort=[])``, non-ASCII names);
-    rosbags rejects such data, and the garbage would make bags differ run to run.  So every
-    message is decoded and re-encoded: by the typestore when it accepts the bytes, else by rclpy.
+    rosbags rejects such data, and the garbage would make bags differ run to run.  The bytes are
+    walked with the type's layout, their padding zeroed and the tail dropped
+    (:func:`dcdea_ros.cdr.trim`, no decoding); an encoding the walker does not handle is decoded
+    and re-encoded: by the typestore when it accepts the bytes, else by rclpy.
     """
     store = store or typestore()
+    try:
+        return cdr.trim(data, typename, store)
+    except ValueError:  # cdr.Unsupported, or malformed: let a decoder decide (and name the error)
+        return _reencoded(data, typename, store)
+
+
+def _reencoded(data: bytes, typename: str, store) -> bytes:
+    """Decode with the typestore (or rclpy) and re-encode with the typestore."""
     try:
         msg = store.deserialize_cdr(data, typename)
     except Exception:  # noqa: BLE001 - size mismatch: let rclpy decode it
@@ -253,6 +269,8 @@ class BagWriter:
         self._writer: Writer | None = None
         self._connections: dict[str, Any] = {}
         self._types: dict[str, str] = {}
+        self._layouts: dict[str, cdr.Layout] = {}
+        self._fast: _FastMcap | None = None
         self._last_flush = clock()
         self.failed: BagWriteError | None = None
         self.message_count = 0
@@ -276,6 +294,7 @@ class BagWriter:
         except (OSError, WriterError, sqlite3.Error) as err:
             raise BagWriteError(f"cannot create bag {self.path}: {_os_error_text(err)}") from err
         self._writer = writer
+        self._fast = _FastMcap.attach(writer)
         self._last_flush = self._clock()
         return self
 
@@ -302,15 +321,20 @@ class BagWriter:
             return {}
         return {c.topic: w.counts[c.id] for c in w.connections}
 
-    def add_topic(self, topic: str, msgtype: str, qos: Qos | Any | None = None) -> None:
-        """Register a topic; ``msgtype`` as ``pkg/msg/Type``; ``qos`` rclpy or rosbags profile."""
+    def check_topic(self, topic: str, msgtype: str) -> None:
+        """Raise :class:`BagWriteError` if ``topic`` could not be recorded as ``msgtype``
+        (unknown type, or the topic is registered with another type); registers nothing."""
         self._check()
-        if topic in self._connections:
-            if self._types[topic] != msgtype:
-                raise BagWriteError(f"topic {topic} already recorded as {self._types[topic]}, not {msgtype}")
-            return
+        if topic in self._types and self._types[topic] != msgtype:
+            raise BagWriteError(f"topic {topic} already recorded as {self._types[topic]}, not {msgtype}")
         if msgtype not in self._store.types:
             raise BagWriteError(f"unknown message type {msgtype!r} for topic {topic}")
+
+    def add_topic(self, topic: str, msgtype: str, qos: Qos | Any | None = None) -> None:
+        """Register a topic; ``msgtype`` as ``pkg/msg/Type``; ``qos`` rclpy or rosbags profile."""
+        self.check_topic(topic, msgtype)
+        if topic in self._connections:
+            return
         profiles = []
         if qos is not None:
             profiles = [qos if isinstance(qos, Qos) else qos_from_rclpy(qos)]
@@ -320,6 +344,12 @@ class BagWriter:
             self._fail(err)
         self._connections[topic] = conn
         self._types[topic] = msgtype
+        self._layouts[topic] = cdr.layout(msgtype, self._store)
+
+    def set_custom_data(self, key: str, value: str) -> None:
+        """A ``custom_data`` entry of ``metadata.yaml`` (and of every snapshot from now on)."""
+        self._check()
+        self._writer.set_custom_data(key, str(value))
 
     def write(self, topic: str, t_ns: int, msg: Any) -> None:
         """Serialize ``msg`` with the typestore and append it at log time ``t_ns`` [ns]."""
@@ -333,7 +363,7 @@ class BagWriter:
         """Append already serialized CDR bytes (made canonical unless ``checked``)."""
         self._check()
         if not checked:
-            data = canonical_cdr(bytes(data), self._types[topic], self._store)
+            data = self._canonical(topic, data)
         try:
             self._writer.write(self._connections[topic], int(t_ns), data)
         except (OSError, sqlite3.Error) as err:
@@ -341,6 +371,48 @@ class BagWriter:
         self.message_count += 1
         self.bytes_written += len(data)
         self.maybe_flush()
+
+    def write_batch(self, topic: str, items: Iterable[tuple[int, bytes]], *, msgtype: str | None = None,
+                    qos: Qos | Any | None = None) -> list[str]:
+        """Append ``(log time [ns], raw CDR)`` samples of one topic, each made canonical; the topic
+        is registered (as ``msgtype``, with ``qos``) at its first sample, so a topic that never
+        delivers leaves no empty channel.  Undecodable samples are skipped: returns their errors."""
+        self._check()
+        if topic not in self._connections:
+            if msgtype is None:
+                raise BagWriteError(f"topic {topic} is not registered and has no message type")
+            self.add_topic(topic, msgtype, qos)
+        conn = self._connections[topic]
+        trim = self._layouts[topic].trim
+        errors: list[str] = []
+        ready: list[tuple[int, bytes]] = []
+        for t_ns, data in items:
+            try:
+                ready.append((t_ns, trim(data)))
+            except ValueError:
+                try:
+                    ready.append((t_ns, _reencoded(data, self._types[topic], self._store)))
+                except ValueError as err:
+                    errors.append(str(err))
+        try:
+            if self._fast is not None:
+                self._fast.write_many(conn, ready)
+            else:
+                write = self._writer.write
+                for t_ns, data in ready:
+                    write(conn, t_ns, data)
+        except (OSError, sqlite3.Error) as err:
+            self._fail(err)
+        self.message_count += len(ready)
+        self.bytes_written += sum(len(d) for _, d in ready)
+        self.maybe_flush()
+        return errors
+
+    def _canonical(self, topic: str, data: bytes | memoryview) -> bytes:
+        try:
+            return self._layouts[topic].trim(data)
+        except ValueError:
+            return _reencoded(data, self._types[topic], self._store)
 
     def maybe_flush(self) -> bool:
         """Flush when the chunk interval has elapsed or the chunk is full; True if flushed."""
@@ -388,7 +460,7 @@ class BagWriter:
                     pass
             return
         try:
-            writer.close()
+            _close_for_distro(writer, self.path)
         except (OSError, sqlite3.Error) as err:
             self.failed = BagWriteError(f"cannot finish bag {self.path}: {_os_error_text(err)}")
             raise self.failed from err
@@ -414,7 +486,87 @@ class BagWriter:
         _write_metadata(self.path, self.storage, w.storage.path.name, topics,
                         w.min_timestamp if count else 0,
                         max(0, w.max_timestamp - w.min_timestamp) if count else 0,
-                        {"dcdea_ros.incomplete": "true"})
+                        {**w.custom_data, "dcdea_ros.incomplete": "true"})
+
+
+class _FastMcap:
+    """Message records appended straight to the pending chunk of a rosbags MCAP writer.
+
+    ``rosbags.rosbag2.Writer.write`` costs a few microseconds per message (a connection lookup
+    in a list of dataclasses, a BytesIO per record); the recorder writes batches of already
+    canonical samples of one topic, so this writes each record with one ``struct`` call and keeps
+    the writer's own bookkeeping (chunk index, statistics, counts, time range) exactly as
+    ``Writer.write`` + ``McapWriter.write`` would.  Used only when the writer has the expected
+    internals (:meth:`attach` checks them; else ``Writer.write`` is used).
+    """
+
+    _RECORD = struct.Struct("<BQHIQQ")  # opcode 0x05, record length, channel, sequence, log and publish time
+    _HEAD_LEN = 2 + 4 + 8 + 8
+
+    def __init__(self, writer: Writer) -> None:
+        self.writer = writer
+        self.storage = writer.storage
+
+    @classmethod
+    def attach(cls, writer: Writer) -> "_FastMcap | None":
+        try:
+            from rosbags.rosbag2.storage_mcap import McapWriter
+        except ImportError:  # pragma: no cover - another rosbags layout
+            return None
+        st = writer.storage
+        needed = ("chunk", "channel_stats", "message_start_time", "message_end_time", "close_chunk")
+        chunk_fields = ("bio", "msgs", "message_start_time", "message_end_time")
+        if (isinstance(st, McapWriter) and writer.compression_mode.name == "NONE"
+                and all(hasattr(st, n) for n in needed) and all(hasattr(st.chunk, n) for n in chunk_fields)
+                and hasattr(writer, "counts") and hasattr(writer, "min_timestamp")):
+            return cls(writer)
+        return None
+
+    def write_many(self, conn: Any, items: list[tuple[int, bytes]]) -> None:
+        if not items:
+            return
+        st, w = self.storage, self.writer
+        cid = conn.id
+        chunk = st.chunk
+        bio, offsets = chunk.bio, chunk.msgs[cid]
+        pack, head = self._RECORD.pack, self._HEAD_LEN
+        tell, write = bio.tell, bio.write
+        for t_ns, data in items:
+            offsets.append((t_ns, tell()))
+            write(pack(0x05, head + len(data), cid, 0, t_ns, t_ns))
+            write(data)
+        times = [t for t, _ in items]
+        lo, hi, n = min(times), max(times), len(items)
+        chunk.message_start_time = min(lo, chunk.message_start_time)
+        chunk.message_end_time = max(hi, chunk.message_end_time)
+        st.message_start_time = min(lo, st.message_start_time)
+        st.message_end_time = max(hi, st.message_end_time)
+        st.channel_stats[cid] += n
+        w.counts[cid] += n
+        w.min_timestamp = min(lo, w.min_timestamp)
+        w.max_timestamp = max(hi, w.max_timestamp)
+        if bio.tell() > 2**20:  # as McapWriter.write does
+            st.close_chunk()
+
+
+def _for_distro(metadata_text: str) -> str:
+    return metadata_text.replace("ros_distro: rosbags", f"ros_distro: {ROS_DISTRO}")
+
+
+def _close_for_distro(writer: Writer, bag: Path) -> None:
+    """``writer.close()``, with :data:`ROS_DISTRO` as the ``ros_distro`` of the metadata it writes
+    into the storage file (mcap metadata record, sqlite3 metadata table) and into metadata.yaml
+    (rosbags names itself there)."""
+    storage = writer.storage
+    storage_close = storage.close
+    storage.close = lambda version, metadata: storage_close(version, _for_distro(metadata))
+    writer.close()
+    meta = bag / "metadata.yaml"
+    text = meta.read_text("utf8")
+    if _for_distro(text) != text:
+        tmp = bag / "metadata.yaml.tmp"
+        tmp.write_text(_for_distro(text), "utf8")
+        tmp.replace(meta)
 
 
 def _write_metadata(bag: Path, storage: str, fname: str, topics: list[tuple[dict, int]], start_ns: int,
@@ -441,7 +593,7 @@ def _write_metadata(bag: Path, storage: str, fname: str, topics: list[tuple[dict
             "message_count": count,
         }],
         "custom_data": custom,
-        "ros_distro": "rosbags",
+        "ros_distro": ROS_DISTRO,
     }
     yaml = YAML(typ="safe")
     yaml.default_flow_style = False

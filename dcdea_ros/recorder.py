@@ -15,19 +15,30 @@ Parameters (all read at start):
 - ``chunk_interval_s`` (float, default 1.0 s of wall time): the bag is written out, flushed and
   its ``metadata.yaml`` refreshed at least this often, so a SIGKILL loses at most the last
   interval (see ``dcdea_ros.bag_io``).  ``fsync`` (bool, default false) adds an fsync.
-- ``use_sim_time``: log times come from ``/clock`` (messages are stamped with their receive time
-  on the node's clock, as ``ros2 bag record`` does).
+- ``use_sim_time``: log times come from ``/clock`` (the node's clock when a burst is taken);
+  otherwise a message's log time is its receive time as the middleware stamped it (system clock).
+
+A topic gets its channel in the bag with its first message: topics that never publish leave no
+empty channel.  Each message's CDR bytes are made canonical without decoding
+(:mod:`dcdea_ros.cdr`), and every burst queued on a topic is taken in one executor wake-up.
+
+Samples missed per topic are counted from the publishers' sequence numbers (see
+:class:`_Topic`), printed on close (``recorder: missed K of N samples on <topic>``) and written
+into the bag's custom data (``dcdea_ros.samples_missed``: JSON ``{topic: count}``,
+``dcdea_ros.samples_missed_total``).
 
 Prints ``recorder: matched <topic>`` on stdout when a topic's subscription first matches a
 publisher (tools wait on it rather than sleeping).
 
 SIGINT / SIGTERM: stop subscribing, take every message already delivered, close the bag, exit 0.
 An unwritable ``output`` or a full disk: an error naming the path and the OS error, exit 1; the
-device, a separate node, is not affected.
+device, a separate node, is not affected.  A bad parameter (``chunk_interval_s:=0.0``, an unknown
+``storage``): one line naming it and its value, exit 1, before anything is written.
 """
 
 from __future__ import annotations
 
+import json
 import signal
 import sys
 import time
@@ -37,6 +48,7 @@ from typing import Any
 import rclpy
 import rclpy.executors
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
@@ -46,13 +58,67 @@ from dcdea_ros.shutdown import init_ros
 from msg_defs import interface as api
 from msg_defs.qos import qos_for
 
-__all__ = ["Recorder", "device_topics", "main", "RECORD_QOS"]
+__all__ = ["Recorder", "RecorderConfigError", "device_topics", "main", "RECORD_QOS", "MISSED_KEY",
+           "MISSED_TOTAL_KEY"]
 
 #: What the recorder subscribes with: reliable (matches the device's reliable publishers, so the
 #: middleware retransmits) with a deep queue so a burst never overwrites unread samples.
 RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 DISCOVERY_PERIOD_S = 0.5
+#: How often the spin loop looks for newly matched subscriptions [s].
+MATCH_CHECK_S = 0.02
+CHUNK_INTERVAL_RANGE_S = (0.01, 3600.0)
+#: Bag custom data: JSON {topic: samples missed}, and their sum.
+MISSED_KEY = "dcdea_ros.samples_missed"
+MISSED_TOTAL_KEY = "dcdea_ros.samples_missed_total"
 DRAIN_MAX_S = 2.0
+#: Most samples taken from one topic per executor wake-up (the rest wait for the next one, so
+#: a flooded topic cannot starve the others or the flush timer).
+DRAIN_BATCH = 256
+
+
+class _Topic:
+    """One recorded topic: its subscription, and what was received and missed on it.
+
+    Missed samples are counted from the publishers' sequence numbers
+    (``publication_sequence_number``, per publisher GID): a jump from n to n + k means k - 1
+    samples that publisher sent never reached the recorder.  Samples sent before the first one
+    received from a publisher (before the subscription matched) are not counted.
+    """
+
+    __slots__ = ("name", "type_name", "msg_cls", "qos", "sub", "received", "missed", "_last_psn")
+
+    def __init__(self, name: str, type_name: str, msg_cls: type, qos: QoSProfile | None) -> None:
+        self.name, self.type_name, self.msg_cls, self.qos = name, type_name, msg_cls, qos
+        self.sub: Any = None
+        self.received = 0
+        self.missed = 0
+        self._last_psn: dict[bytes | None, int] = {}
+
+    def account(self, batch: list[tuple[bytes, dict]], now_ns: int) -> list[tuple[int, bytes]]:
+        """Count the batch's samples and gaps; ``[(log time [ns], data)]``.  The log time is
+        ``now_ns`` when given (sim time), else the middleware's receive time (system clock)."""
+        out = []
+        last = self._last_psn
+        for data, info in batch:
+            psn = info.get("publication_sequence_number")
+            if psn is not None:
+                gid = info.get("publisher_gid")
+                key = gid.get("data") if gid else None
+                prev = last.get(key)
+                if prev is None or psn > prev:
+                    if prev is not None:
+                        self.missed += psn - prev - 1
+                    last[key] = psn
+                elif psn < prev and self.missed:  # a late sample fills a gap counted before
+                    self.missed -= 1
+            out.append((now_ns or info.get("received_timestamp") or time.time_ns(), data))
+        self.received += len(batch)
+        return out
+
+
+class RecorderConfigError(ValueError):
+    """A parameter the recorder cannot use (one line naming it and its value)."""
 
 
 def device_topics(namespace: str) -> dict[str, api.TopicSpec]:
@@ -78,21 +144,23 @@ class Recorder(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("dcdea_recorder", **kwargs)
         ro = dict(read_only=True)
-        self.declare_parameter("topics", [""], ParameterDescriptor(
+        self._declare("topics", [""], ParameterDescriptor(
             description="topics to record; empty = every device topic", **ro))
-        self.declare_parameter("namespaces", [""], ParameterDescriptor(
+        self._declare("namespaces", [""], ParameterDescriptor(
             description="device namespaces to record; empty = the recorder's own", **ro))
-        self.declare_parameter("discover", True, ParameterDescriptor(
+        self._declare("discover", True, ParameterDescriptor(
             description="also record devices that appear later (with empty topics)", **ro))
-        self.declare_parameter("output", "", ParameterDescriptor(
+        self._declare("output", "", ParameterDescriptor(
             description="bag directory (must not exist); default dcdea_bag_<date>_<time>", **ro))
-        self.declare_parameter("storage", "mcap", ParameterDescriptor(
+        self._declare("storage", "mcap", ParameterDescriptor(
             description="rosbag2 storage plugin: mcap | sqlite3", **ro))
-        self.declare_parameter("chunk_interval_s", DEFAULT_CHUNK_INTERVAL_S, ParameterDescriptor(
+        self._declare("chunk_interval_s", DEFAULT_CHUNK_INTERVAL_S, ParameterDescriptor(
             description="[s] wall time between chunk flushes; bounds what a SIGKILL loses",
-            floating_point_range=[FloatingPointRange(from_value=0.01, to_value=3600.0)], **ro))
-        self.declare_parameter("fsync", False, ParameterDescriptor(
+            floating_point_range=[FloatingPointRange(from_value=CHUNK_INTERVAL_RANGE_S[0],
+                                                     to_value=CHUNK_INTERVAL_RANGE_S[1])], **ro))
+        self._declare("fsync", False, ParameterDescriptor(
             description="fsync the bag file at every chunk flush", **ro))
+        self._sim_time = bool(self.get_parameter("use_sim_time").value)
 
         topics = [t for t in self.get_parameter("topics").value if t]
         # a relative namespace resolves under the recorder's own, as a relative topic name would
@@ -102,10 +170,12 @@ class Recorder(Node):
         output = self.get_parameter("output").value or datetime.now().strftime("dcdea_bag_%Y%m%d_%H%M%S")
         storage = self.get_parameter("storage").value
         if storage not in STORAGES:
-            raise BagWriteError(f"parameter storage: {storage!r} is not one of {sorted(STORAGES)}")
+            raise RecorderConfigError(f"parameter storage: {storage!r} is not one of {sorted(STORAGES)}")
 
         self.failed: BagWriteError | None = None
         self.received = 0
+        self.stats: dict[str, _Topic] = {}  # every subscribed topic: received and missed samples
+        self._next_match_check = 0.0
         self.matched: set[str] = set()  # topics whose subscription has matched a publisher
         self._subs: dict[str, Any] = {}
         self.writer = BagWriter(output, storage=storage,
@@ -132,24 +202,40 @@ class Recorder(Node):
         if self._discover or any(spec is None for spec in self._pending.values()):
             self._scan_timer = self.create_timer(DISCOVERY_PERIOD_S, self._scan_graph)
 
+    def _declare(self, name: str, default: Any, descriptor: ParameterDescriptor) -> None:
+        """declare_parameter, with a bad override as one line naming the parameter and its value."""
+        try:
+            self.declare_parameter(name, default, descriptor)
+        except ParameterException:
+            override = getattr(self, "_parameter_overrides", {}).get(name)
+            value = override.value if override is not None else "?"
+            if descriptor.floating_point_range:
+                r = descriptor.floating_point_range[0]
+                raise RecorderConfigError(f"parameter {name}: {value!r} is not a number in "
+                                          f"[{r.from_value:g}, {r.to_value:g}]") from None
+            kind = type(default).__name__ if not isinstance(default, list) else "list of strings"
+            raise RecorderConfigError(f"parameter {name}: {value!r} is not a {kind}") from None
+
     # -- subscriptions --
     def _subscribe(self, name: str, type_name: str, qos: QoSProfile | None = None) -> None:
         if name in self._subs:
             return
         try:
             msg_cls = rclpy_message_class(type_name)
-            self.writer.add_topic(name, type_name, qos)
+            self.writer.check_topic(name, type_name)
         except BagWriteError as err:
             self._on_failure(err)
             return
         except (ImportError, AttributeError, ValueError) as err:
             self.get_logger().warning(f"not recording {name}: cannot import {type_name} ({err})")
             return
+        topic = _Topic(name, type_name, msg_cls, qos)
+        self.stats[name] = topic
 
-        def callback(data: bytes, topic: str = name) -> None:
-            self._on_message(topic, data)
+        def callback(data: bytes, info: dict) -> None:  # two arguments: rclpy passes the message info
+            self._on_messages(topic, data, info)
 
-        self._subs[name] = self.create_subscription(msg_cls, name, callback, RECORD_QOS, raw=True)
+        topic.sub = self._subs[name] = self.create_subscription(msg_cls, name, callback, RECORD_QOS, raw=True)
         self.get_logger().debug(f"recording {name} [{type_name}]")
 
     def _subscribe_pending(self) -> None:
@@ -177,16 +263,28 @@ class Recorder(Node):
             self._scan_timer.cancel()  # every requested topic is subscribed: nothing left to look for
 
     # -- data --
-    def _on_message(self, topic: str, data: bytes) -> None:
+    def _on_messages(self, topic: "_Topic", data: bytes, info: dict) -> None:
+        """One delivered sample, then every other one already queued on the topic (up to
+        DRAIN_BATCH): one executor wake-up per burst instead of one per message."""
         if self.failed is not None:
             return
-        self.received += 1
+        batch = [(data, info)]
+        handle = topic.sub.handle
         try:
-            self.writer.write_raw(topic, self.get_clock().now().nanoseconds, data)
+            with handle:
+                for _ in range(DRAIN_BATCH - 1):
+                    got = handle.take_message(topic.msg_cls, True)
+                    if got is None:
+                        break
+                    batch.append(got)
+        except Exception:  # noqa: BLE001 - destroyed while draining (shutdown): keep what was taken
+            pass
+        now_ns = self.get_clock().now().nanoseconds if self._sim_time else 0
+        try:
+            self.writer.write_batch(topic.name, topic.account(batch, now_ns), qos=topic.qos)
         except BagWriteError as err:
             self._on_failure(err)
-        except ValueError as err:  # undecodable sample: skip it, keep recording
-            self.get_logger().warning(f"dropping a sample on {topic}: {err}", throttle_duration_sec=5.0)
+        self.received += len(batch)
 
     def _on_failure(self, err: BagWriteError) -> None:
         if self.failed is None:
@@ -197,20 +295,32 @@ class Recorder(Node):
             self._subs.clear()
 
     def tick(self) -> None:
-        """Report newly matched topics; flush when the chunk interval has elapsed (from the spin loop)."""
-        for name, sub in self._subs.items():
-            if name not in self.matched and sub.get_publisher_count() > 0:
-                self.matched.add(name)
-                print(f"recorder: matched {name}", flush=True)  # tools (dcdea_ros.testing) wait on it
+        """Report newly matched topics (every MATCH_CHECK_S); flush when the chunk interval has
+        elapsed (from the spin loop)."""
+        now = time.monotonic()
+        if now >= self._next_match_check:
+            self._next_match_check = now + MATCH_CHECK_S
+            for name, sub in self._subs.items():
+                if name not in self.matched and sub.get_publisher_count() > 0:
+                    self.matched.add(name)
+                    print(f"recorder: matched {name}", flush=True)  # tools (dcdea_ros.testing) wait on it
         if self.failed is None and self.writer.is_open:
             try:
                 self.writer.maybe_flush()
             except BagWriteError as err:
                 self._on_failure(err)
 
+    def missed(self) -> dict[str, int]:
+        """Samples missed per recorded topic (from the publishers' sequence numbers)."""
+        return {name: t.missed for name, t in self.stats.items() if t.received}
+
     def close(self) -> dict[str, int]:
-        """Close the bag; returns messages per topic."""
+        """Close the bag (the missed-sample counts go into its custom data); returns messages per topic."""
         counts = self.writer.counts() if self.writer.is_open else {}
+        if self.writer.is_open:
+            missed = self.missed()
+            self.writer.set_custom_data(MISSED_KEY, json.dumps(missed, sort_keys=True))
+            self.writer.set_custom_data(MISSED_TOTAL_KEY, str(sum(missed.values())))
         try:
             self.writer.close()
         except BagWriteError as err:
@@ -232,7 +342,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         try:
             node = Recorder()
-        except BagWriteError as err:
+        except (BagWriteError, RecorderConfigError) as err:
             print(f"recorder: error: {err}", file=sys.stderr, flush=True)
             return 1
         signal.signal(signal.SIGINT, on_signal)
@@ -257,7 +367,12 @@ def main(argv: list[str] | None = None) -> int:
             return 1
         total = sum(counts.values())
         node.get_logger().info(f"closed {node.writer.path}: {total} messages on {len(counts)} topics")
-        print(f"recorder: wrote {total} messages on {len(counts)} topics to {node.writer.path}", flush=True)
+        missed = node.missed()
+        print(f"recorder: wrote {total} messages on {len(counts)} topics to {node.writer.path}; "
+              f"missed {sum(missed.values())} samples", flush=True)
+        for name, n in sorted(missed.items()):
+            if n:
+                print(f"recorder: missed {n} of {n + node.stats[name].received} samples on {name}", flush=True)
         return 0
     finally:
         if node is not None:
