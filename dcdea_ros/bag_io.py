@@ -24,7 +24,6 @@ A clean :meth:`BagWriter.close` (what the recorder does on SIGINT/SIGTERM) loses
 from __future__ import annotations
 
 import errno
-import io
 import math
 import os
 import sqlite3
@@ -573,8 +572,6 @@ def _write_metadata(bag: Path, storage: str, fname: str, topics: list[tuple[dict
                     duration_ns: int, custom: dict[str, str]) -> None:
     """Write ``bag/metadata.yaml`` (rosbag2 version 9) atomically (temp file + rename).
     topics: (topic_metadata, message_count) per topic."""
-    from ruamel.yaml import YAML  # a rosbags dependency
-
     count = sum(n for _, n in topics)
     info = {
         "version": 9,
@@ -595,13 +592,19 @@ def _write_metadata(bag: Path, storage: str, fname: str, topics: list[tuple[dict
         "custom_data": custom,
         "ros_distro": ROS_DISTRO,
     }
-    yaml = YAML(typ="safe")
-    yaml.default_flow_style = False
-    text = io.StringIO()
-    yaml.dump({"rosbag2_bagfile_information": info}, text)
+    text = _dump_yaml({"rosbag2_bagfile_information": info})
     tmp = bag / "metadata.yaml.tmp"
-    tmp.write_text(text.getvalue(), "utf8")
+    tmp.write_text(text, "utf8")
     tmp.replace(bag / "metadata.yaml")
+
+
+def _dump_yaml(data: dict) -> str:
+    """Block-style YAML; PyYAML's C emitter when it has one (a snapshot per chunk flush: ruamel
+    took ~0.1 s for a two-device bag's metadata)."""
+    import yaml
+
+    dumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+    return yaml.dump(data, Dumper=dumper, default_flow_style=False, sort_keys=False, width=1000)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -722,28 +725,123 @@ def bag_summary(path: str | os.PathLike) -> dict[str, Any]:
 # Recovery after SIGKILL
 
 
-def _read_truncated_mcap(file: Path):
-    """(channels, schemas, messages) from every complete record of a possibly truncated MCAP."""
-    from mcap.exceptions import McapError
-    from mcap.records import Channel, Message, Schema
-    from mcap.stream_reader import StreamReader
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x03, 0x04, 0x05, 0x06
+_U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
+_MESSAGE_HEAD = struct.Struct("<HIQQ")
 
-    schemas: dict[int, Any] = {}
-    channels: dict[int, Any] = {}
-    messages: list[tuple[int, int, bytes]] = []
-    with open(file, "rb") as f:
-        reader = StreamReader(f, skip_magic=False, emit_chunks=False)
+
+def _mcap_str(buf: bytes | memoryview, pos: int) -> tuple[str, int]:
+    (n,) = _U32.unpack_from(buf, pos)
+    end = pos + 4 + n
+    if end > len(buf):
+        raise ValueError("string past the end of its record")
+    return bytes(buf[pos + 4:end]).decode("utf-8"), end
+
+
+def _mcap_records(buf: bytes | memoryview) -> Iterator[tuple[int, memoryview]]:
+    """``(opcode, body)`` of every complete record in ``buf`` (stops at a cut-off one)."""
+    view = memoryview(buf)
+    pos, n = 0, len(view)
+    while pos + 9 <= n:
+        op = view[pos]
+        (length,) = _U64.unpack_from(view, pos + 1)
+        if pos + 9 + length > n:
+            return
+        yield op, view[pos + 9:pos + 9 + length]
+        pos += 9 + length
+
+
+def _chunk_records(body: memoryview) -> Iterator[tuple[int, memoryview]]:
+    """The records inside one complete Chunk record (uncompressed, or zstd / lz4 when the
+    libraries are there; a CRC mismatch or an unknown compression yields nothing)."""
+    import zlib
+
+    _start, _end, size = struct.unpack_from("<QQQ", body, 0)
+    (crc,) = _U32.unpack_from(body, 24)
+    compression, pos = _mcap_str(body, 28)
+    (clen,) = _U64.unpack_from(body, pos)
+    data = body[pos + 8:pos + 8 + clen]
+    if compression == "zstd":
         try:
-            for record in reader.records:
-                if isinstance(record, Schema):
-                    schemas[record.id] = record
-                elif isinstance(record, Channel):
-                    channels[record.id] = record
-                elif isinstance(record, Message):
-                    messages.append((record.channel_id, record.log_time, bytes(record.data)))
-        except (McapError, EOFError, ValueError, AssertionError, Exception):  # truncated tail
-            pass
-    return channels, schemas, messages
+            import zstandard
+        except ImportError:
+            return
+        data = memoryview(zstandard.ZstdDecompressor().decompress(bytes(data), max_output_size=size))
+    elif compression == "lz4":
+        try:
+            import lz4.frame
+        except ImportError:
+            return
+        data = memoryview(lz4.frame.decompress(bytes(data)))
+    elif compression:
+        return
+    if crc and zlib.crc32(data) != crc:
+        return
+    yield from _mcap_records(data)
+
+
+def _stream_mcap(file: Path, block_bytes: int = 4 << 20) -> Iterator[tuple[str, Any]]:
+    """Every complete record of a possibly truncated MCAP file, streamed: ``("schema", (id,
+    name))``, ``("channel", (id, schema id, topic, metadata))``, ``("message", (channel id,
+    log time, data))``.  Memory: one read block plus the largest record (a chunk).  Reads the
+    MCAP format itself (no ``mcap`` package needed); ends quietly at the first cut-off record."""
+    with open(file, "rb") as f:
+        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+            return
+        buf, pos, eof = b"", 0, False
+
+        def fill(need: int) -> bool:  # at least `need` bytes from pos on, unless the file ends
+            nonlocal buf, pos, eof
+            if len(buf) - pos >= need:
+                return True
+            buf, pos = buf[pos:], 0  # drop what was consumed (once per block, not per record)
+            while len(buf) < need and not eof:
+                more = f.read(max(block_bytes, need - len(buf)))
+                eof = not more
+                buf += more
+            return len(buf) >= need
+
+        while fill(9):
+            op = buf[pos]
+            (length,) = _U64.unpack_from(buf, pos + 1)
+            if not fill(9 + length):
+                return  # cut off
+            body = memoryview(buf)[pos + 9:pos + 9 + length]
+            pos += 9 + length
+            try:
+                if op == _OP_CHUNK:
+                    for inner_op, inner in _chunk_records(body):
+                        yield from _mcap_item(inner_op, inner)
+                else:
+                    yield from _mcap_item(op, body)
+            except (ValueError, struct.error):  # a malformed record: what came before stands
+                return
+
+
+def _mcap_item(op: int, body: memoryview) -> Iterator[tuple[str, Any]]:
+    if op == _OP_MESSAGE:
+        cid, _seq, log_time, _pub = _MESSAGE_HEAD.unpack_from(body, 0)
+        yield "message", (cid, log_time, bytes(body[_MESSAGE_HEAD.size:]))
+    elif op == _OP_SCHEMA:
+        (sid,) = _U16.unpack_from(body, 0)
+        name, _pos = _mcap_str(body, 2)
+        yield "schema", (sid, name)
+    elif op == _OP_CHANNEL:
+        cid, sid = struct.unpack_from("<HH", body, 0)
+        topic, pos = _mcap_str(body, 4)
+        _encoding, pos = _mcap_str(body, pos)
+        (mlen,) = _U32.unpack_from(body, pos)
+        pos += 4
+        end, meta = pos + mlen, {}
+        while pos < end:
+            key, pos = _mcap_str(body, pos)
+            meta[key], pos = _mcap_str(body, pos)
+        yield "channel", (cid, sid, topic, meta)
+
+
+#: Messages of one channel written to the recovered bag at a time.
+RECOVER_BATCH = 1000
 
 
 def recover_bag(src: str | os.PathLike, dst: str | os.PathLike | None = None) -> Path:
@@ -751,7 +849,10 @@ def recover_bag(src: str | os.PathLike, dst: str | os.PathLike | None = None) ->
 
     ``src`` is the bag directory.  sqlite3 bags only get a fresh ``metadata.yaml`` (their committed
     rows are intact) and are returned as ``src``.  MCAP bags are re-written to ``dst`` (default
-    ``<src>_recovered``) and ``dst`` is returned.  Like ``ros2 bag reindex``, without ROS.
+    ``<src>_recovered``) and ``dst`` is returned.  Like ``ros2 bag reindex``, without ROS.  The MCAP
+    file is streamed (memory stays about one chunk, whatever the bag's size) and read without the
+    ``mcap`` package; messages keep their order in the file (the recorder writes them in log-time
+    order per topic).
     """
     from rosbags.rosbag2.metadata import parse_qos
 
@@ -764,18 +865,40 @@ def recover_bag(src: str | os.PathLike, dst: str | os.PathLike | None = None) ->
         _rewrite_sqlite_metadata(src, db3[0])
         return src
     dst = Path(dst) if dst is not None else src.with_name(src.name + "_recovered")
-    channels, schemas, messages = _read_truncated_mcap(files[0])
-    messages.sort(key=lambda m: m[1])
-    with BagWriter(dst, storage="mcap") as out:
-        for cid, ch in sorted(channels.items()):
-            qos_text = ch.metadata.get("offered_qos_profiles", "")
-            try:
-                qos = parse_qos(qos_text) if qos_text else []
-            except Exception:  # noqa: BLE001
-                qos = []
-            out.add_topic(ch.topic, schemas[ch.schema_id].name, qos[0] if qos else None)
-        for cid, t_ns, data in messages:
-            out.write_raw(channels[cid].topic, t_ns, data)
+    schemas: dict[int, str] = {}
+    topics: dict[int, str] = {}
+    pending: list[tuple[int, bytes]] = []
+    pending_cid = None
+    with BagWriter(dst, storage="mcap", chunk_interval_s=3600.0) as out:
+        def flush_pending() -> None:
+            if pending:
+                out.write_batch(topics[pending_cid], pending)
+                pending.clear()
+
+        for kind, item in _stream_mcap(files[0]):
+            if kind == "message":
+                cid, t_ns, data = item
+                if cid not in topics:
+                    continue  # a channel that never made it to disk
+                if cid != pending_cid or len(pending) >= RECOVER_BATCH:
+                    flush_pending()
+                    pending_cid = cid
+                pending.append((t_ns, data))
+            elif kind == "schema":
+                schemas[item[0]] = item[1]
+            else:
+                cid, sid, topic, meta = item
+                if sid not in schemas or cid in topics:
+                    continue
+                qos_text = meta.get("offered_qos_profiles", "")
+                try:
+                    qos = parse_qos(qos_text) if qos_text else []
+                except Exception:  # noqa: BLE001
+                    qos = []
+                flush_pending()
+                out.add_topic(topic, schemas[sid], qos[0] if qos else None)
+                topics[cid] = topic
+        flush_pending()
     return dst
 
 

@@ -98,10 +98,19 @@ class Layout:
 
     def trim(self, data: bytes | memoryview) -> bytes:
         """The canonical CDR bytes of ``data`` (see the module docstring)."""
-        if len(data) < 4:
-            raise ValueError(f"{self.typename}: {len(data)} bytes, no CDR header")
+        n = len(data)
+        if n < 4:
+            raise ValueError(f"{self.typename}: {n} bytes, no CDR header")
         if data[0] != 0 or data[1] != 1:
             raise Unsupported(f"{self.typename}: encapsulation {bytes(data[:2]).hex()} is not CDR little endian")
+        fixed = self.fixed
+        if fixed is not None and not fixed[1]:  # fixed length, no padding (Float64, Clock, ...)
+            end = fixed[0]
+            if n < end:
+                raise ValueError(f"{self.typename}: {n} bytes, the message needs {end}")
+            if data[2] or data[3]:
+                return HEADER + bytes(data[4:end])
+            return bytes(data) if n == end else bytes(data[:end])
         pads: list[tuple[int, int]] = []
         end = self.end(data, pads)
         dirty = data[2] or data[3]
@@ -111,7 +120,7 @@ class Layout:
                     dirty = True
                     break
         if not dirty:
-            return bytes(data) if end == len(data) else bytes(data[:end])
+            return bytes(data) if end == n else bytes(data[:end])
         out = bytearray(data[:end])
         out[0:4] = HEADER
         for a, b in pads:

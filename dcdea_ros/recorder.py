@@ -15,8 +15,9 @@ Parameters (all read at start):
 - ``chunk_interval_s`` (float, default 1.0 s of wall time): the bag is written out, flushed and
   its ``metadata.yaml`` refreshed at least this often, so a SIGKILL loses at most the last
   interval (see ``dcdea_ros.bag_io``).  ``fsync`` (bool, default false) adds an fsync.
-- ``use_sim_time``: log times come from ``/clock`` (the node's clock when a burst is taken);
-  otherwise a message's log time is its receive time as the middleware stamped it (system clock).
+- ``use_sim_time``: log times come from ``/clock``.  A message's log time is its receive time
+  on the node's clock (when the recorder takes it, as ``ros2 bag record`` does), kept strictly
+  increasing per topic so that log-time order is delivery order.
 
 A topic gets its channel in the bag with its first message: topics that never publish leave no
 empty channel.  Each message's CDR bytes are made canonical without decoding
@@ -48,6 +49,7 @@ from typing import Any
 import rclpy
 import rclpy.executors
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rclpy.callback_groups import CallbackGroup
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -72,9 +74,13 @@ CHUNK_INTERVAL_RANGE_S = (0.01, 3600.0)
 MISSED_KEY = "dcdea_ros.samples_missed"
 MISSED_TOTAL_KEY = "dcdea_ros.samples_missed_total"
 DRAIN_MAX_S = 2.0
-#: Most samples taken from one topic per executor wake-up (the rest wait for the next one, so
-#: a flooded topic cannot starve the others or the flush timer).
-DRAIN_BATCH = 256
+#: The spin loop takes the recorded topics' samples this often [s] (the DDS queues, 1000 deep,
+#: hold a second at 1 kHz).
+POLL_PERIOD_S = 0.005
+#: Most samples taken from one topic per pass, and passes per poll: a flooded topic cannot
+#: starve the others, the flush or the signal check.
+DRAIN_BATCH = 500
+MAX_PASSES = 8
 
 
 class _Topic:
@@ -86,35 +92,63 @@ class _Topic:
     received from a publisher (before the subscription matched) are not counted.
     """
 
-    __slots__ = ("name", "type_name", "msg_cls", "qos", "sub", "received", "missed", "_last_psn")
+    __slots__ = ("name", "type_name", "msg_cls", "qos", "sub", "received", "missed", "undecodable", "last_log_ns",
+                 "_last_psn")
 
     def __init__(self, name: str, type_name: str, msg_cls: type, qos: QoSProfile | None) -> None:
         self.name, self.type_name, self.msg_cls, self.qos = name, type_name, msg_cls, qos
         self.sub: Any = None
         self.received = 0
         self.missed = 0
+        self.undecodable = 0  # received, but not CDR of the topic's type: not written
+        self.last_log_ns = -1
         self._last_psn: dict[bytes | None, int] = {}
 
     def account(self, batch: list[tuple[bytes, dict]], now_ns: int) -> list[tuple[int, bytes]]:
-        """Count the batch's samples and gaps; ``[(log time [ns], data)]``.  The log time is
-        ``now_ns`` when given (sim time), else the middleware's receive time (system clock)."""
-        out = []
+        """Count the batch's samples and gaps; ``[(log time [ns], data)]``.
+
+        The log time is ``now_ns``, the recorder's clock when it took the burst (as ``ros2 bag
+        record`` stamps receive times), made strictly increasing per topic (+1 ns within a burst)
+        so that log-time order is delivery order, which is each publisher's order.  (The
+        middleware's own ``received_timestamp`` is not used: a retransmitted sample carries a
+        later one than the samples after it.)"""
         last = self._last_psn
-        for data, info in batch:
-            psn = info.get("publication_sequence_number")
-            if psn is not None:
-                gid = info.get("publisher_gid")
-                key = gid.get("data") if gid else None
-                prev = last.get(key)
-                if prev is None or psn > prev:
-                    if prev is not None:
-                        self.missed += psn - prev - 1
-                    last[key] = psn
-                elif psn < prev and self.missed:  # a late sample fills a gap counted before
-                    self.missed -= 1
-            out.append((now_ns or info.get("received_timestamp") or time.time_ns(), data))
+        t = max(now_ns, self.last_log_ns + 1)
+        missed = 0
+        for _data, info in batch:
+            psn = info["publication_sequence_number"]
+            if psn is None:
+                continue
+            gid = info["publisher_gid"]
+            key = gid["data"] if gid else None
+            prev = last.get(key)
+            if prev is None or psn > prev:
+                if prev is not None:
+                    missed += psn - prev - 1
+                last[key] = psn
+            elif psn < prev:  # a late sample fills a gap counted before
+                missed -= 1
+        self.missed = max(0, self.missed + missed)
+        out = [(t + i, data) for i, (data, _info) in enumerate(batch)]
+        t += len(batch)
+        self.last_log_ns = t - 1
         self.received += len(batch)
         return out
+
+
+class _Polled(CallbackGroup):
+    """The recording subscriptions' group: the executor never waits on them nor takes from
+    them (:meth:`can_execute` is False); :meth:`Recorder.poll` takes their samples in bursts.
+    Waking the executor per sample cost ~0.1 ms of Python each (1 core at 15 k msg/s)."""
+
+    def can_execute(self, entity: Any) -> bool:
+        return False
+
+    def beginning_execution(self, entity: Any) -> bool:
+        return False
+
+    def ending_execution(self, entity: Any) -> None:
+        pass
 
 
 class RecorderConfigError(ValueError):
@@ -160,7 +194,6 @@ class Recorder(Node):
                                                      to_value=CHUNK_INTERVAL_RANGE_S[1])], **ro))
         self._declare("fsync", False, ParameterDescriptor(
             description="fsync the bag file at every chunk flush", **ro))
-        self._sim_time = bool(self.get_parameter("use_sim_time").value)
 
         topics = [t for t in self.get_parameter("topics").value if t]
         # a relative namespace resolves under the recorder's own, as a relative topic name would
@@ -176,6 +209,7 @@ class Recorder(Node):
         self.received = 0
         self.stats: dict[str, _Topic] = {}  # every subscribed topic: received and missed samples
         self._next_match_check = 0.0
+        self._polled = _Polled()
         self.matched: set[str] = set()  # topics whose subscription has matched a publisher
         self._subs: dict[str, Any] = {}
         self.writer = BagWriter(output, storage=storage,
@@ -232,10 +266,11 @@ class Recorder(Node):
         topic = _Topic(name, type_name, msg_cls, qos)
         self.stats[name] = topic
 
-        def callback(data: bytes, info: dict) -> None:  # two arguments: rclpy passes the message info
-            self._on_messages(topic, data, info)
+        def callback(data: bytes, info: dict) -> None:  # never run by the executor (see _Polled)
+            self._on_messages(topic, [(data, info)])
 
-        topic.sub = self._subs[name] = self.create_subscription(msg_cls, name, callback, RECORD_QOS, raw=True)
+        topic.sub = self._subs[name] = self.create_subscription(msg_cls, name, callback, RECORD_QOS, raw=True,
+                                                                callback_group=self._polled)
         self.get_logger().debug(f"recording {name} [{type_name}]")
 
     def _subscribe_pending(self) -> None:
@@ -263,33 +298,68 @@ class Recorder(Node):
             self._scan_timer.cancel()  # every requested topic is subscribed: nothing left to look for
 
     # -- data --
-    def _on_messages(self, topic: "_Topic", data: bytes, info: dict) -> None:
-        """One delivered sample, then every other one already queued on the topic (up to
-        DRAIN_BATCH): one executor wake-up per burst instead of one per message."""
-        if self.failed is not None:
-            return
-        batch = [(data, info)]
-        handle = topic.sub.handle
+    def poll(self) -> int:
+        """Take every sample queued on every recorded topic and write it; returns how many.
+
+        The recording subscriptions are outside the executor (see :class:`_Polled`): the spin
+        loop calls this every POLL_PERIOD_S, so one pass takes each topic's whole burst (up to
+        DRAIN_BATCH per topic, then another pass) instead of one executor wake-up per sample."""
+        total = 0
+        for _ in range(MAX_PASSES):
+            backlog = False
+            for topic in list(self.stats.values()):
+                if self.failed is not None:
+                    return total
+                n = self._drain(topic)
+                total += n
+                backlog = backlog or n >= DRAIN_BATCH
+            if not backlog:
+                break
+        return total
+
+    def _drain(self, topic: "_Topic") -> int:
+        sub = topic.sub
+        if sub is None:
+            return 0
+        batch = []
         try:
-            with handle:
-                for _ in range(DRAIN_BATCH - 1):
-                    got = handle.take_message(topic.msg_cls, True)
+            with sub.handle:
+                take = sub.handle.take_message
+                for _ in range(DRAIN_BATCH):
+                    got = take(topic.msg_cls, True)
                     if got is None:
                         break
                     batch.append(got)
-        except Exception:  # noqa: BLE001 - destroyed while draining (shutdown): keep what was taken
+        except Exception:  # noqa: BLE001 - destroyed (shutdown, failure): keep what was taken
             pass
-        now_ns = self.get_clock().now().nanoseconds if self._sim_time else 0
+        if batch:
+            self._on_messages(topic, batch)
+        return len(batch)
+
+    def _on_messages(self, topic: "_Topic", batch: list[tuple[bytes, dict]]) -> None:
+        """Count and write one topic's ``[(raw CDR, message info)]``."""
+        if self.failed is not None:
+            return
+        now_ns = self.get_clock().now().nanoseconds
         try:
-            self.writer.write_batch(topic.name, topic.account(batch, now_ns), qos=topic.qos)
+            errors = self.writer.write_batch(topic.name, topic.account(batch, now_ns),
+                                             msgtype=topic.type_name, qos=topic.qos)
         except BagWriteError as err:
             self._on_failure(err)
-        self.received += len(batch)
+            return
+        finally:
+            self.received += len(batch)
+        if errors:  # undecodable samples: skipped, recording goes on
+            topic.undecodable += len(errors)
+            self.get_logger().warning(f"dropping {len(errors)} sample(s) on {topic.name}: {errors[0]}",
+                                      throttle_duration_sec=5.0)
 
     def _on_failure(self, err: BagWriteError) -> None:
         if self.failed is None:
             self.failed = err
             self.get_logger().error(f"{err}; recording stopped (the device is not affected)")
+            for topic in self.stats.values():
+                topic.sub = None
             for sub in self._subs.values():
                 self.destroy_subscription(sub)
             self._subs.clear()
@@ -350,7 +420,8 @@ def main(argv: list[str] | None = None) -> int:
         executor = rclpy.executors.SingleThreadedExecutor()
         executor.add_node(node)
         while stop["signal"] is None and node.failed is None:
-            executor.spin_once(timeout_sec=0.05)
+            executor.spin_once(timeout_sec=POLL_PERIOD_S)  # timers, services, /clock for sim time
+            node.poll()
             node.tick()
         if node.failed is None:
             # Take what the middleware already holds: spin until 0.1 s pass with nothing new
@@ -358,7 +429,8 @@ def main(argv: list[str] | None = None) -> int:
             start = idle_since = time.monotonic()
             seen = node.received
             while time.monotonic() - idle_since < 0.1 and time.monotonic() - start < DRAIN_MAX_S:
-                executor.spin_once(timeout_sec=0.02)
+                executor.spin_once(timeout_sec=POLL_PERIOD_S)
+                node.poll()
                 if node.received != seen:
                     idle_since, seen = time.monotonic(), node.received
         counts = node.close()
