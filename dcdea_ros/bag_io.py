@@ -781,40 +781,32 @@ def _chunk_records(body: memoryview) -> Iterator[tuple[int, memoryview]]:
     yield from _mcap_records(data)
 
 
-def _stream_mcap(file: Path, block_bytes: int = 4 << 20) -> Iterator[tuple[str, Any]]:
+def _stream_mcap(file: Path) -> Iterator[tuple[str, Any]]:
     """Every complete record of a possibly truncated MCAP file, streamed: ``("schema", (id,
     name))``, ``("channel", (id, schema id, topic, metadata))``, ``("message", (channel id,
-    log time, data))``.  Memory: one read block plus the largest record (a chunk).  Reads the
+    log time, data))``.  Memory: one record at a time (at most a chunk, ~1 MiB).  Reads the
     MCAP format itself (no ``mcap`` package needed); ends quietly at the first cut-off record."""
     with open(file, "rb") as f:
         if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
             return
-        buf, pos, eof = b"", 0, False
-
-        def fill(need: int) -> bool:  # at least `need` bytes from pos on, unless the file ends
-            nonlocal buf, pos, eof
-            if len(buf) - pos >= need:
-                return True
-            buf, pos = buf[pos:], 0  # drop what was consumed (once per block, not per record)
-            while len(buf) < need and not eof:
-                more = f.read(max(block_bytes, need - len(buf)))
-                eof = not more
-                buf += more
-            return len(buf) >= need
-
-        while fill(9):
-            op = buf[pos]
-            (length,) = _U64.unpack_from(buf, pos + 1)
-            if not fill(9 + length):
+        size = os.fstat(f.fileno()).st_size
+        while True:
+            head = f.read(9)
+            if len(head) < 9:
+                return
+            op = head[0]
+            (length,) = _U64.unpack_from(head, 1)
+            if length > size - f.tell():
+                return  # cut off (or a garbage length: never allocate it)
+            body = f.read(length)
+            if len(body) < length:
                 return  # cut off
-            body = memoryview(buf)[pos + 9:pos + 9 + length]
-            pos += 9 + length
             try:
                 if op == _OP_CHUNK:
-                    for inner_op, inner in _chunk_records(body):
+                    for inner_op, inner in _chunk_records(memoryview(body)):
                         yield from _mcap_item(inner_op, inner)
-                else:
-                    yield from _mcap_item(op, body)
+                elif op in (_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE):
+                    yield from _mcap_item(op, memoryview(body))
             except (ValueError, struct.error):  # a malformed record: what came before stands
                 return
 

@@ -50,8 +50,9 @@ import rclpy
 import rclpy.executors
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.callback_groups import CallbackGroup
-from rclpy.exceptions import ParameterException
+from rclpy.exceptions import InvalidParameterValueException, ParameterException
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
@@ -237,17 +238,21 @@ class Recorder(Node):
             self._scan_timer = self.create_timer(DISCOVERY_PERIOD_S, self._scan_graph)
 
     def _declare(self, name: str, default: Any, descriptor: ParameterDescriptor) -> None:
-        """declare_parameter, with a bad override as one line naming the parameter and its value."""
+        """declare_parameter, with a bad override as one line naming the parameter and its value
+        (an integer given for a float parameter is taken as that float: ``chunk_interval_s:=1``)."""
+        overrides = getattr(self, "_parameter_overrides", {})
+        override = overrides.get(name)
+        value = override.value if override is not None else None
+        if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+            overrides[name] = Parameter(name, Parameter.Type.DOUBLE, float(value))
         try:
             self.declare_parameter(name, default, descriptor)
+        except InvalidParameterValueException:
+            r = descriptor.floating_point_range[0] if descriptor.floating_point_range else None
+            where = f" is outside [{r.from_value:g}, {r.to_value:g}]" if r else " is refused"
+            raise RecorderConfigError(f"parameter {name}: {value!r}{where}") from None
         except ParameterException:
-            override = getattr(self, "_parameter_overrides", {}).get(name)
-            value = override.value if override is not None else "?"
-            if descriptor.floating_point_range:
-                r = descriptor.floating_point_range[0]
-                raise RecorderConfigError(f"parameter {name}: {value!r} is not a number in "
-                                          f"[{r.from_value:g}, {r.to_value:g}]") from None
-            kind = type(default).__name__ if not isinstance(default, list) else "list of strings"
+            kind = "list of strings" if isinstance(default, list) else type(default).__name__
             raise RecorderConfigError(f"parameter {name}: {value!r} is not a {kind}") from None
 
     # -- subscriptions --
@@ -409,14 +414,15 @@ def main(argv: list[str] | None = None) -> int:
     if not init_ros("recorder", argv, signal_handler_options=SignalHandlerOptions.NO):
         return 2
     node = None
+    # handlers first: a signal while the node starts ends the recording cleanly too
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
     try:
         try:
             node = Recorder()
         except (BagWriteError, RecorderConfigError) as err:
             print(f"recorder: error: {err}", file=sys.stderr, flush=True)
             return 1
-        signal.signal(signal.SIGINT, on_signal)
-        signal.signal(signal.SIGTERM, on_signal)
         executor = rclpy.executors.SingleThreadedExecutor()
         executor.add_node(node)
         while stop["signal"] is None and node.failed is None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import errno
 import math
 import shutil
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -137,7 +138,7 @@ def test_chunk_interval_bounds_what_a_kill_loses_mcap(tmp_path):
     bag = tmp_path / "bag"
     w = bag_io.BagWriter(bag, chunk_interval_s=0.5, clock=clock).open()
     w.add_topic("/x", "std_msgs/msg/Float64")
-    for i in range(100):  # 100 messages at 10 ms: flushes at 0.5 s ... 
+    for i in range(100):  # 100 messages at 10 ms: flushes at 0.5 s ...
         clock.t = i * 0.01
         w.write("/x", i, Float64(data=float(i)))
     flushed_before = w.flush_count
@@ -346,3 +347,63 @@ def test_read_series_takes_any_iterable_of_topics(tmp_path):
     from_generator = bag_io.read_series(bag, topics=(t for t in wanted))  # consumed once
     assert sorted(from_list) == sorted(from_generator) == sorted(wanted)
     assert all(len(from_generator[t]) == len(from_list[t]) == 1 for t in wanted)
+
+
+def test_recovery_streams_a_bag_larger_than_its_chunks_in_bounded_memory(tmp_path, monkeypatch):
+    """A cut bag of ~12 MB (16 chunks of 768 KiB): recovery keeps every complete chunk, in order,
+    while its Python allocations stay below a third of the file (it loaded every message before);
+    and it needs no ``mcap`` package (a plain install has none)."""
+    import tracemalloc
+
+    bag = tmp_path / "bag"
+    arr = Float64MultiArray(data=[0.0] * 100)
+    with bag_io.BagWriter(bag, chunk_interval_s=3600.0) as w:
+        for i in range(14_000):
+            arr.data[0] = float(i)
+            w.write("/big", i, arr)
+            if i % 3 == 0:
+                w.write("/small", i, Float64(data=float(i)))
+    (file,) = bag.glob("*.mcap")
+    size = file.stat().st_size
+    assert size > 10 * bag_io.DEFAULT_CHUNK_SIZE_BYTES
+    cut = tmp_path / "cut"
+    cut.mkdir()
+    with open(file, "rb") as src, open(cut / file.name, "wb") as dst:
+        dst.write(src.read(int(size * 0.9)))  # no summary, no footer, the last chunk(s) cut off
+    monkeypatch.setitem(sys.modules, "mcap", None)  # `import mcap` fails from here on
+    tracemalloc.start()
+    try:
+        recovered = bag_io.recover_bag(cut, tmp_path / "recovered")
+        _now, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    monkeypatch.undo()
+    assert peak < size / 3, (peak, size)
+    series = bag_io.read_series(recovered)
+    big = series["/big"]["data"][:, 0].tolist()
+    assert 0.8 * 14_000 < len(big) < 14_000
+    assert big == [float(i) for i in range(len(big))]
+    small = series["/small"]["data"].tolist()
+    assert small == [float(i) for i in range(0, 3 * len(small), 3)]
+
+
+def test_channels_appear_with_their_first_message_and_the_bag_names_its_distro(tmp_path):
+    bag = tmp_path / "bag"
+    raw = serialize_message(Float64(data=4.0))
+    with bag_io.BagWriter(bag) as w:
+        w.check_topic("/quiet", "std_msgs/msg/Float64")  # validated, not registered
+        errors = w.write_batch("/loud", [(5, raw), (6, raw[:6])], msgtype="std_msgs/msg/Float64")
+        assert len(errors) == 1 and "not a CDR message of type std_msgs/msg/Float64 (6 bytes)" in errors[0]
+        w.set_custom_data("dcdea_ros.samples_missed_total", "0")
+        w.flush()
+        snapshot = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        assert snapshot["custom_data"]["dcdea_ros.samples_missed_total"] == "0"
+        assert snapshot["ros_distro"] == "kilted"
+        with pytest.raises(bag_io.BagWriteError, match="unknown message type"):
+            w.check_topic("/x", "no_pkg/msg/Nothing")
+    assert bag_io.bag_summary(bag)["topics"] == {"/loud": 1}
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["ros_distro"] == "kilted" and meta["custom_data"]["dcdea_ros.samples_missed_total"] == "0"
+    assert [(t, ns, m.data) for t, ns, m in bag_io.read_messages(bag)] == [("/loud", 5, 4.0)]
+    got = read_independent(bag)
+    assert [(topic, ns, dec.data) for topic, ns, dec in got] == [("/loud", 5, 4.0)]

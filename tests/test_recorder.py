@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import resource
 import signal
 import sys
@@ -159,6 +160,16 @@ def test_several_namespaced_devices_are_discovered(tmp_path, domain):
     counts = bag_io.bag_summary(bag)["topics"]
     assert counts["/leg_left/dcdea/stroke"] == 50 and counts["/leg_right/dcdea/stroke"] == 70
     assert counts["/leg_right/joint_states"] == 70
+    # only the channels that delivered: none for the recorder's own (root) namespace, where no device lives
+    assert sorted(counts) == sorted(f"{ns}/{name}" for ns in ("/leg_left", "/leg_right")
+                                    for name in ("dcdea/stroke", "joint_states")), counts
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["ros_distro"] == "kilted"
+    from mcap.reader import make_reader
+
+    with open(next(bag.glob("*.mcap")), "rb") as f:  # the copy of the metadata inside the MCAP file
+        (record,) = [m for m in make_reader(f).iter_metadata() if m.name == "rosbag2"]
+    assert yaml.safe_load(record.metadata["serialized_metadata"])["ros_distro"] == "kilted"
 
 
 def test_chosen_topic_list_records_only_those(tmp_path, domain):
@@ -265,7 +276,8 @@ def test_two_real_devices_side_by_side_are_recorded_and_plotted(tmp_path, domain
                                      lambda m, ns=ns: counts.__setitem__(ns, counts[ns] + 1), qos)
         from dcdea_ros.testing import _spin_until
 
-        _spin_until(node, lambda: min(counts.values()) >= TWO_DEVICE_RATE_HZ, 120, "a second of both devices", sims + [rec])
+        _spin_until(node, lambda: min(counts.values()) >= TWO_DEVICE_RATE_HZ, 120, "a second of both devices",
+                    sims + [rec])
     for sim in sims:
         assert sim.stop(signal.SIGINT) == 0, sim.output
     assert rec.stop(signal.SIGINT) == 0, rec.output
@@ -282,3 +294,67 @@ def test_two_real_devices_side_by_side_are_recorded_and_plotted(tmp_path, domain
     devices = device_series(series)
     assert [d.namespace for d in devices] == ["/leg_left", "/leg_right"]
     assert plot_bag(bag, tmp_path / "two.png").stat().st_size > 20_000
+
+
+def test_missed_samples_are_counted_from_the_publishers_sequence_numbers(tmp_path, domain):
+    """A keep-last 1 publisher floods while the recorder is stopped (SIGSTOP): most of the flood
+    never reaches it.  The recorder counts exactly what is missing (the first and last samples
+    are acknowledged, so every loss lies between two received ones), and a second, complete
+    publisher on the same topic adds no false gap (sequence numbers are per publisher)."""
+    from rclpy.duration import Duration
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Float64
+
+    bag, topic, n_flood = tmp_path / "bag", "/m/dcdea/stroke", 20_000
+    with ros_context(domain) as node:
+        flood = node.create_publisher(Float64, topic, QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
+        other = node.create_publisher(Float64, topic, QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+        rec = recorder(domain, bag, "namespaces:=['/m']")
+        rec.wait_for_line(f"recorder: matched {topic}", 60)
+        wait_matched([flood, other])
+
+        def send(pub, values):
+            for v in values:
+                pub.publish(Float64(data=float(v)))
+            assert pub.wait_for_all_acked(Duration(seconds=30)), "recorder did not acknowledge"
+
+        send(flood, [0])
+        send(other, range(-1, -11, -1))
+        rec.send_signal(signal.SIGSTOP)
+        try:
+            for i in range(1, n_flood + 1):
+                flood.publish(Float64(data=float(i)))
+        finally:
+            rec.send_signal(signal.SIGCONT)
+        send(flood, [n_flood + 1])
+        send(other, range(-11, -21, -1))
+        rec.send_signal(signal.SIGINT)
+        assert rec.wait(30) == 0, rec.output
+    got = bag_io.read_series(bag)[topic]["data"].tolist()
+    flooded = [v for v in got if v >= 0]
+    assert flooded == sorted(flooded) and flooded[0] == 0 and flooded[-1] == n_flood + 1
+    assert [v for v in got if v < 0] == [float(v) for v in range(-1, -21, -1)]  # the other one: complete
+    lost = n_flood + 2 - len(flooded)
+    assert lost > 0, "the flood did not overrun the keep-last 1 publisher: the test shows nothing"
+    custom = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]["custom_data"]
+    assert json.loads(custom["dcdea_ros.samples_missed"]) == {topic: lost}
+    assert custom["dcdea_ros.samples_missed_total"] == str(lost)
+    assert f"missed {lost} samples" in rec.output
+    assert f"recorder: missed {lost} of {n_flood + 22} samples on {topic}" in rec.output
+
+
+@pytest.mark.parametrize("value, text", [("0.0", "chunk_interval_s: 0.0 is outside [0.01, 3600]"),
+                                         ("abc", "chunk_interval_s: 'abc' is not a float")])
+def test_a_bad_chunk_interval_is_one_line_and_writes_nothing(tmp_path, domain, value, text):
+    rec = recorder(domain, tmp_path / "bag", f"chunk_interval_s:={value}")
+    assert rec.wait(60) == 1, rec.output
+    errors = [line for line in rec.output.splitlines() if "error" in line.lower()]
+    assert errors == [f"recorder: error: parameter {text}"], rec.output
+    assert "Traceback" not in rec.output
+    assert not (tmp_path / "bag").exists()
+
+
+def test_an_integer_chunk_interval_is_taken_as_seconds(tmp_path, domain):
+    rec = recorder(domain, tmp_path / "bag", "chunk_interval_s:=2")
+    rec.wait_for_line("chunk interval 2 s", 60)
+    assert rec.stop(signal.SIGINT) == 0, rec.output
