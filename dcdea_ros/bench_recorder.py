@@ -147,8 +147,8 @@ def _wait_line(path: Path, prefix: str, timeout_s: float, proc: subprocess.Popen
 
 
 def run_case(devices: int, rate_hz: float, duration_s: float, storage: str, workdir: Path,
-             profile: str | None = None) -> dict:
-    """One measurement: ``devices`` synthetic devices at ``rate_hz``, one recorder."""
+             profile: str | None = None, source: str = "synthetic") -> dict:
+    """One measurement: ``devices`` synthetic devices (or real sim_nodes) at ``rate_hz``, one recorder."""
     from dcdea_ros import bag_io
 
     namespaces = [f"/bench_dev{i}" for i in range(devices)]
@@ -165,15 +165,29 @@ def run_case(devices: int, rate_hz: float, duration_s: float, storage: str, work
         try:
             for i, ns in enumerate(namespaces):
                 logs.append(workdir / f"device_{devices}_{i}.log")
-                devs.append(subprocess.Popen(
-                    [sys.executable, "-m", "dcdea_ros.bench_recorder", "--publish", ns, "--rate-hz", str(rate_hz),
-                     "--duration-s", str(duration_s)] + (["--clock"] if i == 0 else []),
-                    env=env, stdout=logs[-1].open("w"), stderr=subprocess.STDOUT))
-            for dev, log in zip(devs, logs):
-                _wait_line(log, "start", 120, dev)
-            cpu0, wall0 = _cpu_seconds(rec.pid), time.monotonic()
-            done = [_wait_line(log, "published", duration_s * 10 + 120, dev) for dev, log in zip(devs, logs)]
-            cpu1, wall1 = _cpu_seconds(rec.pid), time.monotonic()
+                if source == "sim_node":
+                    argv = [sys.executable, "-m", "dcdea_ros.sim_node", "--ros-args", "-r", f"__ns:={ns}",
+                            "-p", f"control_rate_hz:={max(1000.0, rate_hz)}", "-p", f"publish_rate_hz:={rate_hz}",
+                            "-p", f"publish_clock:={'true' if i == 0 else 'false'}"]
+                else:
+                    argv = [sys.executable, "-m", "dcdea_ros.bench_recorder", "--publish", ns, "--rate-hz",
+                            str(rate_hz), "--duration-s", str(duration_s)] + (["--clock"] if i == 0 else [])
+                devs.append(subprocess.Popen(argv, env=env, stdout=logs[-1].open("w"), stderr=subprocess.STDOUT))
+            if source == "sim_node":
+                for ns in namespaces:
+                    _wait_line(rec_log, f"recorder: matched {ns}/dcdea/state", 120, rec)
+                cpu0, wall0 = _cpu_seconds(rec.pid), time.monotonic()
+                time.sleep(duration_s)
+                cpu1, wall1 = _cpu_seconds(rec.pid), time.monotonic()
+                for dev in devs:
+                    dev.send_signal(signal.SIGINT)
+                done = []
+            else:
+                for dev, log in zip(devs, logs):
+                    _wait_line(log, "start", 120, dev)
+                cpu0, wall0 = _cpu_seconds(rec.pid), time.monotonic()
+                done = [_wait_line(log, "published", duration_s * 10 + 120, dev) for dev, log in zip(devs, logs)]
+                cpu1, wall1 = _cpu_seconds(rec.pid), time.monotonic()
             for dev in devs:
                 dev.wait(60)
             if rec.poll() is not None:
@@ -189,16 +203,22 @@ def run_case(devices: int, rate_hz: float, duration_s: float, storage: str, work
     if rec.returncode != 0:
         raise RuntimeError(f"recorder exited {rec.returncode}:\n" + "\n".join(_lines(rec_log)[-20:]))
     cpu_end = usage.ru_utime + usage.ru_stime
-    per_topic = int(done[0].split()[1])
-    pub_wall = max(float(d.split()[2]) for d in done)
-    topics = sum(int(d.split()[3]) for d in done)
-    published = per_topic * topics
     summary = bag_io.bag_summary(bag)
     in_bag = summary["messages"]
     meta = _custom_data(bag)
     missed_counted = int(meta.get("dcdea_ros.samples_missed_total", "-1"))
+    if done:
+        per_topic = int(done[0].split()[1])
+        pub_wall = max(float(d.split()[2]) for d in done)
+        topics = sum(int(d.split()[3]) for d in done)
+        published = per_topic * topics
+    else:  # sim_node: what it published is what arrived plus what the recorder counted missing
+        topics = len(summary["topics"])
+        published = in_bag + missed_counted
+        pub_wall = wall1 - wall0  # (the bag also holds the start-up and the shutdown)
     row = {
-        "devices": devices, "topics": topics, "rate_hz": rate_hz, "duration_s": duration_s, "storage": storage,
+        "source": source, "devices": devices, "topics": topics, "rate_hz": rate_hz, "duration_s": duration_s,
+        "storage": storage,
         "published": published, "offered_msg_per_s": published / pub_wall, "in_bag": in_bag,
         "lost": published - in_bag, "missed_counted": missed_counted,
         "recorder_cores": (cpu1 - cpu0) / (wall1 - wall0),
@@ -221,6 +241,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rate-hz", type=float, default=1000.0, help="publish rate of every topic [Hz]")
     ap.add_argument("--duration-s", type=float, default=10.0, help="publishing time per case [s]")
     ap.add_argument("--storage", default="mcap", choices=["mcap", "sqlite3"])
+    ap.add_argument("--source", default="synthetic", choices=["synthetic", "sim_node"],
+                    help="synthetic devices (indexed samples: exact loss), or real sim_nodes at "
+                         "publish_rate_hz = --rate-hz (loss = the recorder's own count)")
     ap.add_argument("--out", default="out/bench_recorder", help="directory for results.csv / results.json")
     ap.add_argument("--keep-bags", action="store_true", help="keep the bags (under --out)")
     ap.add_argument("--profile", metavar="FILE", help="run the recorder under cProfile, stats to FILE.<devices>")
@@ -235,7 +258,7 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(dir=out if args.keep_bags else None) as tmp:
         work = out if args.keep_bags else Path(tmp)
         for n in args.devices:
-            rows.append(run_case(n, args.rate_hz, args.duration_s, args.storage, work, args.profile))
+            rows.append(run_case(n, args.rate_hz, args.duration_s, args.storage, work, args.profile, args.source))
             r = rows[-1]
             print(f"{n} device(s), {r['topics']} topics at {r['rate_hz']:g} Hz: offered {r['offered_msg_per_s']:.0f} "
                   f"msg/s, recorder {r['recorder_cores']:.2f} cores, {r['msg_per_s_per_core']:.0f} msg/s per core, "
