@@ -1,8 +1,8 @@
 """dcdea_ros: ament_python package, installable with colcon or with a plain (non-editable) pip.
 
 Installed layout (both ways): the ament index marker, share/dcdea_ros/{package.xml, config,
-launch, urdf}, console scripts in <prefix>/bin and, for ``ros2 run``, small shell shims in
-<prefix>/lib/dcdea_ros that exec ../../bin/<exe> (pip ignores setup.cfg's install_scripts, so the
+launch, urdf}, console scripts in <prefix>/bin (named dcdea_*) and, for ``ros2 run``, small shell shims in
+<prefix>/lib/dcdea_ros that exec ../../bin/<console script> (pip ignores setup.cfg's install_scripts, so the
 shims are data files). ROS wheels for pip users: ``pip install .[ros]`` or requirements-ros.txt;
 colcon never installs extras, so a rosdep-provided ROS is untouched.
 """
@@ -14,13 +14,16 @@ from setuptools import find_packages, setup
 PACKAGE = "dcdea_ros"
 HERE = Path(__file__).resolve().parent
 
+#: ``ros2 run dcdea_ros <name>`` (the lib/dcdea_ros shim) -> (console script on PATH, entry point).
+#: The console scripts carry a dcdea_ prefix: in a colcon workspace every package's bin/ is on
+#: every user's PATH, and plain names (sim_node, recorder, bringup) would collide with others'.
 EXECUTABLES = {
-    "sim_node": "dcdea_ros.sim_node:main",
-    "controller_node": "dcdea_ros.controller_node:main",
-    "bringup": "dcdea_ros.bringup:main",
-    "recorder": "dcdea_ros.recorder:main",
-    "dcdea": "dcdea_ros.cli:main",
-    "bench_ros": "dcdea_ros.bench_ros:main",
+    "sim_node": ("dcdea_sim_node", "dcdea_ros.shutdown:sim_node_main"),
+    "controller_node": ("dcdea_controller_node", "dcdea_ros.shutdown:controller_node_main"),
+    "bringup": ("dcdea_bringup", "dcdea_ros.shutdown:bringup_main"),
+    "recorder": ("dcdea_recorder", "dcdea_ros.shutdown:recorder_main"),
+    "dcdea": ("dcdea", "dcdea_ros.cli:main"),
+    "bench_ros": ("dcdea_bench_ros", "dcdea_ros.bench_ros:main"),
 }
 
 ROS_REQUIRES = [
@@ -68,5 +71,5 @@ setup(
     license="Apache-2.0",
     license_files=["LICENSE"],
     zip_safe=False,
-    entry_points={"console_scripts": [f"{exe} = {target}" for exe, target in EXECUTABLES.items()]},
+    entry_points={"console_scripts": [f"{script} = {target}" for script, target in EXECUTABLES.values()]},
 )

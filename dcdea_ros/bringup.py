@@ -3,7 +3,8 @@
 Runs the leg energy-recovery scene on built-in defaults for a few seconds (``--duration-s``),
 listens to every output topic of ``msg_defs`` and prints what was published (count, rate,
 min / max / last of each scalar). ROS arguments after ``--ros-args`` reach both nodes (e.g.
-``-r __ns:=/leg_left``).
+``-r __ns:=/leg_left``). SIGINT / SIGTERM (any number of them) end the run early, exit 0
+(``dcdea_ros.shutdown``).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
+from dcdea_ros.shutdown import SHUTDOWN_POLL_S, ignore_stop_signals, init_ros, stop_requested, wants_help
 from msg_defs.interface import SCALAR_OUTPUTS, topics_by_direction
 from msg_defs.qos import qos_for
 
@@ -63,11 +65,14 @@ class SummaryNode(Node):
         for t in topics_by_direction("out"):
             s = self.summaries[t.key] = TopicSummary(t.name, t.type_name, t.unit)
             if t.key in scalar_keys:
-                cb = (lambda m, s=s: s.add(m.data))
+                def cb(m, s=s):
+                    s.add(m.data)
             elif t.type_name == "sensor_msgs/msg/JointState":
-                cb = (lambda m, s=s: s.add(m.position[0] if len(m.position) else None))
+                def cb(m, s=s):
+                    s.add(m.position[0] if len(m.position) else None)
             else:
-                cb = (lambda m, s=s: s.add(None))
+                def cb(m, s=s):
+                    s.add(None)
             self._subs.append(self.create_subscription(rclpy_message_class(t.type_name), t.name, cb, qos_for(t)))
 
     def table(self) -> str:
@@ -85,10 +90,13 @@ def run(duration_s: float, argv: list[str]) -> int:
     from dcdea_ros.controller_node import ControllerNode
     from dcdea_ros.sim_node import SimNode
 
-    rclpy.init(args=argv)
+    if not init_ros("bringup", argv):
+        return 2
     nodes: list[Node] = []
     sim = None
     try:
+        if stop_requested():
+            return 0
         try:
             sim = SimNode()
             nodes.append(sim)
@@ -104,8 +112,8 @@ def run(duration_s: float, argv: list[str]) -> int:
         sim.start()
         t_end = time.monotonic() + duration_s
         try:
-            while time.monotonic() < t_end and rclpy.ok():
-                executor.spin_once(timeout_sec=0.05)
+            while time.monotonic() < t_end and rclpy.ok() and not stop_requested():
+                executor.spin_once(timeout_sec=min(0.05, SHUTDOWN_POLL_S))
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
         sim.stop()
@@ -125,6 +133,7 @@ def run(duration_s: float, argv: list[str]) -> int:
         for n in nodes:
             n.destroy_node()
         rclpy.try_shutdown()
+        ignore_stop_signals()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -133,8 +142,16 @@ def main(argv: list[str] | None = None) -> int:
     if "--ros-args" in argv:
         i = argv.index("--ros-args")
         argv, ros_args = argv[:i], argv[i:]
-    ap = argparse.ArgumentParser(prog="bringup", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(
+        prog="bringup", description=__doc__.split("\n\n")[0],
+        usage="ros2 run dcdea_ros bringup [-h] [--duration-s S] [--ros-args ...]  (console script: dcdea_bringup)",
+        epilog="ROS arguments after --ros-args reach both nodes, e.g. -r __ns:=/leg_left -p scene:=bare.")
     ap.add_argument("--duration-s", type=float, default=4.0, help="wall seconds to run (default 4)")
+    if wants_help(argv + ros_args):
+        from dcdea_ros.ros_params import parameter_tables
+        print(ap.format_help())
+        print("\n".join(parameter_tables("sim_node") + [""] + parameter_tables("controller_node")))
+        return 0
     args = ap.parse_args(argv[1:])
     return run(args.duration_s, [argv[0]] + ros_args)
 

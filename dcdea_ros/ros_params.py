@@ -10,9 +10,11 @@ from dataclasses import dataclass
 from typing import Any, Iterable
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult
+from rclpy.parameter import Parameter
 
 __all__ = ["NodeParam", "descriptor", "declare_node_params", "declare_model_params", "unknown_overrides",
-           "choices_validator", "params_markdown", "ROS_BUILTIN_PARAMS"]
+           "choices_validator", "params_markdown", "ROS_BUILTIN_PARAMS", "RECORDER_PARAMS", "program_help",
+           "parameter_tables", "accept_integers_for_doubles"]
 
 _FLOAT_MAX = sys.float_info.max
 _INT_MIN, _INT_MAX = -(2 ** 63), 2 ** 63 - 1
@@ -34,6 +36,8 @@ class NodeParam:
     @property
     def kind(self) -> str:
         d = self.default
+        if isinstance(d, (list, tuple)):
+            return "str[]"
         return "bool" if isinstance(d, bool) else "int" if isinstance(d, int) else \
             "float" if isinstance(d, float) else "str"
 
@@ -42,7 +46,8 @@ def descriptor(name: str, kind: str, unit: str, text: str, lo, hi, read_only: bo
     desc = ParameterDescriptor(name=name, read_only=read_only)
     desc.description = f"{text} [{unit}]" if unit and unit != "1" else text
     desc.type = {"float": ParameterType.PARAMETER_DOUBLE, "int": ParameterType.PARAMETER_INTEGER,
-                 "bool": ParameterType.PARAMETER_BOOL, "str": ParameterType.PARAMETER_STRING}[kind]
+                 "bool": ParameterType.PARAMETER_BOOL, "str": ParameterType.PARAMETER_STRING,
+                 "str[]": ParameterType.PARAMETER_STRING_ARRAY}[kind]
     if kind == "float" and (lo is not None or hi is not None):
         desc.floating_point_range = [FloatingPointRange(
             from_value=float(lo) if lo is not None else -_FLOAT_MAX,
@@ -56,9 +61,36 @@ def descriptor(name: str, kind: str, unit: str, text: str, lo, hi, read_only: bo
     return desc
 
 
+def accept_integers_for_doubles(node, names: Iterable[str]) -> None:
+    """Integers for these double parameters, as users type them (``-p control_rate_hz:=1000``,
+    ``publish_rate_hz: 100`` in a params file, ``ros2 param set ... 100``): a start-up override is
+    converted before the parameter is declared, a live set by a pre-set callback (rclpy otherwise
+    refuses an integer for a double as a wrong type)."""
+    names = set(names)
+    overrides = getattr(node, "_parameter_overrides", None)
+    if overrides:
+        for name in names & set(overrides):
+            value = overrides[name]
+            if value.type_ == Parameter.Type.INTEGER:
+                overrides[name] = Parameter(name, Parameter.Type.DOUBLE, float(value.value))
+    known = getattr(node, "_dcdea_double_params", None)
+    if known is None:
+        known = node._dcdea_double_params = set()
+
+        def to_double(parameters):
+            return [Parameter(p.name, Parameter.Type.DOUBLE, float(p.value))
+                    if p.name in known and p.type_ == Parameter.Type.INTEGER else p for p in parameters]
+
+        node.add_pre_set_parameters_callback(to_double)
+    known |= names
+
+
 def declare_node_params(node, params: Iterable[NodeParam]) -> dict[str, Any]:
     """Declare each parameter; return {name: value}. rclpy raises, naming the parameter, on a
-    wrong type or an out-of-range override."""
+    wrong type or an out-of-range override (NaN and inf are out of every range); an integer for
+    a double is taken as that number."""
+    params = list(params)
+    accept_integers_for_doubles(node, [p.name for p in params if p.kind == "float"])
     values = {}
     for p in params:
         d = descriptor(p.name, p.kind, p.unit, p.description, p.min, p.max, p.read_only, p.choices)
@@ -70,6 +102,8 @@ def declare_node_params(node, params: Iterable[NodeParam]) -> dict[str, Any]:
 
 def declare_model_params(node, specs) -> dict[str, Any]:
     """One read-only ROS parameter per ``ParamSpec`` (name = its path, default = the scene's value)."""
+    specs = list(specs)
+    accept_integers_for_doubles(node, [s.path for s in specs if s.kind not in ("bool", "str", "int")])
     values = {}
     for s in specs:
         kind = s.kind if s.kind in ("float", "bool", "str", "int") else "float"
@@ -115,3 +149,98 @@ def params_markdown(params: Iterable[NodeParam]) -> str:
         lines.append(f"| `{p.name}` | `{p.default!r}` | {p.unit or '-'} | {rng or '-'} | "
                      f"{'no' if p.read_only else 'yes'} | {p.description} |")
     return "\n".join(lines) + "\n"
+
+
+#: The recorder's parameters, for ``recorder --help`` and docs/ROS_NODES.md (tests/test_ros_config.py
+#: checks them against the recorder's declarations).
+RECORDER_PARAMS: tuple[NodeParam, ...] = (
+    NodeParam("topics", (), "", "topics to record; empty = every device topic", read_only=True),
+    NodeParam("namespaces", (), "", "device namespaces to record; empty = the recorder's own", read_only=True),
+    NodeParam("discover", True, "", "also record devices that appear later (with empty topics)", read_only=True),
+    NodeParam("output", "", "", "bag directory (must not exist); default dcdea_bag_<date>_<time>", read_only=True),
+    NodeParam("storage", "mcap", "", "rosbag2 storage plugin", read_only=True, choices=("mcap", "sqlite3")),
+    NodeParam("chunk_interval_s", 1.0, "s", "wall time between chunk flushes; bounds what a SIGKILL loses",
+              0.01, 3600.0, read_only=True),
+    NodeParam("fsync", False, "", "fsync the bag file at every chunk flush", read_only=True),
+)
+
+_USAGE = {
+    "sim_node": ("dcdea_sim", "dcdea_sim_node"),
+    "controller_node": ("dcdea_controller", "dcdea_controller_node"),
+    "recorder": ("dcdea_recorder", "dcdea_recorder"),
+}
+
+
+def _fmt(value) -> str:
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(repr(v) for v in value) + "]"
+    return repr(value) if isinstance(value, str) else f"{value}"
+
+
+def _rows(items) -> list[str]:
+    """Help rows: (name, type, default, unit, range, live, description) -> aligned text."""
+    items = list(items)
+    w = [max([len(h)] + [len(r[i]) for r in items]) for i, h in enumerate(_HEAD[:6])]
+    out = ["  " + "  ".join(h.ljust(w[i]) for i, h in enumerate(_HEAD[:6])) + "  " + _HEAD[6]]
+    out += ["  " + "  ".join(r[i].ljust(w[i]) for i in range(6)) + "  " + r[6] for r in items]
+    return out
+
+
+_HEAD = ("name", "type", "default", "unit", "range", "live", "description")
+
+
+def _range_text(lo, hi, choices) -> str:
+    if choices:
+        return "|".join(str(c) if c != "" else '""' for c in choices)
+    if lo is None and hi is None:
+        return "-"
+    return f"[{'-inf' if lo is None else f'{lo:g}'}, {'inf' if hi is None else f'{hi:g}'}]"
+
+
+def _node_rows(params) -> list[tuple[str, ...]]:
+    kinds = {"float": "double", "int": "integer", "bool": "bool", "str": "string", "str[]": "string[]"}
+    return [(p.name, kinds[p.kind], _fmt(p.default), p.unit if p.unit and p.unit != "1" else "-",
+             _range_text(p.min, p.max, p.choices), "no" if p.read_only else "yes", p.description) for p in params]
+
+
+def parameter_tables(prog: str) -> list[str]:
+    """The parameter tables of node program ``prog`` (from its schema), as help lines."""
+    import importlib
+
+    node_name = _USAGE[prog][0]
+    module = importlib.import_module(f"dcdea_ros.{prog}")
+    params = {"sim_node": lambda: module.SIM_PARAMS, "controller_node": lambda: module.CONTROLLER_PARAMS,
+              "recorder": lambda: RECORDER_PARAMS}[prog]()
+    lines = [f"ROS parameters of node {node_name!r} (-p NAME:=VALUE or a params file; live = settable while "
+             "running; an integer is accepted for a double):"]
+    lines += _rows(_node_rows(params))
+    if prog == "sim_node":
+        from sim_core.params import parameter_specs
+        from sim_core.scene import load_scene
+
+        default_scene = next(p.default for p in params if p.name == "scene")
+        specs = parameter_specs(load_scene(default_scene).params)
+        lines += ["", f"Model parameters of {node_name!r} (read-only, set at start; default = the scene's value, "
+                      f"shown for scene {default_scene!r}):"]
+        lines += _rows([(s.path, {"float": "double", "int": "integer", "bool": "bool", "str": "string"}.get(
+            s.kind, "double"), _fmt(s.default), s.unit if s.unit and s.unit != "1" else "-",
+            _range_text(s.min, s.max, s.choices), "no", s.description) for s in specs])
+    return lines
+
+
+def program_help(prog: str) -> str:
+    """``--help`` text of a node program: usage and every parameter from its schema (no ROS
+    started: nothing is initialised, subscribed or written)."""
+    import importlib
+
+    console = _USAGE[prog][1]
+    module = importlib.import_module(f"dcdea_ros.{prog}")
+    summary = (module.__doc__ or "").strip().split("\n\n")[0].replace("\n", " ")
+    lines = [f"usage: ros2 run dcdea_ros {prog} [-h] [--ros-args [-p NAME:=VALUE] [--params-file FILE] "
+             f"[-r __ns:=/NAMESPACE] ...]",
+             f"       {console} [-h] [--ros-args ...]   (the console script)", "", summary, ""]
+    lines += parameter_tables(prog)
+    if prog != "recorder":
+        lines += ["", "Unknown parameter names are an error (exit 2)."]
+    lines += ["", "Topics and behaviour: docs/ROS_NODES.md."]
+    return "\n".join(lines)

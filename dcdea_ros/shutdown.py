@@ -1,50 +1,120 @@
-"""How our node processes start and end.
+"""How our programs start and end.
 
-* ``run_node``: the ``main()`` of a node program: rclpy.init (a bad ``--ros-args`` or params file
-  exits 2 with a message), build the node (a bad parameter or scene exits 2 naming it), spin
-  until SIGINT/SIGTERM or an external shutdown (exit 0), always destroy the node and shut down.
+* ``run_node``: the ``main()`` of a node program: ``--help`` (usage and parameters, no ROS),
+  rclpy.init (a bad ``--ros-args`` or params file exits 2 with a message), build the node (a bad
+  parameter or scene exits 2 naming it), spin until SIGINT/SIGTERM or an external shutdown
+  (exit 0), always destroy the node and shut down.
 * ``spin_until_shutdown``: the spin loop itself, with bounded waits.
+* ``install_stop_handlers`` / ``stop_requested``: the one signal rule of every program (nodes,
+  recorder, bringup), below.
+* ``entry``: what the console scripts call (signal rule first, ``--help``, then the program).
+
+The signal rule. SIGINT and SIGTERM never raise: the first one sets a flag, the program finishes
+the phase it is in and shuts down in order; any later one (the terminal sends SIGINT to the whole
+process group and ``ros2 run`` or launch forwards it again, users press Ctrl-C twice) is counted
+and otherwise ignored, so nothing is interrupted half-way (a thread join, rclpy's handle
+destruction) and the exit status is 0 with no traceback. rclpy's own handlers are not installed
+(``SignalHandlerOptions.NO``): they shut the context down from the signal and let a second
+signal raise KeyboardInterrupt wherever the main thread is. At the very end the two signals are
+set to SIG_IGN: Python's finalization puts a Python-level handler back to SIG_DFL, and a signal
+then would kill the exiting process with a signal status. The console scripts install the rule
+before importing anything heavy; ``python -m dcdea_ros.sim_node`` installs it in ``run_node``
+(after the imports; a signal during those imports is Python's default KeyboardInterrupt).
+Before any of our code runs (the interpreter's own start-up, a few ms) the process has Python's
+default behaviour.
 """
 
 from __future__ import annotations
 
+import importlib
+import signal
 import sys
+import threading
 from typing import Callable
 
-import rclpy
-from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+__all__ = ["SHUTDOWN_POLL_S", "init_ros", "run_node", "spin_until_shutdown", "install_stop_handlers",
+           "stop_requested", "signals_received", "ignore_stop_signals", "wants_help", "entry"]
 
-from sim_core.params import ConfigError
-
-__all__ = ["SHUTDOWN_POLL_S", "init_ros", "run_node", "spin_until_shutdown"]
-
-# The executor's wait is bounded so that the context is re-checked this often. rclpy's signal
-# handler shuts the context down and wakes the executor's wait set; under load we saw that wake
-# lost about once in 40 SIGTERMs (faulthandler: the main thread still in wait_set.wait with the
-# context already shut down, the stepping thread already gone), leaving the process up forever.
-# A bounded wait costs 10 wake-ups a second and ends the process within this bound instead.
+# The executor's wait is bounded so that the stop flag and the context are re-checked this often
+# (a Python signal handler runs only when the main thread is back in the interpreter, and under
+# load we saw rclpy's wait-set wake-up lost about once in 40 SIGTERMs). 10 wake-ups a second.
 SHUTDOWN_POLL_S = 0.1
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
-def spin_until_shutdown(executor: Executor, poll_s: float = SHUTDOWN_POLL_S) -> None:
-    """Spin ``executor`` until a signal or an external shutdown ends its context.
+class _Stop:
+    signum: int | None = None  # the first stop signal
+    count = 0
+    installed = False
+    raising = False  # only while a console script imports the program (nothing to clean up yet)
+
+
+class _ImportInterrupted(BaseException):
+    pass
+
+
+def _on_stop_signal(signum, _frame) -> None:
+    _Stop.count += 1
+    if _Stop.signum is None:
+        _Stop.signum = signum
+        if _Stop.raising:
+            _Stop.raising = False
+            raise _ImportInterrupted()
+
+
+def install_stop_handlers() -> None:
+    """SIGINT/SIGTERM -> the stop flag (idempotent; main thread only, a no-op elsewhere)."""
+    if _Stop.installed or threading.current_thread() is not threading.main_thread():
+        return
+    for s in STOP_SIGNALS:
+        signal.signal(s, _on_stop_signal)
+    _Stop.installed = True
+
+
+def stop_requested() -> bool:
+    """True once SIGINT or SIGTERM arrived (after ``install_stop_handlers``)."""
+    return _Stop.signum is not None
+
+
+def signals_received() -> int:
+    return _Stop.count
+
+
+def ignore_stop_signals() -> None:
+    """The program is done: further stop signals cannot interrupt its exit (see the module doc)."""
+    if threading.current_thread() is threading.main_thread():
+        for s in STOP_SIGNALS:
+            signal.signal(s, signal.SIG_IGN)
+        _Stop.installed = False
+
+
+def spin_until_shutdown(executor, poll_s: float = SHUTDOWN_POLL_S) -> None:
+    """Spin ``executor`` until a stop signal, or a shutdown of its context, ends it.
 
     A take racing the shutdown a signal started makes rclpy raise (RuntimeError) once the
     context is no longer ok: that is a clean exit too; any other error propagates.
     """
+    from rclpy.executors import ExternalShutdownException
+
     context = executor.context
     try:
-        while context.ok():
+        while context.ok() and not stop_requested():
             executor.spin_once(timeout_sec=poll_s)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:  # noqa: BLE001
-        if context.ok():
+        if context.ok() and not stop_requested():
             raise
 
 
 def init_ros(prog: str, argv: list[str], **kwargs) -> bool:
-    """rclpy.init; False (after a one-line message on stderr) for bad ROS arguments."""
+    """Install the stop rule, then rclpy.init without rclpy's signal handlers; False (after a
+    one-line message on stderr) for bad ROS arguments."""
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    install_stop_handlers()
+    kwargs["signal_handler_options"] = SignalHandlerOptions.NO
     try:
         rclpy.init(args=argv, **kwargs)
         return True
@@ -53,15 +123,32 @@ def init_ros(prog: str, argv: list[str], **kwargs) -> bool:
         return False
 
 
-def run_node(prog: str, make_node: Callable[[], rclpy.node.Node], argv: list[str] | None = None, *,
-             start: Callable[[rclpy.node.Node], None] | None = None,
-             stop: Callable[[rclpy.node.Node], None] | None = None) -> int:
+def wants_help(argv: list[str]) -> bool:
+    """``-h`` / ``--help`` among the program's own arguments (before ``--ros-args``)."""
+    own = argv[1:argv.index("--ros-args")] if "--ros-args" in argv else argv[1:]
+    return "-h" in own or "--help" in own
+
+
+def run_node(prog: str, make_node: Callable, argv: list[str] | None = None, *,
+             start: Callable | None = None, stop: Callable | None = None) -> int:
     """Exit status of a node program (see the module doc). ``start(node)`` runs just before the
     spin, ``stop(node)`` before the node is destroyed (only if it was built)."""
-    if not init_ros(prog, sys.argv if argv is None else argv):
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from sim_core.params import ConfigError
+
+    argv = sys.argv if argv is None else argv
+    if wants_help(argv):
+        from dcdea_ros.ros_params import program_help
+        print(program_help(prog))
+        return 0
+    if not init_ros(prog, argv):
         return 2
     node = None
     try:
+        if stop_requested():
+            return 0
         try:
             node = make_node()
         except (ConfigError, ValueError, TypeError) as exc:
@@ -70,6 +157,8 @@ def run_node(prog: str, make_node: Callable[[], rclpy.node.Node], argv: list[str
         except Exception as exc:  # noqa: BLE001 - rclpy's parameter exceptions name the parameter
             print(f"{prog}: error: {type(exc).__name__}: {exc}", file=sys.stderr)
             return 2
+        if stop_requested():
+            return 0
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         if start is not None:
@@ -82,3 +171,50 @@ def run_node(prog: str, make_node: Callable[[], rclpy.node.Node], argv: list[str
                 stop(node)
             node.destroy_node()
         rclpy.try_shutdown()
+        ignore_stop_signals()
+
+
+#: console script -> (program name, module whose main() it runs)
+PROGRAMS = {
+    "sim_node": "dcdea_ros.sim_node",
+    "controller_node": "dcdea_ros.controller_node",
+    "recorder": "dcdea_ros.recorder",
+    "bringup": "dcdea_ros.bringup",
+}
+
+
+def entry(prog: str) -> int:
+    """Run program ``prog`` of PROGRAMS as a console script: the stop rule before the (slow)
+    imports, a signal during them exits 0 at once; ``--help`` without starting ROS."""
+    install_stop_handlers()
+    try:
+        _Stop.raising = _Stop.signum is None
+        try:
+            if wants_help(sys.argv) and prog in ("sim_node", "controller_node", "recorder"):
+                _Stop.raising = False
+                from dcdea_ros.ros_params import program_help
+                print(program_help(prog))
+                return 0
+            module = importlib.import_module(PROGRAMS[prog])
+        except _ImportInterrupted:
+            return 0
+        finally:
+            _Stop.raising = False
+        if stop_requested():
+            return 0
+        return module.main()
+    finally:
+        ignore_stop_signals()
+
+
+def _console(prog: str) -> Callable[[], int]:
+    def main() -> int:
+        return entry(prog)
+    main.__name__ = main.__qualname__ = f"{prog}_main"
+    return main
+
+
+sim_node_main = _console("sim_node")
+controller_node_main = _console("controller_node")
+recorder_main = _console("recorder")
+bringup_main = _console("bringup")

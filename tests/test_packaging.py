@@ -53,10 +53,18 @@ def test_ament_index_marker_and_share_files(prefix):
 
 
 def test_lib_executables_are_executable_shims_for_every_console_script(prefix):
-    for exe in executables():
+    for exe, (script, _target) in executables().items():
         shim = prefix / "lib" / "dcdea_ros" / exe
         assert shim.is_file() and shim.stat().st_mode & stat.S_IXUSR, exe
-        assert (prefix / "bin" / exe).is_file(), exe
+        assert (prefix / "bin" / script).is_file(), script
+        assert f"bin/{script}\"" in shim.read_text(), (exe, script)
+
+
+def test_console_scripts_on_path_cannot_collide():
+    """In a colcon workspace every package's bin/ is on PATH: ours all start with dcdea."""
+    scripts = [script for script, _target in executables().values()]
+    assert all(s == "dcdea" or s.startswith("dcdea_") for s in scripts), scripts
+    assert len(set(scripts)) == len(scripts)
 
 
 def test_lib_executable_runs_from_the_install_and_finds_installed_config(prefix, tmp_path):
