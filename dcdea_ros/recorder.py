@@ -28,7 +28,6 @@ device, a separate node, is not affected.
 
 from __future__ import annotations
 
-import signal
 import sys
 import time
 from datetime import datetime
@@ -39,10 +38,10 @@ import rclpy.executors
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 
 from dcdea_ros.bag_io import DEFAULT_CHUNK_INTERVAL_S, STORAGES, BagWriteError, BagWriter, rclpy_message_class
-from dcdea_ros.shutdown import init_ros
+from dcdea_ros.ros_params import accept_integers_for_doubles
+from dcdea_ros.shutdown import init_ros, stop_requested
 from msg_defs import interface as api
 from msg_defs.qos import qos_for
 
@@ -77,6 +76,7 @@ class Recorder(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("dcdea_recorder", **kwargs)
+        accept_integers_for_doubles(self, ["chunk_interval_s"])  # chunk_interval_s:=1
         ro = dict(read_only=True)
         self.declare_parameter("topics", [""], ParameterDescriptor(
             description="topics to record; empty = every device topic", **ro))
@@ -221,12 +221,7 @@ class Recorder(Node):
 def main(argv: list[str] | None = None) -> int:
     """Console script ``recorder`` / ``ros2 run dcdea_ros recorder``."""
     argv = sys.argv if argv is None else argv
-    stop = {"signal": None}
-
-    def on_signal(signum, _frame):
-        stop["signal"] = signum
-
-    if not init_ros("recorder", argv, signal_handler_options=SignalHandlerOptions.NO):
+    if not init_ros("recorder", argv):  # also the stop-signal rule of dcdea_ros.shutdown
         return 2
     node = None
     try:
@@ -235,11 +230,9 @@ def main(argv: list[str] | None = None) -> int:
         except BagWriteError as err:
             print(f"recorder: error: {err}", file=sys.stderr, flush=True)
             return 1
-        signal.signal(signal.SIGINT, on_signal)
-        signal.signal(signal.SIGTERM, on_signal)
         executor = rclpy.executors.SingleThreadedExecutor()
         executor.add_node(node)
-        while stop["signal"] is None and node.failed is None:
+        while not stop_requested() and node.failed is None:
             executor.spin_once(timeout_sec=0.05)
             node.tick()
         if node.failed is None:
