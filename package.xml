@@ -16,6 +16,9 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>rmw_implementation</exec_depend>
+  <!-- launch, launch_ros, ament_index_python (the launch files) and robot_state_publisher are
+       rosdep keys of a ROS 2 install: pip never installs them -->
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
   <exec_depend>robot_state_publisher</exec_depend>

@@ -1,7 +1,7 @@
 """dcdea_ros: ament_python package, installable with colcon or with a plain (non-editable) pip.
 
 Installed layout (both ways): the ament index marker, share/dcdea_ros/{package.xml, config,
-launch, urdf}, console scripts in <prefix>/bin (named dcdea_*) and, for ``ros2 run``, small shell shims in
+launch, urdf, rviz}, console scripts in <prefix>/bin (named dcdea_*) and, for ``ros2 run``, small shell shims in
 <prefix>/lib/dcdea_ros that exec ../../bin/<console script> (pip ignores setup.cfg's install_scripts, so the
 shims are data files). ROS wheels for pip users: ``pip install .[ros]`` or requirements-ros.txt;
 colcon never installs extras, so a rosdep-provided ROS is untouched.
@@ -53,6 +53,7 @@ data_files = [
 data_files += tree("config", f"share/{PACKAGE}")
 data_files += tree("launch", f"share/{PACKAGE}")
 data_files += tree("urdf", f"share/{PACKAGE}")
+data_files += tree("rviz", f"share/{PACKAGE}")
 
 setup(
     name=PACKAGE,

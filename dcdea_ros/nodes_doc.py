@@ -19,7 +19,8 @@ README's interface table (from `msg_defs`).
 ## sim_node (`dcdea_sim`)
 
 `ros2 run dcdea_ros sim_node --ros-args --params-file config/ros/sim.yaml -r __ns:=/leg_left`
-(or the console script `sim_node`).
+(or the console script `dcdea_sim_node`). `--help` / `-h` prints the usage and every parameter
+below (type, unit, default, range) without starting ROS.
 
 * **Model parameters.** Every field of `sim_core.params` is a ROS parameter named
   `section.field` (e.g. `electrical.series_resistance_ohm`), with its unit, description and range
@@ -67,9 +68,19 @@ README's interface table (from `msg_defs`).
   statistics (e.g. after start-up).
 * **Real-time priority.** `realtime_priority` > 0 runs the stepping thread under SCHED_FIFO
   (needs CAP_SYS_NICE); the executor thread stays at normal priority.
-* **Shutdown.** SIGINT or SIGTERM: the stepping thread stops, the node is destroyed, exit 0.
-  The executor waits at most 0.1 s at a time (`dcdea_ros.shutdown`), so a signal whose wake-up
-  the middleware loses still ends the process.
+* **Shutdown.** SIGINT or SIGTERM, any number of them at any moment (start-up, stepping,
+  shutdown): the first sets a flag, the node finishes the phase it is in, the stepping thread
+  stops, the node is destroyed, exit 0; later ones are ignored, so a second Ctrl-C (the terminal
+  signals the whole group and `ros2 run` or launch forwards it again) never interrupts the
+  shutdown with a traceback. The executor waits at most 0.1 s at a time (`dcdea_ros.shutdown`).
+  The same rule holds for controller_node, the recorder and bringup.
+* **Several devices in one TF tree.** `joint_prefix` prefixes the joint names of joint_states
+  and rod_state, `frame_prefix` the rod_state frame; `python -m dcdea_ros.urdf_gen
+  --joint-prefix leg_left/ --frame-prefix leg_left/` writes the URDF with the same names, and
+  `devices.launch.py namespaces:=leg_left,leg_right` sets all of it per device (prefix
+  `<namespace>/`) with a robot_state_publisher each when it is installed. With
+  robot_state_publisher's own `frame_prefix`, use the unprefixed URDF, no `joint_prefix`, and
+  give the node the same `frame_prefix`.
 
 """
 
@@ -77,29 +88,40 @@ _CTL = """
 ## controller_node (`dcdea_controller`)
 
 `ros2 run dcdea_ros controller_node --ros-args -p preset:=energetic_1hz` (console script
-`controller_node`). Samples the waveform at grid instants k / publish_rate_hz and publishes both
-commands; with `use_sim_time:=true` it follows `/clock` (t = simulated time, one publish per new
-tick: the first stamp of a tick is answered, later stamps of the same tick are not; an exact
-repeat of the answered stamp is answered again only if a command reader matched since), otherwise
-a steady timer (t = 0 at start). All parameters are live; `preset` loads the
-preset's fields (fields given explicitly at start win); changing `frequency_hz` or `preset`
-restarts the cycle at the next tick.
+`dcdea_controller_node`; `--help` lists the parameters). Samples the waveform at grid instants
+k / publish_rate_hz and publishes both commands; with `use_sim_time:=true` it follows `/clock`
+(t = simulated time, one publish per new tick: the first stamp of a tick is answered, later
+stamps of the same tick are not; an exact repeat of the answered stamp is answered again only
+if a command reader matched since), otherwise a steady timer (t = 0 at start). All parameters
+are live; `preset` loads the preset's fields (fields given explicitly at start win); changing
+`frequency_hz` or `preset` restarts the cycle at the next tick.
+
+"""
+
+_REC = """
+## recorder (`dcdea_recorder`)
+
+`ros2 run dcdea_ros recorder --ros-args -p output:=my_bag` (console script `dcdea_recorder`;
+`--help` lists the parameters and writes nothing). Records the device topics to a rosbag2 bag
+(docs/RECORDING.md); SIGINT/SIGTERM close the bag, exit 0.
 
 """
 
 _BRINGUP = """
 ## bringup
 
-`bringup [--duration-s 4]`: sim_node + controller_node (+ a summary listener) in one process and
-one executor on built-in defaults (leg_energy_recovery); prints what was published.
+`ros2 run dcdea_ros bringup [--duration-s 4]` (console script `dcdea_bringup`): sim_node +
+controller_node (+ a summary listener) in one process and one executor on built-in defaults
+(leg_energy_recovery); prints what was published.
 """
 
 
 def render() -> str:
     from dcdea_ros.controller_node import CONTROLLER_PARAMS
-    from dcdea_ros.ros_params import params_markdown
+    from dcdea_ros.ros_params import RECORDER_PARAMS, params_markdown
     from dcdea_ros.sim_node import SIM_PARAMS
-    return _INTRO + params_markdown(SIM_PARAMS) + _CTL + params_markdown(CONTROLLER_PARAMS) + _BRINGUP
+    return (_INTRO + params_markdown(SIM_PARAMS) + _CTL + params_markdown(CONTROLLER_PARAMS) + _REC
+            + params_markdown(RECORDER_PARAMS) + _BRINGUP)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -146,7 +146,8 @@ def params_markdown(params: Iterable[NodeParam]) -> str:
               f"{p.max if p.max is not None else 'inf'}]"
         if p.choices:
             rng = " \\| ".join(str(c) for c in p.choices)
-        lines.append(f"| `{p.name}` | `{p.default!r}` | {p.unit or '-'} | {rng or '-'} | "
+        default = list(p.default) if isinstance(p.default, tuple) else p.default
+        lines.append(f"| `{p.name}` | `{default!r}` | {p.unit or '-'} | {rng or '-'} | "
                      f"{'no' if p.read_only else 'yes'} | {p.description} |")
     return "\n".join(lines) + "\n"
 

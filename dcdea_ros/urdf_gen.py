@@ -14,8 +14,13 @@ Frames: x forward (towards the toe), z up, joints rotate about y.  The prismatic
 along z in the housing.  Link masses are lumped on slender-rod inertias; joint effort and
 velocity limits are nominal (URDF requires them; the simulator enforces the physics).
 
+Several devices in one TF tree: ``--joint-prefix J --frame-prefix F`` prefixes every joint
+name with J and every link name with F; run the device's sim_node with ``joint_prefix:=J
+frame_prefix:=F`` (the names it publishes are ``msg_defs.interface.device_names``) and its
+robot_state_publisher with this URDF (``launch/leg_rsp.launch.py`` does both per device).
+
 Run ``python -m dcdea_ros.urdf_gen [--scene NAME] [-o urdf/dcdea_leg.urdf]`` to regenerate the
-committed file (a test fails when it drifts from the parameters).
+committed (unprefixed) file (a test fails when it drifts from the parameters).
 """
 
 from __future__ import annotations
@@ -28,9 +33,11 @@ from pathlib import Path
 from typing import Any
 from xml.sax.saxutils import quoteattr
 
-from msg_defs.interface import BASE_FRAME_ID, KNEE_JOINT_NAME, ROD_JOINT_NAME
+from msg_defs.interface import (ANKLE_JOINT_NAME, BASE_FRAME_ID, HIP_JOINT_NAME, KNEE_JOINT_NAME, LEG_LINK_NAMES,
+                                 ROD_JOINT_NAME, ROD_LINK_NAME)
 
-__all__ = ["LegGeometry", "leg_geometry", "generate_urdf", "main", "DEFAULT_SCENE", "URDF_FILE"]
+__all__ = ["LegGeometry", "leg_geometry", "generate_urdf", "main", "DEFAULT_SCENE", "URDF_FILE", "device_prefix",
+           "device_setup"]
 
 #: The scene whose leg the committed URDF describes.
 DEFAULT_SCENE = "leg_energy_recovery"
@@ -116,7 +123,8 @@ def _cyl(length: float, radius: float = 0.003, z: float | None = None) -> str:
             f'      <geometry><cylinder radius="{radius}" length="{length:.6g}"/></geometry>')
 
 
-def _mimic_joint(name: str, parent: str, child: str, z: str, multiplier: float, limit: str) -> str:
+def _mimic_joint(name: str, parent: str, child: str, z: str, multiplier: float, limit: str,
+                 knee: str = KNEE_JOINT) -> str:
     """A revolute joint about -y that follows the knee (the hip and the ankle of the leg)."""
     return f"""  <joint name="{name}" type="revolute">
     <parent link="{parent}"/>
@@ -124,63 +132,89 @@ def _mimic_joint(name: str, parent: str, child: str, z: str, multiplier: float, 
     <origin xyz="0 0 {z}" rpy="0 0 0"/>
     <axis xyz="0 -1 0"/>
     <limit lower="0" upper="3.14159" {limit}/>
-    <mimic joint="{KNEE_JOINT}" multiplier="{multiplier:.9g}" offset="0"/>
+    <mimic joint="{knee}" multiplier="{multiplier:.9g}" offset="0"/>
   </joint>
 """
 
 
-def generate_urdf(params: Any, robot_name: str = "dcdea_leg") -> str:
-    """URDF text for ``params`` (ModelParams, Leg or LegGeometry)."""
+def generate_urdf(params: Any, robot_name: str = "dcdea_leg", joint_prefix: str = "", frame_prefix: str = "") -> str:
+    """URDF text for ``params`` (ModelParams, Leg or LegGeometry); joint names prefixed with
+    ``joint_prefix``, link names with ``frame_prefix`` (see the module doc)."""
     g = params if isinstance(params, LegGeometry) else leg_geometry(params)
+    base, rod = frame_prefix + BASE_LINK, frame_prefix + ROD_LINK_NAME
+    thigh, shank, foot = (frame_prefix + n for n in LEG_LINK_NAMES)
+    knee, rod_joint = joint_prefix + KNEE_JOINT, joint_prefix + ROD_JOINT
     hip_k, ankle_k = mimic_ratios(g)
     l1, l2, lf = g.thigh_length_m, g.shank_length_m, g.foot_length_m
     body = 0.02
     links = [
-        _link(BASE_LINK, g.body_mass_kg, 0.0, _box_inertia(g.body_mass_kg, body, body, body),
+        _link(base, g.body_mass_kg, 0.0, _box_inertia(g.body_mass_kg, body, body, body),
               f'<origin xyz="0 0 0" rpy="0 0 0"/>\n      <geometry><box size="{body} {body} {body}"/></geometry>'),
-        _link("dcdea_rod", g.rod_mass_kg, 0.0, _rod_inertia(g.rod_mass_kg, g.rod_height_m, 0.002),
+        _link(rod, g.rod_mass_kg, 0.0, _rod_inertia(g.rod_mass_kg, g.rod_height_m, 0.002),
               _cyl(g.rod_height_m, 0.002, 0.0)),
-        _link("thigh", g.thigh_mass_kg, -l1 / 2, _rod_inertia(g.thigh_mass_kg, l1), _cyl(l1)),
-        _link("shank", g.shank_mass_kg, -l2 / 2, _rod_inertia(g.shank_mass_kg, l2), _cyl(l2)),
-        _link("foot", g.foot_mass_kg, -g.ankle_height_m / 2,
+        _link(thigh, g.thigh_mass_kg, -l1 / 2, _rod_inertia(g.thigh_mass_kg, l1), _cyl(l1)),
+        _link(shank, g.shank_mass_kg, -l2 / 2, _rod_inertia(g.shank_mass_kg, l2), _cyl(l2)),
+        _link(foot, g.foot_mass_kg, -g.ankle_height_m / 2,
               _box_inertia(g.foot_mass_kg, lf, 0.01, max(g.ankle_height_m, 1e-3)),
               f'<origin xyz="{lf / 2:.6g} 0 {-g.ankle_height_m / 2:.6g}" rpy="0 0 0"/>\n'
               f'      <geometry><box size="{lf:.6g} 0.01 {max(g.ankle_height_m, 1e-3):.6g}"/></geometry>',
               com_x=lf / 2),
     ]
     limit = 'effort="10" velocity="100"'
-    joints = f"""  <joint name="{ROD_JOINT}" type="prismatic">
-    <parent link="{BASE_LINK}"/>
-    <child link="dcdea_rod"/>
+    joints = f"""  <joint name="{rod_joint}" type="prismatic">
+    <parent link="{base}"/>
+    <child link="{rod}"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
     <limit lower="{-g.rod_height_m / 2:.6g}" upper="{g.rod_height_m / 2:.6g}" {limit}/>
   </joint>
 """
-    joints += _mimic_joint("hip_joint", BASE_LINK, "thigh", "0", hip_k, limit)
-    joints += f"""  <joint name="{KNEE_JOINT}" type="revolute">
-    <parent link="thigh"/>
-    <child link="shank"/>
+    joints += _mimic_joint(joint_prefix + HIP_JOINT_NAME, base, thigh, "0", hip_k, limit, knee)
+    joints += f"""  <joint name="{knee}" type="revolute">
+    <parent link="{thigh}"/>
+    <child link="{shank}"/>
     <origin xyz="0 0 {-l1:.6g}" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
     <limit lower="0" upper="3.0" {limit}/>
     <dynamics damping="0" friction="0"/>
   </joint>
 """
-    joints += _mimic_joint("ankle_joint", "shank", "foot", f"{-l2:.6g}", ankle_k, limit)
+    joints += _mimic_joint(joint_prefix + ANKLE_JOINT_NAME, shank, foot, f"{-l2:.6g}", ankle_k, limit, knee)
     return (f'<?xml version="1.0"?>\n'
             f'<!-- Generated by dcdea_ros.urdf_gen from the leg parameters; do not edit by hand. -->\n'
             f'<robot name={quoteattr(robot_name)}>\n' + "".join(links) + joints + "</robot>\n")
+
+
+def device_prefix(namespace: str) -> str:
+    """The joint and frame prefix of the device under ``namespace`` in a shared TF tree:
+    ``leg_left/`` for ``/leg_left`` (TF's usual ``frame_prefix`` form), ``""`` for none."""
+    ns = namespace.strip("/")
+    return f"{ns}/" if ns else ""
+
+
+def device_setup(namespace: str, scene: str = DEFAULT_SCENE) -> dict[str, Any]:
+    """What a launch file needs for one device (ROS-free, so tests run it): the sim_node
+    parameters that name its joints and frames, and the URDF with the same names for its
+    robot_state_publisher."""
+    from sim_core.scene import load_scene
+
+    prefix = device_prefix(namespace)
+    return {"namespace": namespace.strip("/"), "prefix": prefix,
+            "sim_params": {"scene": scene, "joint_prefix": prefix, "frame_prefix": prefix},
+            "robot_description": generate_urdf(load_scene(scene).params, joint_prefix=prefix, frame_prefix=prefix)}
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", default=DEFAULT_SCENE, help="scene whose leg parameters to use")
     ap.add_argument("-o", "--output", default="-", help="output file ('-' = stdout)")
+    ap.add_argument("--joint-prefix", default="", help="prefix of every joint name (sim_node's joint_prefix)")
+    ap.add_argument("--frame-prefix", default="", help="prefix of every link name (sim_node's frame_prefix)")
     args = ap.parse_args(argv)
     from sim_core.scene import load_scene
 
-    text = generate_urdf(load_scene(args.scene).params)
+    text = generate_urdf(load_scene(args.scene).params, joint_prefix=args.joint_prefix,
+                         frame_prefix=args.frame_prefix)
     if args.output == "-":
         sys.stdout.write(text)
     else:

@@ -14,9 +14,12 @@ from launch_ros.actions import Node
 def generate_launch_description():
     share = get_package_share_directory("dcdea_ros")
     return LaunchDescription([
-        DeclareLaunchArgument("namespace", default_value=""),
-        DeclareLaunchArgument("scene", default_value="leg_energy_recovery"),
-        DeclareLaunchArgument("preset", default_value="leg_energy_recovery"),
+        DeclareLaunchArgument("namespace", default_value="",
+                              description='device namespace (e.g. leg_left); empty = the root namespace'),
+        DeclareLaunchArgument("scene", default_value="leg_energy_recovery",
+                              description='scene name (config/scenes) or a scene YAML path'),
+        DeclareLaunchArgument("preset", default_value="leg_energy_recovery",
+                              description='controller preset ("" = the controller.yaml fields)'),
         Node(package="dcdea_ros", executable="sim_node", name="dcdea_sim",
              namespace=LaunchConfiguration("namespace"), output="screen",
              parameters=[os.path.join(share, "config", "ros", "sim.yaml"),

@@ -16,12 +16,18 @@ from launch_ros.parameter_descriptions import ParameterValue
 def generate_launch_description():
     share = get_package_share_directory("dcdea_ros")
     return LaunchDescription([
-        DeclareLaunchArgument("namespace", default_value=""),
-        DeclareLaunchArgument("scene", default_value="leg_energy_recovery"),
-        DeclareLaunchArgument("real_time_factor", default_value="0.0"),
-        DeclareLaunchArgument("control_rate_hz", default_value="1000.0"),
-        DeclareLaunchArgument("controller_rate_hz", default_value="1000.0"),
-        DeclareLaunchArgument("period_steps", default_value="1"),
+        DeclareLaunchArgument("namespace", default_value="",
+                              description='device namespace (e.g. leg_left); empty = the root namespace'),
+        DeclareLaunchArgument("scene", default_value="leg_energy_recovery",
+                              description='scene name (config/scenes) or a scene YAML path'),
+        DeclareLaunchArgument("real_time_factor", default_value="0.0",
+                              description='simulated seconds per wall second; 0 = as fast as possible'),
+        DeclareLaunchArgument("control_rate_hz", default_value="1000.0",
+                              description='model steps per simulated second [Hz]'),
+        DeclareLaunchArgument("controller_rate_hz", default_value="1000.0",
+                              description='controller publish rate [Hz] (period_steps = control_rate_hz / this)'),
+        DeclareLaunchArgument("period_steps", default_value="1",
+                              description='control steps per lockstep handshake'),
         Node(package="dcdea_ros", executable="sim_node", name="dcdea_sim",
              namespace=LaunchConfiguration("namespace"), output="screen",
              parameters=[os.path.join(share, "config", "ros", "lockstep_sim.yaml"), {

@@ -1,19 +1,24 @@
-"""Two devices side by side (/leg_left, /leg_right), each with its own controller."""
+"""Two devices side by side (default /leg_left, /leg_right), each with its own controller and, when
+installed, robot_state_publisher (devices.launch.py with two namespaces).
+
+ros2 launch dcdea_ros two_devices.launch.py namespaces:=leg_a,leg_b scene:=leg_squat controller_rate_hz:=100.0
+"""
 import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch_ros.actions import Node
+from launch.actions import DeclareLaunchArgument, IncludeLaunchDescription
+from launch.launch_description_sources import PythonLaunchDescriptionSource
+from launch.substitutions import LaunchConfiguration
 
 
 def generate_launch_description():
-    share = get_package_share_directory("dcdea_ros")
-    sim_yaml = os.path.join(share, "config", "ros", "sim.yaml")
-    ctl_yaml = os.path.join(share, "config", "ros", "controller.yaml")
-    nodes = []
-    for ns in ("leg_left", "leg_right"):
-        nodes.append(Node(package="dcdea_ros", executable="sim_node", name="dcdea_sim", namespace=ns,
-                          output="screen", parameters=[sim_yaml, {"joint_prefix": f"{ns}_"}]))
-        nodes.append(Node(package="dcdea_ros", executable="controller_node", name="dcdea_controller",
-                          namespace=ns, output="screen", parameters=[ctl_yaml]))
-    return LaunchDescription(nodes)
+    devices = os.path.join(get_package_share_directory("dcdea_ros"), "launch", "devices.launch.py")
+    args = (("namespaces", "leg_left,leg_right", "the two device namespaces, comma-separated"),
+            ("scene", "leg_energy_recovery", "scene of both devices"),
+            ("controller_rate_hz", "1000.0", "command publish rate of both controllers [Hz]"),
+            ("robot_state_publisher", "auto", "auto | true | false (see devices.launch.py)"))
+    return LaunchDescription(
+        [DeclareLaunchArgument(name, default_value=default, description=text) for name, default, text in args]
+        + [IncludeLaunchDescription(PythonLaunchDescriptionSource(devices),
+                                    launch_arguments={name: LaunchConfiguration(name) for name, _, _ in args}.items())])

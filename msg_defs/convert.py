@@ -66,9 +66,12 @@ def _header(stamp_ns: int, frame_id: str) -> Header:
     return Header(stamp=stamp_from_ns(stamp_ns), frame_id=frame_id)
 
 
-def rod_state_message(values: Mapping[str, float], stamp_ns: int, joint_prefix: str = "") -> JointState:
+def rod_state_message(values: Mapping[str, float], stamp_ns: int, joint_prefix: str = "",
+                      frame_prefix: str = "") -> JointState:
+    """Rod joint state; names follow the device's URDF: ``joint_prefix`` + the rod joint, frame
+    ``frame_prefix`` + the root link (see ``device_names``)."""
     return JointState(
-        header=_header(stamp_ns, BASE_FRAME_ID),
+        header=_header(stamp_ns, frame_prefix + BASE_FRAME_ID),
         name=[joint_prefix + ROD_JOINT_NAME],
         position=[float(values["stroke_m"])],
         velocity=[float(values["velocity_m_per_s"])],
@@ -97,10 +100,10 @@ def state_message(values: Mapping[str, float]) -> Float64MultiArray:
 
 
 def output_messages(values: Mapping[str, float], stamp_ns: int, has_leg: bool,
-                    joint_prefix: str = "") -> dict[str, Any]:
+                    joint_prefix: str = "", frame_prefix: str = "") -> dict[str, Any]:
     """Every data output for one publish instant, keyed by topic key (no diagnostics, no clock)."""
     msgs: dict[str, Any] = dict(scalar_messages(values))
-    msgs["rod_state"] = rod_state_message(values, stamp_ns, joint_prefix)
+    msgs["rod_state"] = rod_state_message(values, stamp_ns, joint_prefix, frame_prefix)
     msgs["state"] = state_message(values)
     if has_leg:
         msgs["joint_states"] = joint_state_message(values, stamp_ns, joint_prefix)
@@ -114,9 +117,9 @@ class OutputMessages:
     saves most of the per-message construction cost. ``fill`` returns {topic key: message}.
     """
 
-    def __init__(self, has_leg: bool, joint_prefix: str = ""):
+    def __init__(self, has_leg: bool, joint_prefix: str = "", frame_prefix: str = ""):
         proto = {label: 0.0 for label, _ in STATE_FIELDS}
-        self._msgs = output_messages(proto, 0, has_leg, joint_prefix)
+        self._msgs = output_messages(proto, 0, has_leg, joint_prefix, frame_prefix)
         self._scalars = [(self._msgs[key], label) for key, label in SCALAR_LABELS.items()]
         self._labels = [label for label, _ in STATE_FIELDS]
         self._stamped = [self._msgs["rod_state"]] + ([self._msgs["joint_states"]] if has_leg else [])

@@ -29,6 +29,11 @@ __all__ = [
     "BASE_FRAME_ID",
     "ROD_JOINT_NAME",
     "KNEE_JOINT_NAME",
+    "ROD_LINK_NAME",
+    "LEG_LINK_NAMES",
+    "HIP_JOINT_NAME",
+    "ANKLE_JOINT_NAME",
+    "device_names",
     "CHANNELS",
 ]
 
@@ -41,6 +46,22 @@ BASE_FRAME_ID = "dcdea_base"
 ROD_JOINT_NAME = "dcdea_rod_joint"
 #: Revolute knee joint of the three-segment leg (position = knee angle [rad]).
 KNEE_JOINT_NAME = "knee_joint"
+#: The other links and joints of the leg's URDF (dcdea_ros.urdf_gen); hip and ankle mimic the knee.
+ROD_LINK_NAME = "dcdea_rod"
+LEG_LINK_NAMES = ("thigh", "shank", "foot")
+HIP_JOINT_NAME = "hip_joint"
+ANKLE_JOINT_NAME = "ankle_joint"
+
+
+def device_names(joint_prefix: str = "", frame_prefix: str = "") -> dict[str, str]:
+    """The URDF names a device publishes, with its prefixes: the rod_state frame (``base_frame``),
+    the rod_state joint (``rod_joint``) and the joint_states joint (``knee_joint``). One rule for
+    the node (msg_defs.convert), the URDF (dcdea_ros.urdf_gen) and the launch files: a URDF
+    generated with ``--joint-prefix J --frame-prefix F`` matches a sim_node run with
+    ``joint_prefix:=J frame_prefix:=F``; with robot_state_publisher's own ``frame_prefix`` use an
+    unprefixed URDF and give the node the same ``frame_prefix``."""
+    return {"base_frame": frame_prefix + BASE_FRAME_ID, "rod_joint": joint_prefix + ROD_JOINT_NAME,
+            "knee_joint": joint_prefix + KNEE_JOINT_NAME}
 
 
 @dataclass(frozen=True)

@@ -82,13 +82,39 @@ def test_launch_files_use_only_plain_launch_ros_nodes_and_installed_files():
         tree = ast.parse(path.read_text())
         imports = {n.module.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
         imports |= {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
-        assert imports <= {"launch", "launch_ros", "ament_index_python", "os"}, (path.name, imports)
+        assert imports <= {"launch", "launch_ros", "ament_index_python", "os", "dcdea_ros"}, (path.name, imports)
         for call in (n for n in ast.walk(tree) if isinstance(n, ast.Call)):
-            for kw in call.keywords:
-                if kw.arg == "executable":
-                    assert kw.value.value in executables(), (path.name, kw.value.value)
+            kws = {kw.arg: kw.value for kw in call.keywords}
+            package = kws.get("package")
+            if "executable" in kws and isinstance(package, ast.Constant) and package.value == "dcdea_ros":
+                assert kws["executable"].value in executables(), (path.name, kws["executable"].value)
+            if getattr(call.func, "id", None) == "DeclareLaunchArgument":
+                assert "description" in kws, (path.name, ast.unparse(call))
         for cfg in re.findall(r'"(\w+\.yaml)"', path.read_text()):
             assert (REPO / "config" / "ros" / cfg).exists(), (path.name, cfg)
+        for rviz in re.findall(r'"(\w+\.rviz)"', path.read_text()):
+            assert (REPO / "rviz" / rviz).exists(), (path.name, rviz)
+
+
+def test_launch_files_declare_their_arguments_and_two_devices_passes_them_on():
+    """two_devices takes namespaces, scene and controller rate; devices.launch.py declares every
+    argument two_devices passes to it."""
+    def declared(path):
+        text = (REPO / "launch" / path).read_text()
+        return (set(re.findall(r'\("(\w+)", "[^"]*", "', text))
+                | set(re.findall(r'DeclareLaunchArgument\("(\w+)"', text)))
+    two, devices = declared("two_devices.launch.py"), declared("devices.launch.py")
+    assert {"namespaces", "scene", "controller_rate_hz"} <= two <= devices, (two, devices)
+
+
+def test_package_xml_declares_what_the_launch_files_import():
+    root = ET.parse(REPO / "package.xml").getroot()
+    deps = {e.text for e in root.findall("exec_depend")}
+    for path in sorted((REPO / "launch").glob("*.launch.py")):
+        tree = ast.parse(path.read_text())
+        mods = {n.module.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+        assert mods - {"os", "dcdea_ros"} <= deps, (path.name, mods - deps)
+    assert "robot_state_publisher" in deps
 
 
 def test_package_xml_format_3_ament_python_with_run_deps():
@@ -111,3 +137,21 @@ def test_ros_requirements_list_every_wheel_the_nodes_import():
     req = ros_extra()  # setup.py's extra 'ros' is read from this same file
     assert set(req) >= {"ros-rclpy", "ros-std-msgs", "ros-sensor-msgs", "ros-rmw-fastrtps-cpp",
                         "ros-rosgraph-msgs", "ros-diagnostic-msgs", "ros-std-srvs"}
+
+
+def test_recorder_help_schema_matches_the_recorders_declarations():
+    """RECORDER_PARAMS (recorder --help, docs/ROS_NODES.md) names what Recorder.__init__ declares,
+    with the same defaults (an empty string array is declared as [""], read as empty)."""
+    from dcdea_ros.bag_io import DEFAULT_CHUNK_INTERVAL_S
+    from dcdea_ros.ros_params import RECORDER_PARAMS
+    tree = ast.parse((REPO / "dcdea_ros" / "recorder.py").read_text())
+    declared = {}
+    for call in (n for n in ast.walk(tree) if isinstance(n, ast.Call)):
+        if getattr(call.func, "attr", None) == "declare_parameter":
+            name, default = call.args[0].value, call.args[1]
+            if isinstance(default, ast.Name) and default.id == "DEFAULT_CHUNK_INTERVAL_S":
+                declared[name] = DEFAULT_CHUNK_INTERVAL_S
+            else:
+                value = ast.literal_eval(default)
+                declared[name] = tuple(v for v in value if v) if isinstance(value, list) else value
+    assert declared == {p.name: p.default for p in RECORDER_PARAMS}

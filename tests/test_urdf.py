@@ -33,7 +33,8 @@ def rot(axis: np.ndarray, angle: float) -> np.ndarray:
     return np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
 
 
-def forward_kinematics(robot: ET.Element, positions: dict[str, float]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def forward_kinematics(robot: ET.Element, positions: dict[str, float],
+                       root: str = api.BASE_FRAME_ID) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """World pose (R, p) of every link, as robot_state_publisher computes it (mimic joints included)."""
     joints = {j.get("name"): j for j in robot.iter("joint")}
 
@@ -46,8 +47,8 @@ def forward_kinematics(robot: ET.Element, positions: dict[str, float]) -> dict[s
     children = {j.find("parent").get("link"): [] for j in joints.values()}
     for j in joints.values():
         children[j.find("parent").get("link")].append(j)
-    poses = {api.BASE_FRAME_ID: (np.eye(3), np.zeros(3))}
-    stack = [api.BASE_FRAME_ID]
+    poses = {root: (np.eye(3), np.zeros(3))}
+    stack = [root]
     while stack:
         link = stack.pop()
         R, p = poses[link]
@@ -98,8 +99,8 @@ def test_urdf_is_a_valid_tree_for_robot_state_publisher():
     for link in robot.iter("link"):
         inertial = link.find("inertial")
         assert float(inertial.find("mass").get("value")) >= 0
-        I = inertial.find("inertia")
-        ixx, iyy, izz = (float(I.get(k)) for k in ("ixx", "iyy", "izz"))
+        inertia = inertial.find("inertia")
+        ixx, iyy, izz = (float(inertia.get(k)) for k in ("ixx", "iyy", "izz"))
         assert ixx > 0 and iyy > 0 and izz > 0 and ixx + iyy >= izz and iyy + izz >= ixx  # triangle inequality
 
 
@@ -151,3 +152,43 @@ def test_unequal_segments_are_exact_at_the_rest_flexion():
     poses = forward_kinematics(robot, {api.KNEE_JOINT_NAME: params.leg.knee_flexion_at_rest_rad})
     assert poses["foot"][1][0] == pytest.approx(0.0, abs=1e-9)
     np.testing.assert_allclose(poses["foot"][0], np.eye(3), atol=1e-9)
+
+
+def _movable_unmimicked(robot: ET.Element) -> set[str]:
+    return {j.get("name") for j in robot.iter("joint") if j.get("type") != "fixed" and j.find("mimic") is None}
+
+
+def _root_link(robot: ET.Element) -> str:
+    children = {j.find("child").get("link") for j in robot.iter("joint")}
+    roots = [link.get("name") for link in robot.iter("link") if link.get("name") not in children]
+    assert len(roots) == 1, roots
+    return roots[0]
+
+
+@pytest.mark.parametrize("namespace", ["", "leg_left", "/robots/leg_right"])
+def test_prefixed_urdf_names_are_the_names_the_device_publishes(namespace):
+    """device_setup: the sim_node's prefixes and the URDF agree (the published names come from
+    msg_defs.convert, checked against a real node in tests/ros/test_tf_names.py)."""
+    from msg_defs.convert import output_messages
+    d = urdf_gen.device_setup(namespace)
+    robot = parse(d["robot_description"])
+    prefix = d["prefix"]
+    assert prefix == (namespace.strip("/") + "/" if namespace else "")
+    names = {link.get("name") for link in robot.iter("link")} | {j.get("name") for j in robot.iter("joint")}
+    assert all(n.startswith(prefix) for n in names)
+    values = {label: 0.1 for label, _ in api.STATE_FIELDS}
+    msgs = output_messages(values, 0, True, d["sim_params"]["joint_prefix"], d["sim_params"]["frame_prefix"])
+    published = set(msgs["joint_states"].name) | set(msgs["rod_state"].name)
+    assert published == _movable_unmimicked(robot)  # every driven joint has a state, and only those
+    rod = next(j for j in robot.iter("joint") if j.get("name") == msgs["rod_state"].name[0])
+    assert msgs["rod_state"].header.frame_id == rod.find("parent").get("link") == _root_link(robot)
+    for mimic in robot.iter("mimic"):
+        assert mimic.get("joint") in set(msgs["joint_states"].name)
+    # the same kinematics as the unprefixed URDF
+    plain = parse(urdf_gen.generate_urdf(load_scene(urdf_gen.DEFAULT_SCENE).params))
+    fk_plain = forward_kinematics(plain, {api.KNEE_JOINT_NAME: 1.0, api.ROD_JOINT_NAME: 0.001})
+    fk = forward_kinematics(robot, {prefix + api.KNEE_JOINT_NAME: 1.0, prefix + api.ROD_JOINT_NAME: 0.001},
+                            root=prefix + api.BASE_FRAME_ID)
+    assert len(fk) == len(fk_plain) == 5
+    for link, (R, p) in fk_plain.items():
+        np.testing.assert_allclose(fk[prefix + link][1], p, atol=1e-12)
