@@ -79,7 +79,10 @@ SIM_PARAMS: tuple[NodeParam, ...] = (
               "of catching up", 0.001, 60.0),
     NodeParam("realtime_priority", 0, "1", "SCHED_FIFO priority of the stepping thread (1-99; needs "
               "CAP_SYS_NICE); 0 = normal scheduling", 0, 99, read_only=True),
-    NodeParam("joint_prefix", "", "", "prefix of the joint names in joint_states and rod_state", read_only=True),
+    NodeParam("joint_prefix", "", "", "prefix of the joint names in joint_states and rod_state (the URDF's, "
+              "urdf_gen --joint-prefix)", read_only=True),
+    NodeParam("frame_prefix", "", "", "prefix of the rod_state frame_id (the URDF's links, urdf_gen --frame-prefix, "
+              "or robot_state_publisher's frame_prefix)", read_only=True),
     NodeParam("warn_throttle_s", 1.0, "s", "minimum wall time between two warnings of the same kind",
               0.0, 3600.0),
 )
@@ -161,7 +164,8 @@ class SimNode(Node):
         self.last_event = None
         self._window = {"wall": time.monotonic(), "steps": 0, "published": 0, "cpu": time.process_time()}
         self._last_good_values: dict[str, float] | None = None
-        self._out_msgs = convert.OutputMessages(self.scene.has_leg, self.cfg["joint_prefix"])
+        self._out_msgs = convert.OutputMessages(self.scene.has_leg, self.cfg["joint_prefix"],
+                                                self.cfg["frame_prefix"])
 
         self._pubs = {t.key: self.create_publisher(Float64, t.name, qos_for(t)) for t in SCALAR_OUTPUTS}
         from diagnostic_msgs.msg import DiagnosticArray
