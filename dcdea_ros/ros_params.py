@@ -245,3 +245,54 @@ def program_help(prog: str) -> str:
         lines += ["", "Unknown parameter names are an error (exit 2)."]
     lines += ["", "Topics and behaviour: docs/ROS_NODES.md."]
     return "\n".join(lines)
+
+
+def params_files(argv: list[str]) -> list[str]:
+    """The ``--params-file FILE`` arguments inside ``--ros-args`` sections of ``argv``."""
+    files, in_ros = [], False
+    for i, arg in enumerate(argv):
+        if arg == "--ros-args":
+            in_ros = True
+        elif arg == "--":
+            in_ros = False
+        elif in_ros and arg == "--params-file" and i + 1 < len(argv):
+            files.append(argv[i + 1])
+    return files
+
+
+def node_key_matches(key: str, fqn: str) -> bool:
+    """Whether a params file's node key (``/ns/node``, ``node``, with ``*`` = one name and
+    ``**`` = any number of them, as rcl reads it) selects the node named ``fqn``."""
+    import re
+
+    tokens = [t for t in ("/" + key.lstrip("/")).split("/") if t]
+    pattern = "".join("(?:/[^/]+)*" if t == "**" else "/[^/]+" if t == "*" else "/" + re.escape(t).replace(
+        r"\*", "[^/]*") for t in tokens)
+    return re.fullmatch(pattern or "/", fqn) is not None
+
+
+def unmatched_params_file_keys(fqn: str, argv: list[str]) -> list[tuple[str, str]]:
+    """(file, key) of every node key in the params files of ``argv`` that does not select the
+    node ``fqn``: rcl silently ignores those sections (a mistyped node name or namespace)."""
+    import yaml
+
+    out = []
+    for path in params_files(argv):
+        try:
+            with open(path) as f:
+                doc = yaml.safe_load(f)
+        except (OSError, yaml.YAMLError):
+            continue  # rclpy.init has already refused an unreadable or malformed file
+        if isinstance(doc, dict):
+            out += [(path, str(key)) for key in doc if not node_key_matches(str(key), fqn)]
+    return out
+
+
+def warn_unmatched_params_file_keys(node, argv: list[str]) -> list[tuple[str, str]]:
+    """One WARN line per params-file node key that selects no node of this program."""
+    fqn = node.get_fully_qualified_name()
+    found = unmatched_params_file_keys(fqn, argv)
+    for path, key in found:
+        node.get_logger().warning(f"params file {path}: node key {key!r} does not match this node ({fqn}); "
+                                  f"its parameters are not applied here")
+    return found

@@ -157,6 +157,8 @@ def run_node(prog: str, make_node: Callable, argv: list[str] | None = None, *,
         except Exception as exc:  # noqa: BLE001 - rclpy's parameter exceptions name the parameter
             print(f"{prog}: error: {type(exc).__name__}: {exc}", file=sys.stderr)
             return 2
+        from dcdea_ros.ros_params import warn_unmatched_params_file_keys
+        warn_unmatched_params_file_keys(node, argv)
         if stop_requested():
             return 0
         executor = SingleThreadedExecutor()
