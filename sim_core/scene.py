@@ -34,17 +34,19 @@ _DRIVE_KEYS = {"preset", "kind", "amplitude_v", "frequency_hz", "duty_ratio_top"
 
 
 def config_dir() -> Path:
-    """config/ of the source tree, or share/dcdea_ros/config of an install, or $DCDEA_CONFIG_DIR."""
+    """$DCDEA_CONFIG_DIR, or config/ of the source tree, or share/dcdea_ros/config of the first
+    prefix of a sourced workspace ($AMENT_PREFIX_PATH, in its order) that has one, or the one
+    under sys.prefix (a pip install): a stray copy under sys.prefix never shadows the workspace."""
+    import sys
+
     env = os.environ.get("DCDEA_CONFIG_DIR")
     candidates = [Path(env)] if env else []
     here = Path(__file__).resolve().parent
     candidates.append(here.parent / "config")
-    import sys
-
-    candidates.append(Path(sys.prefix) / "share" / "dcdea_ros" / "config")
     for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
         if prefix:
             candidates.append(Path(prefix) / "share" / "dcdea_ros" / "config")
+    candidates.append(Path(sys.prefix) / "share" / "dcdea_ros" / "config")
     for c in candidates:
         if (c / "scenes").is_dir():
             return c

@@ -81,3 +81,24 @@ def test_lib_executable_runs_from_the_install_and_finds_installed_config(prefix,
     module, config, share = r.stdout.split()
     assert module.startswith(str(prefix)) and Path(share) == prefix / "share" / "dcdea_ros"
     assert Path(config) == prefix / "share" / "dcdea_ros" / "config"
+
+
+def test_config_dir_prefers_the_sourced_workspace_over_a_stray_copy_under_sys_prefix(tmp_path, monkeypatch):
+    """A colcon workspace user with an old pip install in the interpreter's prefix gets the
+    workspace's scenes ($AMENT_PREFIX_PATH order), not the stray share/dcdea_ros/config."""
+    from sim_core import scene
+
+    def config(root):
+        (root / "share" / "dcdea_ros" / "config" / "scenes").mkdir(parents=True)
+        return root / "share" / "dcdea_ros" / "config"
+
+    stray, underlay, overlay = config(tmp_path / "sys_prefix"), config(tmp_path / "underlay"), config(tmp_path / "ws")
+    monkeypatch.setattr(scene, "__file__", str(tmp_path / "site" / "sim_core" / "scene.py"))  # not a source tree
+    monkeypatch.setattr(sys, "prefix", str(tmp_path / "sys_prefix"))
+    monkeypatch.delenv("DCDEA_CONFIG_DIR", raising=False)
+    monkeypatch.setenv("AMENT_PREFIX_PATH", os.pathsep.join([str(tmp_path / "ws"), str(tmp_path / "underlay")]))
+    assert scene.config_dir() == overlay
+    monkeypatch.setenv("AMENT_PREFIX_PATH", str(tmp_path / "nothing_here"))
+    assert scene.config_dir() == stray  # a pip install without a workspace
+    monkeypatch.setenv("DCDEA_CONFIG_DIR", str(underlay))
+    assert scene.config_dir() == underlay
