@@ -9,19 +9,20 @@
   recorder, bringup), below.
 * ``entry``: what the console scripts call (signal rule first, ``--help``, then the program).
 
-The signal rule. SIGINT and SIGTERM never raise: the first one sets a flag, the program finishes
-the phase it is in and shuts down in order; any later one (the terminal sends SIGINT to the whole
-process group and ``ros2 run`` or launch forwards it again, users press Ctrl-C twice) is counted
-and otherwise ignored, so nothing is interrupted half-way (a thread join, rclpy's handle
-destruction) and the exit status is 0 with no traceback. rclpy's own handlers are not installed
-(``SignalHandlerOptions.NO``): they shut the context down from the signal and let a second
-signal raise KeyboardInterrupt wherever the main thread is. At the very end the two signals are
-set to SIG_IGN: Python's finalization puts a Python-level handler back to SIG_DFL, and a signal
-then would kill the exiting process with a signal status. The console scripts install the rule
-before importing anything heavy; ``python -m dcdea_ros.sim_node`` installs it in ``run_node``
-(after the imports; a signal during those imports is Python's default KeyboardInterrupt).
-Before any of our code runs (the interpreter's own start-up, a few ms) the process has Python's
-default behaviour.
+The signal rule. SIGINT and SIGTERM never raise KeyboardInterrupt: the first one sets a flag and
+the program shuts down in order (during the imports of a console script and while run_node
+builds the node, where nothing needs an orderly stop yet, it ends that start-up at once); any
+later one (the terminal sends SIGINT to the whole process group and ``ros2 run`` or launch
+forwards it again, users press Ctrl-C twice) is counted and otherwise ignored, so nothing is
+interrupted half-way (a thread join, rclpy's handle destruction) and the exit status is 0 with
+no traceback. rclpy's own handlers are not installed (``SignalHandlerOptions.NO``): they shut
+the context down from the signal and let a second signal raise KeyboardInterrupt wherever the
+main thread is. At the very end the two signals are set to SIG_IGN: Python's finalization puts
+a Python-level handler back to SIG_DFL, and a signal then would kill the exiting process with a
+signal status. The console scripts install the rule before importing anything heavy;
+``python -m dcdea_ros.sim_node`` installs it in ``run_node`` (after the imports; a signal during
+those imports is Python's default KeyboardInterrupt). Before any of our code runs (the
+interpreter's own start-up, a few ms) the process has Python's default behaviour.
 """
 
 from __future__ import annotations
@@ -46,11 +47,14 @@ class _Stop:
     signum: int | None = None  # the first stop signal
     count = 0
     installed = False
-    raising = False  # only while a console script imports the program (nothing to clean up yet)
+    # while a console script imports the program or run_node builds the node (numba may compile
+    # for many seconds on a first start): the first signal raises _Interrupted, so Ctrl-C ends
+    # the start-up at once; there is nothing to stop yet (the stepping thread starts later)
+    raising = False
 
 
-class _ImportInterrupted(BaseException):
-    pass
+class _Interrupted(BaseException):
+    """Raised by the first stop signal while nothing needs an orderly shutdown yet."""
 
 
 def _on_stop_signal(signum, _frame) -> None:
@@ -59,7 +63,7 @@ def _on_stop_signal(signum, _frame) -> None:
         _Stop.signum = signum
         if _Stop.raising:
             _Stop.raising = False
-            raise _ImportInterrupted()
+            raise _Interrupted()
 
 
 def install_stop_handlers() -> None:
@@ -149,14 +153,19 @@ def run_node(prog: str, make_node: Callable, argv: list[str] | None = None, *,
     try:
         if stop_requested():
             return 0
+        _Stop.raising = not stop_requested()
         try:
             node = make_node()
+        except _Interrupted:
+            return 0
         except (ConfigError, ValueError, TypeError) as exc:
             print(f"{prog}: error: {exc}", file=sys.stderr)
             return 2
         except Exception as exc:  # noqa: BLE001 - rclpy's parameter exceptions name the parameter
             print(f"{prog}: error: {type(exc).__name__}: {exc}", file=sys.stderr)
             return 2
+        finally:
+            _Stop.raising = False
         from dcdea_ros.ros_params import warn_unmatched_params_file_keys
         warn_unmatched_params_file_keys(node, argv)
         if stop_requested():
@@ -198,7 +207,7 @@ def entry(prog: str) -> int:
                 print(program_help(prog))
                 return 0
             module = importlib.import_module(PROGRAMS[prog])
-        except _ImportInterrupted:
+        except _Interrupted:
             return 0
         finally:
             _Stop.raising = False
