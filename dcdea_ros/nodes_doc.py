@@ -6,6 +6,7 @@ python -m dcdea_ros.nodes_doc --write docs/ROS_NODES.md
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -116,12 +117,37 @@ controller_node (+ a summary listener) in one process and one executor on built-
 """
 
 
+def rest_values() -> list[tuple[str, float, float | None]]:
+    """(scene, stroke at rest [m], knee flexion at rest [rad] or None): what sim_node publishes at
+    t = 0 and keeps publishing with both supplies at 0 V (the scene's initial state)."""
+    from sim_core.scene import list_scenes, load_scene
+    from sim_core.simulator import Simulator
+
+    rows = []
+    for name in list_scenes():
+        scene = load_scene(name)
+        o = Simulator(scene).outputs()
+        rows.append((name, o.stroke_m, o.knee_angle_rad if scene.has_leg else None))
+    return rows
+
+
+def rest_table() -> str:
+    lines = ["### Rest values per scene", "",
+             "What `dcdea/stroke` and `joint_states` read at rest (t = 0, both supplies at 0 V; computed from "
+             "`sim_core`). The stroke is measured from the centred position (d = 0, the two cones symmetric); "
+             "the rod's weight and the load move the rest position away from it.", "",
+             "| Scene | Stroke at rest [mm] | Knee flexion at rest [deg] |", "|---|---|---|"]
+    for name, stroke, knee in rest_values():
+        lines.append(f"| `{name}` | {stroke * 1e3:+.3f} | {'-' if knee is None else f'{math.degrees(knee):.2f}'} |")
+    return "\n".join(lines) + "\n\n"
+
+
 def render() -> str:
     from dcdea_ros.controller_node import CONTROLLER_PARAMS
     from dcdea_ros.ros_params import RECORDER_PARAMS, params_markdown
     from dcdea_ros.sim_node import SIM_PARAMS
-    return (_INTRO + params_markdown(SIM_PARAMS) + _CTL + params_markdown(CONTROLLER_PARAMS) + _REC
-            + params_markdown(RECORDER_PARAMS) + _BRINGUP)
+    return (_INTRO + params_markdown(SIM_PARAMS) + "\n" + rest_table() + _CTL + params_markdown(CONTROLLER_PARAMS)
+            + _REC + params_markdown(RECORDER_PARAMS) + _BRINGUP)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -169,7 +169,10 @@ TOPICS: tuple[TopicSpec, ...] = (
               "clamped to [0, max_voltage_v]; ramps to 0 V after command_timeout_s without a command."),
     TopicSpec("bottom_voltage_cmd", "dcdea/bottom/voltage_cmd", "std_msgs/msg/Float64", "V", "in", COMMAND_QOS,
               "Commanded supply voltage of the bottom membrane; same rules as the top."),
-    _scalar("stroke", "dcdea/stroke", "m", "stroke_m", "Rod displacement from the rest position, up positive."),
+    _scalar("stroke", "dcdea/stroke", "m", "stroke_m",
+            "Rod displacement d from the centred position (d = 0: the two cones symmetric), up positive. "
+            "Not 0 at rest: the rod's weight and any load move the rest position (rest values per scene: "
+            "docs/ROS_NODES.md)."),
     _scalar("velocity", "dcdea/velocity", "m/s", "velocity_m_per_s", "Rod velocity, up positive."),
     _scalar("top_current", "dcdea/top/current", "A", "current_a[0]", "Supply current into the top membrane's port."),
     _scalar("bottom_current", "dcdea/bottom/current", "A", "current_a[1]",
