@@ -165,6 +165,8 @@ RECORDER_PARAMS: tuple[NodeParam, ...] = (
     NodeParam("fsync", False, "", "fsync the bag file at every chunk flush", read_only=True),
 )
 
+#: node programs whose --help is program_help (bringup has its own argparse help)
+HELP_PROGRAMS = ("sim_node", "controller_node", "recorder")
 _USAGE = {
     "sim_node": ("dcdea_sim", "dcdea_sim_node"),
     "controller_node": ("dcdea_controller", "dcdea_controller_node"),

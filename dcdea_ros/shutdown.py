@@ -113,10 +113,17 @@ def spin_until_shutdown(executor, poll_s: float = SHUTDOWN_POLL_S) -> None:
 
 def init_ros(prog: str, argv: list[str], **kwargs) -> bool:
     """Install the stop rule, then rclpy.init without rclpy's signal handlers; False (after a
-    one-line message on stderr) for bad ROS arguments."""
+    one-line message on stderr) for bad ROS arguments. ``-h`` / ``--help`` for a node program:
+    its help, then SystemExit(0) before anything starts (so ``python -m dcdea_ros.recorder
+    --help`` is right too, not only the console script)."""
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
+    from dcdea_ros.ros_params import HELP_PROGRAMS, program_help
+
+    if prog in HELP_PROGRAMS and wants_help(argv):
+        print(program_help(prog))
+        raise SystemExit(0)
     install_stop_handlers()
     kwargs["signal_handler_options"] = SignalHandlerOptions.NO
     try:
@@ -201,7 +208,7 @@ def entry(prog: str) -> int:
     try:
         _Stop.raising = _Stop.signum is None
         try:
-            if wants_help(sys.argv) and prog in ("sim_node", "controller_node", "recorder"):
+            if wants_help(sys.argv) and prog in ("sim_node", "controller_node", "recorder"):  # HELP_PROGRAMS
                 _Stop.raising = False
                 from dcdea_ros.ros_params import program_help
                 print(program_help(prog))

@@ -131,9 +131,12 @@ def test_help_prints_parameters_and_starts_nothing(tmp_path):
                "bringup": SIM_PARAMS + CONTROLLER_PARAMS}
     work = tmp_path / "cwd"
     work.mkdir()
-    for prog, params in schemas.items():
+    commands = [(prog, [str(LIB / prog)]) for prog in schemas]  # as ros2 run starts them
+    commands += [(prog, [sys.executable, "-m", f"dcdea_ros.{prog}"]) for prog in schemas]
+    for prog, command in commands:
+        params = schemas[prog]
         for flag in ("--help", "-h"):
-            r = subprocess.run([str(LIB / prog), flag], cwd=work, capture_output=True, text=True, timeout=120,
+            r = subprocess.run([*command, flag], cwd=work, capture_output=True, text=True, timeout=120,
                                env={**os.environ, "PYTHONPATH": env_path})
             assert r.returncode == 0, (prog, flag, r.stdout, r.stderr)
             assert "usage:" in r.stdout, (prog, r.stdout)
