@@ -155,3 +155,16 @@ def test_recorder_help_schema_matches_the_recorders_declarations():
                 value = ast.literal_eval(default)
                 declared[name] = tuple(v for v in value if v) if isinstance(value, list) else value
     assert declared == {p.name: p.default for p in RECORDER_PARAMS}
+
+
+def test_devices_launch_gives_each_device_the_names_of_its_urdf():
+    """devices.launch.py (not runnable here: no launch_ros) passes one device_setup to both the
+    device's sim_node (its prefixes) and its robot_state_publisher (the URDF with those names)."""
+    tree = ast.parse((REPO / "launch" / "devices.launch.py").read_text())
+    nodes = {}
+    for call in (n for n in ast.walk(tree) if isinstance(n, ast.Call) and getattr(n.func, "id", None) == "Node"):
+        kws = {kw.arg: kw.value for kw in call.keywords}
+        nodes[kws["executable"].value] = ast.unparse(kws.get("parameters", ast.List(elts=[])))
+    assert "device['sim_params']" in nodes["sim_node"], nodes["sim_node"]
+    assert "device['robot_description']" in nodes["robot_state_publisher"], nodes["robot_state_publisher"]
+    assert any(isinstance(n, ast.Call) and getattr(n.func, "id", None) == "device_setup" for n in ast.walk(tree))
