@@ -34,7 +34,8 @@ import threading
 from typing import Callable
 
 __all__ = ["SHUTDOWN_POLL_S", "init_ros", "run_node", "spin_until_shutdown", "install_stop_handlers",
-           "stop_requested", "signals_received", "ignore_stop_signals", "wants_help", "entry"]
+           "stop_requested", "signals_received", "ignore_stop_signals", "prepare_exit", "wants_help",
+           "entry"]
 
 # The executor's wait is bounded so that the stop flag and the context are re-checked this often
 # (a Python signal handler runs only when the main thread is back in the interpreter, and under
@@ -90,6 +91,18 @@ def ignore_stop_signals() -> None:
         for s in STOP_SIGNALS:
             signal.signal(s, signal.SIG_IGN)
         _Stop.installed = False
+
+
+def prepare_exit() -> None:
+    """The program is done and about to return from main: ignore further stop signals, and
+    freeze the garbage collector's objects so that the interpreter's final collection does
+    not walk every start-up object (numpy, scipy, rclpy message types): that walk was most of
+    the time from Ctrl-C to exit (controller_node at load 5: 0.68 s -> 0.15 s). Only the
+    console scripts and run_node call it, as the last thing before the process ends."""
+    import gc
+
+    ignore_stop_signals()
+    gc.freeze()
 
 
 def spin_until_shutdown(executor, poll_s: float = SHUTDOWN_POLL_S) -> None:
@@ -189,7 +202,7 @@ def run_node(prog: str, make_node: Callable, argv: list[str] | None = None, *,
                 stop(node)
             node.destroy_node()
         rclpy.try_shutdown()
-        ignore_stop_signals()
+        prepare_exit()
 
 
 #: console script -> (program name, module whose main() it runs)
@@ -222,7 +235,7 @@ def entry(prog: str) -> int:
             return 0
         return module.main()
     finally:
-        ignore_stop_signals()
+        prepare_exit()
 
 
 def _console(prog: str) -> Callable[[], int]:
