@@ -16,35 +16,37 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import yaml
 from scipy.optimize import brentq
 
-from . import model
-from .params import ConfigError, ModelParams, apply_overrides, model_params_from_dict
-from .waveforms import PRESETS, Waveform
+from . import layout, loads, model
+from .layout import CapacitanceKind, ElectricalKind, ForceModel, InertiaKind, MaterialKind
+from .params import ConfigError, ModelParams, apply_overrides, finite_number, load_yaml, model_params_from_dict
+from .params import parameter_specs
+from .waveforms import Waveform, apply_drive_overrides, drive_from_dict, drive_specs
 
-__all__ = ["Scene", "load_scene", "list_scenes", "build_scene", "config_dir", "initial_state"]
+__all__ = ["Scene", "load_scene", "list_scenes", "build_scene", "config_dir", "initial_state", "override_specs",
+           "split_overrides"]
 
 _SCENE_KEYS = {"name", "description", "fidelity", "parameters", "drive", "duration_s", "dropped", "observables"}
-_DRIVE_KEYS = {"preset", "kind", "amplitude_v", "frequency_hz", "duty_ratio_top", "duty_ratio_bottom",
-               "phase_top", "phase_bottom"}
 
 
 def config_dir() -> Path:
-    """config/ of the source tree, or share/dcdea_ros/config of an install, or $DCDEA_CONFIG_DIR."""
+    """$DCDEA_CONFIG_DIR, or config/ of the source tree, or share/dcdea_ros/config of the first
+    prefix of a sourced workspace ($AMENT_PREFIX_PATH, in its order) that has one, or the one
+    under sys.prefix (a pip install): a stray copy under sys.prefix never shadows the workspace."""
+    import sys
+
     env = os.environ.get("DCDEA_CONFIG_DIR")
     candidates = [Path(env)] if env else []
     here = Path(__file__).resolve().parent
     candidates.append(here.parent / "config")
-    import sys
-
-    candidates.append(Path(sys.prefix) / "share" / "dcdea_ros" / "config")
     for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
         if prefix:
             candidates.append(Path(prefix) / "share" / "dcdea_ros" / "config")
+    candidates.append(Path(sys.prefix) / "share" / "dcdea_ros" / "config")
     for c in candidates:
         if (c / "scenes").is_dir():
             return c
@@ -94,7 +96,8 @@ def _pack(params: ModelParams) -> tuple[np.ndarray, np.ndarray, tuple]:
         "Rs": e.series_resistance_ohm, "C0": e.capacitance_f, "gamma": e.low_field_conductivity_s_per_m,
         "Eb": e.leakage_field_v_per_m,
         "m_rod": ld.rod_mass_kg, "M": ld.mass_kg, "c": ld.damping_n_s_per_m, "g": ld.gravity_m_per_s2,
-        "r_eff": g.inner_radius_m if fid.force_model == "eq7" else 0.5 * (g.inner_radius_m + g.outer_radius_m),
+        "r_eff": (g.inner_radius_m if layout.code(ForceModel, fid.force_model) == ForceModel.EQ7
+                  else 0.5 * (g.inner_radius_m + g.outer_radius_m)),
         "l1": leg.thigh_length_m, "l2": leg.shank_length_m, "h_ankle": leg.ankle_height_m,
         "m_body": leg.body_mass_kg + leg.thigh_mass_kg + leg.shank_mass_kg, "lever": leg.lever_arm_m,
         "q0": leg.knee_flexion_at_rest_rad, "b_knee": leg.knee_damping_n_m_s,
@@ -103,22 +106,22 @@ def _pack(params: ModelParams) -> tuple[np.ndarray, np.ndarray, tuple]:
         P[k] = vals[name]
     labels = ["d_m"]
     F = np.full(model.N_F, -1, dtype=np.int64)
-    F[model.F_ELECTRICAL] = ("ideal", "rc", "rc_leak").index(fid.electrical)
-    F[model.F_MATERIAL] = ("elastic", "viscous", "maxwell").index(fid.material)
-    F[model.F_CAPACITANCE] = ("constant", "deforming").index(fid.capacitance)
-    F[model.F_INERTIA] = ("quasi_static", "dynamic").index(fid.inertia)
-    F[model.F_LOAD] = ("none", "mass_dashpot", "payload", "leg").index(ld.kind)
-    F[model.F_GRAVITY] = 1 if (ld.gravity_on or ld.kind == "leg") else 0
+    F[model.F_ELECTRICAL] = layout.code(ElectricalKind, fid.electrical)
+    F[model.F_MATERIAL] = layout.code(MaterialKind, fid.material)
+    F[model.F_CAPACITANCE] = layout.code(CapacitanceKind, fid.capacitance)
+    F[model.F_INERTIA] = layout.code(InertiaKind, fid.inertia)
+    F[model.F_LOAD] = layout.code(loads.LoadKind, ld.kind)
+    F[model.F_GRAVITY] = 1 if (ld.gravity_on or loads.by_name(ld.kind).GRAVITY_ALWAYS) else 0
     F[model.F_I_D] = 0
-    if fid.inertia == "dynamic":
+    if F[model.F_INERTIA] == InertiaKind.DYNAMIC:
         F[model.F_I_V] = len(labels)
         labels.append("v_m_per_s")
-    if fid.material == "maxwell":
+    if F[model.F_MATERIAL] == MaterialKind.MAXWELL:
         F[model.F_I_XI_TOP] = len(labels)
         labels.append("xi_top")
         F[model.F_I_XI_BOTTOM] = len(labels)
         labels.append("xi_bottom")
-    if fid.electrical != "ideal":
+    if F[model.F_ELECTRICAL] != ElectricalKind.IDEAL:
         F[model.F_I_Q_TOP] = len(labels)
         labels.append("q_top_c")
         F[model.F_I_Q_BOTTOM] = len(labels)
@@ -150,46 +153,51 @@ def initial_state(P: np.ndarray, F: np.ndarray, n: int) -> np.ndarray:
     return state_at(brentq(force, lo, hi, xtol=1e-15, rtol=1e-14))
 
 
-def _drive(spec: Any, scene_name: str) -> Waveform:
-    if spec is None:
-        return PRESETS["characterisation_0p25hz"]
-    if not isinstance(spec, dict):
-        raise ConfigError(f"{scene_name}.drive: expected a mapping, got {spec!r}")
-    unknown = set(spec) - _DRIVE_KEYS
-    if unknown:
-        raise ConfigError(f"{scene_name}.drive.{sorted(unknown)[0]}: unknown key (known: {sorted(_DRIVE_KEYS)})")
-    if "preset" in spec:
-        if spec["preset"] not in PRESETS:
-            raise ConfigError(f"{scene_name}.drive.preset: {spec['preset']!r} is not one of {sorted(PRESETS)}")
-        return PRESETS[spec["preset"]]
-    args = dict(spec)
-    return Waveform(**args)
+def split_overrides(overrides: dict | None) -> tuple[dict, dict]:
+    """{path: value} -> (model overrides "section.field", drive overrides "drive.field")."""
+    model_ov, drive_ov = {}, {}
+    for path, value in (overrides or {}).items():
+        (drive_ov if str(path).startswith("drive.") else model_ov)[path] = value
+    return model_ov, drive_ov
+
+
+def override_specs(scene: Scene | None = None) -> list:
+    """Every path an override (``--set``) reaches: the model parameters, then the drive's, as
+    params.ParamSpec with the scene's values as defaults."""
+    return parameter_specs(scene.params if scene else None) + drive_specs(scene.drive if scene else None)
 
 
 def build_scene(data: dict, overrides: dict | None = None, name: str = "scene") -> Scene:
+    """A Scene from a scene file's mapping; ``overrides`` {path: value} replace model parameters
+    ("section.field") and drive fields ("drive.field", see sim_core.waveforms.DRIVE_SCHEMA)."""
     if not isinstance(data, dict):
         raise ConfigError(f"{name}: a scene file must be a mapping, got {type(data).__name__}")
     unknown = set(data) - _SCENE_KEYS
     if unknown:
         raise ConfigError(f"{name}.{sorted(unknown)[0]}: unknown scene key (known: {sorted(_SCENE_KEYS)})")
-    params_data = dict(data.get("parameters") or {})
+    params_data = data.get("parameters") or {}
+    if not isinstance(params_data, dict):
+        raise ConfigError(f"{name}.parameters: expected a mapping of sections (geometry, material, ...), "
+                          f"got {params_data!r}")
+    params_data = dict(params_data)
     if "fidelity" in data:
         params_data["fidelity"] = data["fidelity"]
-    params = apply_overrides(model_params_from_dict(params_data), overrides)
+    model_ov, drive_ov = split_overrides(overrides)
+    params = apply_overrides(model_params_from_dict(params_data), model_ov)
+    drive = drive_from_dict(data.get("drive"), f"{name}.drive")  # the file's fault names the scene
+    if drive_ov:
+        drive = apply_drive_overrides(drive, drive_ov)  # an override's names its path
     fid = params.fidelity
-    damping = (fid.material != "elastic" or (params.load.kind == "mass_dashpot" and params.load.damping_n_s_per_m > 0)
-               or (params.load.kind == "leg" and params.leg.knee_damping_n_m_s > 0))
+    damping = fid.material != "elastic" or loads.by_name(params.load.kind).damped(params)
     algebraic = fid.inertia == "quasi_static" and not damping
     if algebraic and fid.electrical != "ideal":
         raise ConfigError("fidelity.electrical: a quasi-static scene without damping needs the ideal electrical port")
     P, F, labels = _pack(params)
     x0 = initial_state(P, F, len(labels))
-    duration = data.get("duration_s", 8.0)
-    if not isinstance(duration, (int, float)) or isinstance(duration, bool) or duration <= 0:
-        raise ConfigError(f"{name}.duration_s: {duration!r} must be a positive number")
+    duration = finite_number(data.get("duration_s", 8.0), f"{name}.duration_s", lo=0.0, unit="s", lo_open=True)
     return Scene(
         name=str(data.get("name", name)), description=str(data.get("description", "")), params=params,
-        drive=_drive(data.get("drive"), name), duration_s=float(duration), dropped=str(data.get("dropped", "")),
+        drive=drive, duration_s=float(duration), dropped=str(data.get("dropped", "")),
         state_labels=labels, P=P, F=F, x0=x0, algebraic=algebraic,
     )
 
@@ -202,7 +210,7 @@ def load_scene(name_or_path: str, overrides: dict | None = None) -> Scene:
         if not path.exists():
             raise ConfigError(f"scene: {name_or_path!r} is not a scene file nor one of {list_scenes()}")
     try:
-        data = yaml.safe_load(path.read_text())
+        data = load_yaml(path.read_text())
     except yaml.YAMLError as exc:
-        raise ConfigError(f"scene {str(path)!r}: not valid YAML: {exc}") from None
+        raise ConfigError(f"scene {str(path)!r}: not valid YAML: {' '.join(str(exc).split())}") from None
     return build_scene(data, overrides, name=path.stem)
