@@ -34,6 +34,7 @@ import numpy as np
 from . import runs, scenarios
 from .params import ConfigError, parameter_specs
 from .scene import Scene
+from .waveforms import drive_fields
 
 __all__ = ["SIGNALS", "FitData", "FitResult", "read_csv", "from_columns", "fit", "scene_document", "draw",
            "noise_level"]
@@ -256,12 +257,7 @@ def scene_document(scene: Scene, fitted: FitResult | None = None, name: str | No
     """A complete scene mapping (every parameter written out) that ``load_scene`` rebuilds exactly."""
     params = scene.params.to_dict()
     fidelity = params.pop("fidelity")
-    w = scene.drive
-    drive = {"kind": w.kind, "amplitude_v": w.amplitude_v, "frequency_hz": w.frequency_hz,
-             "duty_ratio_top": w.duty_ratio_top, "duty_ratio_bottom": w.duty_ratio_bottom,
-             "phase_top": w.phase_top, "phase_bottom": w.phase_bottom}
-    if w.amplitude_bottom_v is not None:
-        raise ConfigError(f"scene {scene.name}: a drive with a separate bottom level cannot be written to a scene file")
+    drive = drive_fields(scene.drive)
     desc = scene.description.strip()
     if fitted is not None:
         desc = (f"{desc} Fitted by dcdea fit: " + ", ".join(

@@ -1,9 +1,9 @@
 """Scenarios: a scene varied by named parameter paths, run in one compiled batch.
 
-One override vocabulary for the studies, ``dcdea sweep`` and ``dcdea fit``: a scenario is a
-mapping ``{"section.field": value}`` over the model schema (``sim_core.params``: e.g.
-``load.damping_n_s_per_m``) and the drive (``drive.frequency_hz``, ``drive.amplitude_v``,
-``drive.duty_ratio_top`` ... the fields of ``waveforms.Waveform``). ``variant`` turns a scene and
+One override vocabulary for the studies, ``dcdea sweep`` and ``dcdea fit``, the one ``--set`` and
+``load_scene`` take: a scenario is a mapping ``{"section.field": value}`` over the model schema
+(``sim_core.params``: e.g. ``load.damping_n_s_per_m``) and the drive (``drive.frequency_hz``,
+``drive.amplitude_v``, ``drive.duty_ratio_top`` ... ``waveforms.DRIVE_SCHEMA``). ``variant`` turns a scene and
 such a mapping into the scene it names (parameters re-validated, packed arrays and the rest state
 rebuilt), ``last_cycle_energetics`` runs many of them through ``runs.run_batch`` and returns the
 last-cycle energetics of eqs 17-22 (``kernels.BATCH_NAMES`` columns), one row per scenario.
@@ -22,51 +22,29 @@ import numpy as np
 from . import runs
 from .kernels import BATCH_NAMES
 from .params import ConfigError
-from .scene import Scene, build_scene
-from .waveforms import Waveform
+from .scene import Scene, build_scene, split_overrides
+from .waveforms import Waveform, apply_drive_overrides, drive_fields
 
-__all__ = ["DRIVE_FIELDS", "BATCH_NAMES", "split_overrides", "with_drive", "variant", "cycles_for",
-           "steps_per_cycle", "last_cycle_energetics"]
-
-DRIVE_FIELDS = tuple(f.name for f in dataclasses.fields(Waveform))
+__all__ = ["BATCH_NAMES", "variant", "cycles_for", "steps_per_cycle", "last_cycle_energetics"]
 
 
-def split_overrides(overrides: Mapping | None) -> tuple[dict, dict]:
-    """({'section.field': v} of the model, {field: v} of the drive) from one mapping of paths."""
-    model_part, drive_part = {}, {}
-    for path, value in (overrides or {}).items():
-        if path.startswith("drive."):
-            name = path[len("drive."):]
-            if name not in DRIVE_FIELDS:
-                raise ConfigError(f"{path}: unknown drive field (known: {sorted(DRIVE_FIELDS)})")
-            drive_part[name] = value
-        else:
-            model_part[path] = float(value) if isinstance(value, np.floating) else value
-    return model_part, drive_part
-
-
-def with_drive(drive: Waveform, fields: Mapping) -> Waveform:
-    """``drive`` with some fields replaced (validated by Waveform); numbers as floats."""
-    if not fields:
-        return drive
-    clean = {}
-    for name, value in fields.items():
-        if name != "kind" and not isinstance(value, bool) and isinstance(value, (int, float, np.number)):
-            value = float(value)
-        clean[name] = value
-    return dataclasses.replace(drive, **clean)
+def _with_drive(drive: Waveform, drive_part: dict) -> Waveform:
+    return apply_drive_overrides(drive, drive_part) if drive_part else drive
 
 
 def variant(scene: Scene, overrides: Mapping | None, drive: Waveform | None = None) -> Scene:
-    """The scene with named-path overrides applied (model paths re-validated through the schema,
-    P/F/x0 rebuilt; drive paths applied to ``drive`` or the scene's drive). No overrides: ``scene``."""
-    model_part, drive_part = split_overrides(overrides)
+    """The scene with named-path overrides applied: model paths re-validated through the schema
+    (P/F/x0 rebuilt by ``scene.build_scene``), drive paths (``drive.<field>``, ``drive.preset``)
+    applied to ``drive`` or the scene's drive by ``waveforms.apply_drive_overrides``. No overrides
+    and no drive: ``scene`` itself."""
+    model_part, drive_part = split_overrides(dict(overrides or {}))
+    model_part = {k: float(v) if isinstance(v, np.floating) else v for k, v in model_part.items()}
     base_drive = scene.drive if drive is None else drive
     if model_part:
         data = {"name": scene.name, "description": scene.description, "parameters": scene.params.to_dict(),
-                "duration_s": scene.duration_s, "dropped": scene.dropped}
+                "drive": drive_fields(scene.drive), "duration_s": scene.duration_s, "dropped": scene.dropped}
         scene = build_scene(data, model_part, name=scene.name)
-    new_drive = with_drive(base_drive, drive_part)
+    new_drive = _with_drive(base_drive, drive_part)
     if new_drive is not scene.drive:
         scene = dataclasses.replace(scene, drive=new_drive)
     return scene
@@ -105,7 +83,7 @@ def last_cycle_energetics(scene: Scene, scenarios: Iterable[tuple[Mapping, Wavef
         v = models[key]
         P_rows.append(v.P)
         X0.append(v.x0)
-        waves.append(with_drive(scene.drive if drive is None else drive, drive_part))
+        waves.append(_with_drive(scene.drive if drive is None else drive, drive_part))
     n = len(waves)
     out = np.full((n, len(BATCH_NAMES)), np.nan)
     if n == 0:

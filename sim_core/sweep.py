@@ -4,7 +4,7 @@ per-cycle observables; one table row per scenario, resumable, local or on Dask d
 The spec (YAML)::
 
     scene: mass_dashpot                 # shipped name or a scene YAML path
-    drive: {preset: energetic_1hz}      # or drive fields over the scene's drive (kind, amplitude_v, ...)
+    drive: {preset: energetic_1hz}      # and/or drive fields over it (kind, amplitude_v, ...; as --set drive.*)
     axes:                               # each a model path (section.field) or a drive path (drive.field)
       load.damping_n_s_per_m: {from: 0.1, to: 100, num: 13, spacing: log}
       drive.frequency_hz: [0.1, 0.5, 1, 2, 5]
@@ -46,7 +46,6 @@ from .kernels import BATCH_NAMES
 from .output_paths import atomic_file
 from .params import ConfigError
 from .scene import Scene, load_scene
-from .waveforms import PRESETS
 
 __all__ = ["OBSERVABLES", "SweepSpec", "load_spec", "spec_from_dict", "scenario_table", "run_block", "run_sweep",
            "SweepResult"]
@@ -159,13 +158,7 @@ def spec_from_dict(data: Any, name: str = "spec") -> SweepSpec:
     if drive is not None:
         if not isinstance(drive, dict):
             raise ConfigError(f"{name}.drive: expected a mapping, got {drive!r}")
-        if "preset" in drive:
-            if set(drive) != {"preset"} or drive["preset"] not in PRESETS:
-                raise ConfigError(f"{name}.drive.preset: {drive.get('preset')!r} is not one of {sorted(PRESETS)} "
-                                  f"(alone)")
-            scene = scenarios.variant(scene, {}, PRESETS[drive["preset"]])
-        else:
-            scene = scenarios.variant(scene, {f"drive.{k}": v for k, v in drive.items()})
+        scene = scenarios.variant(scene, {f"drive.{k}": v for k, v in drive.items()})  # a preset, then fields
     scene = scenarios.variant(scene, fixed)
     axes_in = data.get("axes")
     if not isinstance(axes_in, dict) or not axes_in:

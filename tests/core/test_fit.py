@@ -78,7 +78,7 @@ def test_a_degenerate_pair_is_flagged():
 
 
 def test_a_run_under_another_drive_is_refused():
-    data = synthetic({}, 1, drive=scenarios.with_drive(SCENE.drive, {"frequency_hz": 2.0}))
+    data = synthetic({}, 1, drive=scenarios.variant(SCENE, {"drive.frequency_hz": 2.0}).drive)
     with pytest.raises(ConfigError, match="drive"):
         fit.fit(SCENE, data, ["material.mu1_pa"], dt_s=DT)
 
