@@ -167,8 +167,8 @@ def spec_from_dict(data: Any, name: str = "spec") -> SweepSpec:
     for path, spec in axes_in.items():
         path = str(path)
         axis = _axis(path, spec)
-        probe = axis[0] if isinstance(axis, tuple) else axis["from"]
-        scenarios.variant(scene, {path: probe})  # the path exists and its first value is valid
+        for probe in (axis if isinstance(axis, tuple) else (axis["from"], axis["to"])):
+            scenarios.variant(scene, {path: probe})  # the path exists and each value (each end) is valid
         axes.append((path, axis))
     samples = data.get("samples", "grid")
     if isinstance(samples, str):

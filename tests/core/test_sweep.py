@@ -36,7 +36,7 @@ def test_grid_is_the_product_first_axis_slowest():
     ({"axes": {"drive.nope": [1.0]}}, "drive.nope"),
     ({"axes": {"load.damping_n_s_per_m": {"from": 0, "to": 1, "num": 3, "spacing": "log"}}}, "log axis"),
     ({"axes": {"load.damping_n_s_per_m": {"from": 1, "to": 2}}}, "num"),
-    ({"axes": {"load.damping_n_s_per_m": [-1.0]}}, "load.damping_n_s_per_m"),
+    ({"axes": {"load.damping_n_s_per_m": [1.0, -1.0]}}, "load.damping_n_s_per_m"),  # every value checked first
     ({"observables": ["power"]}, "observables"),
     ({"colour": 1}, "colour"),
     ({"samples": {"method": "random"}}, "samples.n"),
