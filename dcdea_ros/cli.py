@@ -389,7 +389,7 @@ def _cmd_fit(args) -> int:
             data = fit.from_columns(cols, str(run_path))
         if args.dt_s <= 0:
             raise ConfigError(f"--dt-s ({args.dt_s}) must be positive")
-        res = fit.fit(scene, data, paths, dt_s=args.dt_s, solver=args.solver)
+        res = fit.fit(scene, data, paths, dt_s=args.dt_s, solver=args.solver, drive=args.drive)
     except (ConfigError, OutputError) as exc:
         return _err(str(exc))
     doc = fit.scene_document(res.scene, res, name=stem)
@@ -411,15 +411,15 @@ def _cmd_fit(args) -> int:
               "correlation": {"paths": list(res.paths), "matrix": [[None if not np.isfinite(c) else round(float(c), 6)
                                                                     for c in row] for row in res.corr]},
               "noise": res.noise, "evaluations": res.n_eval, "samples": len(data.t_s), "signals": list(res.model),
-              "run": str(run_path), "scene": scene.name, "optimizer": res.message}
+              "run": str(run_path), "scene": scene.name, "optimizer": res.message, "drive_input": res.drive_input}
     with atomic_file(files["report"]) as fh:
         fh.write(json.dumps(report, indent=2) + "\n")
     if args.json:
-        keys = ("fitted", "residual_rms", "scene_file", "wall_s", "warnings")
+        keys = ("fitted", "residual_rms", "scene_file", "wall_s", "warnings", "drive_input")
         print(json.dumps({k: report[k] for k in keys}))
         return 0
     print(f"fit of {len(paths)} parameter(s) of {scene.name} to {run_path} ({len(data.t_s)} samples; "
-          f"{', '.join(res.model)}), {res.n_eval} runs, {wall:.1f} s")
+          f"{', '.join(res.model)}; input: {res.drive_input}), {res.n_eval} runs, {wall:.1f} s")
     w = max(len(p) for p in paths)
     for p, f in res.fitted().items():
         print(f"  {p:{w}s}  {f['value']:.6g}  95 % CI [{f['ci95'][0]:.6g}, {f['ci95'][1]:.6g}]"
@@ -513,6 +513,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--set", action="append", metavar="PATH=VALUE", help="override a parameter or drive field first")
     f.add_argument("--solver", default="ros2", choices=sorted(METHODS), help="fixed-step method (default ros2)")
     f.add_argument("--dt-s", type=float, default=5e-4, help="simulation step [s] (default 0.5 ms)")
+    f.add_argument("--drive", default="auto", choices=("auto", "scene", "recorded"),
+                   help="the model's input: the scene's drive, the recorded supplies (zero-order hold), or auto "
+                        "(the scene's drive when the recorded supplies follow it)")
     f.add_argument("--out", default=None, help="output directory (default out/fit/<run name>)")
     f.add_argument("--json", action="store_true", help="one JSON object on stdout")
     f.set_defaults(func=_cmd_fit)

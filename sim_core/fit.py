@@ -1,9 +1,11 @@
 """Fit a scene's parameters to a recorded run (``dcdea fit``): least squares on the compiled simulator.
 
 Data (:class:`FitData`): time [s] from the start of the drive, the two supply voltages [V] and at
-least the stroke [m]; the supply currents [A] are used when present. The drive is the scene's
-(``Waveform``, with any drive paths applied): the recorded supplies are checked against it, so a run
-made under another drive is refused rather than fitted to the wrong input.
+least the stroke [m]; the supply currents [A] are used when present. The input is the scene's drive
+(``Waveform``, with any drive paths applied) when the recorded supplies follow it (exact switching
+instants), else the zero-order hold of the recorded supplies at the data's sample times (any
+supply a real controller made: PWM, random commands; switching instants known to one sample),
+stated in a warning; ``drive="scene"`` refuses a run whose supplies differ from the scene's drive.
 
 Model: ``runs.simulate`` from the variant's rest state at ``dt_s`` (default 0.5 ms), sampled at the
 data times by linear interpolation. Unknowns: named schema paths
@@ -31,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import runs, scenarios
+from . import model, runs, scenarios
 from .params import ConfigError, parameter_specs
 from .scene import Scene
 from .waveforms import drive_fields
@@ -123,6 +125,7 @@ class FitResult:
     n_eval: int = 0
     wall_s: float = 0.0
     message: str = ""
+    drive_input: str = "scene"  # scene (its Waveform) or recorded (zero-order hold of the data's supplies)
 
     def fitted(self) -> dict:
         return {p: {"value": float(v), "ci95": [float(lo), float(hi)], "start": float(s)}
@@ -149,7 +152,9 @@ def _start_and_bounds(scene: Scene, paths: tuple) -> tuple[np.ndarray, np.ndarra
     return start, lo, hi
 
 
-def _check_drive(scene: Scene, data: FitData) -> None:
+def _drive_mismatch(scene: Scene, data: FitData) -> float:
+    """RMS of the recorded supplies minus the scene's drive, as a fraction of its amplitude (samples
+    within one interval of an edge left out)."""
     w = scene.drive
     expect = np.array([w.value(t) for t in data.t_s])
     amp = max(w.amplitude_v, w.amplitude_bottom_v or 0.0, 1.0)
@@ -158,18 +163,41 @@ def _check_drive(scene: Scene, data: FitData) -> None:
     for e in w.edges(float(data.t_s[0]) - dt, float(data.t_s[-1]) + dt):  # a sample within one interval of an edge
         near_edge |= np.abs(data.t_s - e) <= 1.01 * dt
     err = (data.supply_v - expect)[~near_edge]
-    rms = float(np.sqrt(np.mean(err ** 2))) / amp if len(err) else 0.0
-    if rms > DRIVE_TOLERANCE:
-        raise ConfigError(f"{data.source or 'data'}: the recorded supplies differ from the scene's drive ({w.kind}, "
-                          f"{w.amplitude_v:g} V, {w.frequency_hz:g} Hz) by {100 * rms:.1f} % RMS of the amplitude; "
-                          f"give the run's drive with --set drive.<field>=...")
+    return float(np.sqrt(np.mean(err ** 2))) / amp if len(err) else 0.0
 
 
-def _simulate(scene: Scene, overrides: dict, data: FitData, solver: str, dt_s: float) -> dict | None:
+def _simulate_recorded(v: Scene, data: FitData, solver: str, dt_s: float) -> dict | None:
+    """The model under the zero-order hold of the recorded supplies: each data interval at the
+    supply of its first sample, in sub-steps <= dt_s; outputs at each data time with that sample's
+    supply (the current follows the supply's step at once)."""
+    from .simulator import Simulator
+
+    sim = Simulator(v, solver=solver)
+    cols = {k: model.OUT_NAMES.index(out) for k, out in SIGNALS.items() if k in data.signals}
+    out = np.empty((len(data.t_s), len(cols)))
+    y = np.empty(model.N_OUT)
+    idx = list(cols.values())
+    u = data.supply_v
+    t = data.t_s
+    for j in range(len(t)):
+        if j:
+            h = t[j] - t[j - 1]
+            n = max(1, int(math.ceil(h / dt_s - 1e-9)))
+            if any(ev.fatal for ev in sim.step(u[j - 1], h / n, n)):
+                return None
+        model.outputs(sim._x, u[j], v.P, v.F, y)
+        out[j] = y[idx]
+    return {k: out[:, c] for c, k in enumerate(cols)}
+
+
+def _simulate(scene: Scene, overrides: dict, data: FitData, solver: str, dt_s: float,
+              recorded: bool = False) -> dict | None:
     try:
         v = scenarios.variant(scene, overrides)
     except ConfigError:
         return None  # e.g. no static balance for this candidate
+    if recorded:
+        return _simulate_recorded(v, data, solver, dt_s)
     run = runs.simulate(v, solver, dt_s, float(data.t_s[-1]) + dt_s)
     if not run.stable or run.t_s[-1] < data.t_s[-1]:
         return None
@@ -177,8 +205,12 @@ def _simulate(scene: Scene, overrides: dict, data: FitData, solver: str, dt_s: f
 
 
 def fit(scene: Scene, data: FitData, paths: list[str] | tuple, dt_s: float = 5e-4, solver: str = "ros2",
-        max_nfev: int = 60) -> FitResult:
-    """Least-squares fit of ``paths`` to ``data`` from the scene's values (module docstring)."""
+        max_nfev: int = 60, drive: str = "auto") -> FitResult:
+    """Least-squares fit of ``paths`` to ``data`` from the scene's values (module docstring).
+
+    drive: ``scene`` (the scene's Waveform; refused if the recorded supplies differ from it),
+    ``recorded`` (the zero-order hold of the recorded supplies), ``auto`` (the scene's when they
+    agree, else the recorded, with a warning)."""
     from scipy import stats
     from scipy.optimize import least_squares
 
@@ -186,7 +218,20 @@ def fit(scene: Scene, data: FitData, paths: list[str] | tuple, dt_s: float = 5e-
     paths = tuple(paths)
     if not paths or len(set(paths)) != len(paths):
         raise ConfigError(f"--fit: give distinct section.field paths (got {list(paths)})")
-    _check_drive(scene, data)
+    if drive not in ("auto", "scene", "recorded"):
+        raise ConfigError(f"--drive: {drive!r} is not auto, scene or recorded")
+    mismatch = _drive_mismatch(scene, data)
+    w = scene.drive
+    warnings = []
+    if drive == "scene" and mismatch > DRIVE_TOLERANCE:
+        raise ConfigError(f"{data.source or 'data'}: the recorded supplies differ from the scene's drive ({w.kind}, "
+                          f"{w.amplitude_v:g} V, {w.frequency_hz:g} Hz) by {100 * mismatch:.1f} % RMS of the "
+                          f"amplitude; give the run's drive with --set drive.<field>=... (or --drive recorded)")
+    recorded = drive == "recorded" or (drive == "auto" and mismatch > DRIVE_TOLERANCE)
+    if recorded and drive == "auto":
+        warnings.append(f"the recorded supplies differ from the scene's drive by {100 * mismatch:.1f} % RMS: fitted "
+                        f"against their zero-order hold at the data's sample times (switching instants known only "
+                        f"to one sample interval)")
     start, lo, hi = _start_and_bounds(scene, paths)
     names = [k for k in SIGNALS if k in data.signals]
     sigma = {k: noise_level(data.signals[k]) for k in names}
@@ -198,20 +243,20 @@ def fit(scene: Scene, data: FitData, paths: list[str] | tuple, dt_s: float = 5e-
 
     def residuals(theta, sig):
         n_eval[0] += 1
-        model = _simulate(scene, values(theta), data, solver, dt_s)
-        if model is None:
+        pred = _simulate(scene, values(theta), data, solver, dt_s, recorded)
+        if pred is None:
             return np.full(n_res, 1e3)
-        return np.concatenate([(model[k] - data.signals[k]) / sig[k] for k in names])
+        return np.concatenate([(pred[k] - data.signals[k]) / sig[k] for k in names])
 
     opts = dict(bounds=(lo, hi), x_scale=1.0, diff_step=1e-6, method="trf", max_nfev=max_nfev, ftol=1e-10,
                 xtol=1e-10, gtol=1e-10)
     sol = least_squares(residuals, np.zeros(len(paths)), args=(sigma,), **opts)
-    model = _simulate(scene, values(sol.x), data, solver, dt_s)
-    if model is not None:  # reweight by each signal's own residual, then refine
-        sigma = {k: max(float(np.sqrt(np.mean((model[k] - data.signals[k]) ** 2))), 1e-3 * sigma[k]) for k in names}
+    pred = _simulate(scene, values(sol.x), data, solver, dt_s, recorded)
+    if pred is not None:  # reweight by each signal's own residual, then refine
+        sigma = {k: max(float(np.sqrt(np.mean((pred[k] - data.signals[k]) ** 2))), 1e-3 * sigma[k]) for k in names}
         sol = least_squares(residuals, np.clip(sol.x, lo + 1e-12, hi - 1e-12), args=(sigma,), **opts)
-        model = _simulate(scene, values(sol.x), data, solver, dt_s)
-    if model is None:
+        pred = _simulate(scene, values(sol.x), data, solver, dt_s, recorded)
+    if pred is None:
         raise ConfigError("fit: the simulator fails at the fitted values (unstable or no static balance)")
     J = sol.jac
     m, p = J.shape
@@ -230,7 +275,6 @@ def fit(scene: Scene, data: FitData, paths: list[str] | tuple, dt_s: float = 5e-
     value = start * np.exp(sol.x)
     sd = sd_theta * value  # delta method: d value = value d theta
     ci = np.column_stack([value * np.exp(-tq * sd_theta), value * np.exp(tq * sd_theta)])
-    warnings = []
     if tiny.any():
         weak = [paths[int(np.argmax(np.abs(Vt[k])))] for k in np.flatnonzero(tiny)]
         warnings.append(f"rank-deficient Jacobian ({int(tiny.sum())} of {p} directions unidentifiable; mostly "
@@ -247,10 +291,10 @@ def fit(scene: Scene, data: FitData, paths: list[str] | tuple, dt_s: float = 5e-
         if np.isclose(sol.x[j], lo[j], rtol=1e-6) or np.isclose(sol.x[j], hi[j], rtol=1e-6):
             warnings.append(f"{paths[j]}: at the bound of its search range "
                             f"({start[j] * math.exp(lo[j]):.3g}..{start[j] * math.exp(hi[j]):.3g})")
-    rms = {k: float(np.sqrt(np.mean((model[k] - data.signals[k]) ** 2))) for k in names}
+    rms = {k: float(np.sqrt(np.mean((pred[k] - data.signals[k]) ** 2))) for k in names}
     fitted_scene = scenarios.variant(scene, dict(zip(paths, value)))
-    return FitResult(paths, start, value, sd, ci, corr, rms, sigma, warnings, fitted_scene, model, n_eval[0],
-                     time.perf_counter() - t0, str(sol.message))
+    return FitResult(paths, start, value, sd, ci, corr, rms, sigma, warnings, fitted_scene, pred, n_eval[0],
+                     time.perf_counter() - t0, str(sol.message), "recorded" if recorded else "scene")
 
 
 def scene_document(scene: Scene, fitted: FitResult | None = None, name: str | None = None) -> dict:

@@ -77,10 +77,26 @@ def test_a_degenerate_pair_is_flagged():
     assert abs(res.corr[0, 1]) > 0.99
 
 
-def test_a_run_under_another_drive_is_refused():
-    data = synthetic({}, 1, drive=scenarios.variant(SCENE, {"drive.frequency_hz": 2.0}).drive)
+def test_a_run_under_another_drive():
+    """drive="scene" refuses a run whose supplies are not the scene's drive; auto fits it against
+    the recorded supplies and says so."""
+    data = synthetic({}, 1, duration_s=0.5, drive=scenarios.variant(SCENE, {"drive.frequency_hz": 2.0}).drive)
     with pytest.raises(ConfigError, match="drive"):
-        fit.fit(SCENE, data, ["material.mu1_pa"], dt_s=DT)
+        fit.fit(SCENE, data, ["material.mu1_pa"], dt_s=DT, drive="scene")
+    res = fit.fit(SCENE, data, ["material.mu1_pa"], dt_s=DT)
+    assert res.drive_input == "recorded" and any("zero-order hold" in w for w in res.warnings)
+
+
+def test_a_pwm_run_fitted_against_its_recorded_supplies():
+    """A 5 Hz PWM (duty 0.3) the scene's 1 Hz drive does not describe: the fit runs the zero-order hold
+    of the recorded supplies (Simulator steps per sample) and recovers the truth of the compiled
+    runs.simulate that made the data (its edges fall on the 1 ms samples, so the hold is exact)."""
+    truth = {"electrical.series_resistance_ohm": 30e6, "material.eta1_pa_s": 95e3}
+    pwm = scenarios.variant(SCENE, {"drive.frequency_hz": 5.0, "drive.duty_ratio_top": 0.3,
+                                    "drive.duty_ratio_bottom": 0.3}).drive
+    res = fit.fit(SCENE, synthetic(truth, None, duration_s=1.0, drive=pwm), list(truth), dt_s=DT)
+    assert res.drive_input == "recorded"
+    np.testing.assert_allclose(res.value, list(truth.values()), rtol=1e-6)
 
 
 @pytest.mark.parametrize("paths, needle", [(["material.nope"], "material.nope"),
