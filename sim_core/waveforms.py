@@ -17,15 +17,27 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from enum import IntEnum
 
 import numba as nb
 import numpy as np
 
 __all__ = ["Waveform", "square_pair", "sine_pair", "constant_pair", "PRESETS", "wave_value", "EDGE_EPS",
-           "KINDS", "DRIVE_SCHEMA", "drive_specs", "drive_fields", "drive_from_dict", "apply_drive_overrides"]
+           "WaveKind", "KINDS", "DRIVE_SCHEMA", "drive_specs", "drive_fields", "drive_from_dict",
+           "apply_drive_overrides"]
 
-KIND_SQUARE, KIND_SINE_HALF, KIND_SINE_OFFSET, KIND_CONSTANT = 0, 1, 2, 3
-KINDS = ("square", "sine_half_wave", "sine_offset", "constant")  # position = the packed code above
+
+class WaveKind(IntEnum):
+    """The waveform kinds; the value is the code in ``Waveform.packed[0]`` that ``wave_value`` reads."""
+
+    SQUARE = 0
+    SINE_HALF_WAVE = 1
+    SINE_OFFSET = 2
+    CONSTANT = 3
+
+
+KINDS = tuple(k.name.lower() for k in WaveKind)  # ('square', 'sine_half_wave', 'sine_offset', 'constant')
+KIND_SQUARE, KIND_SINE_HALF, KIND_SINE_OFFSET, KIND_CONSTANT = (int(k) for k in WaveKind)
 EDGE_EPS = 1e-9  # an instant within 1e-9 of an edge (in cycles) counts as after it
 
 
@@ -66,7 +78,7 @@ class Waveform:
 
     @property
     def packed(self) -> np.ndarray:
-        kind = KINDS.index(self.kind)
+        kind = WaveKind[self.kind.upper()]
         bottom = self.amplitude_v if self.amplitude_bottom_v is None else self.amplitude_bottom_v
         return np.array([kind, self.amplitude_v, self.frequency_hz, self.duty_ratio_top, self.duty_ratio_bottom,
                          self.phase_top, self.phase_bottom, bottom], dtype=float)
