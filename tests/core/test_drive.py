@@ -146,5 +146,6 @@ def test_cli_set_reaches_the_drive(tmp_path):
         outs.append(csv.read_text())
     assert outs[0] == outs[1]
     res = subprocess.run([sys.executable, "-m", "dcdea_ros.cli", "simulate", "--scene", "mass_dashpot", "--set",
-                          "drive.frequency_hz=0", "--duration-s", "1"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+                          "drive.frequency_hz=0", "--duration-s", "1"], cwd=ROOT, capture_output=True, text=True,
+                         timeout=300)
     assert res.returncode != 0 and "drive.frequency_hz" in res.stderr and "Traceback" not in res.stderr
