@@ -98,6 +98,7 @@ LoadTerms = namedtuple("LoadTerms", ("mass_kg", "force_n", "half_dm_dd", "power_
 #   joint_rad, joint_rad_per_s, joint_torque_nm    the joint the load turns (leg: the knee), else 0
 LoadOutputs = namedtuple("LoadOutputs", ("potential_j", "joint_rad", "joint_rad_per_s", "joint_torque_nm"))
 
-# Compile options of every model function (sim_core.model and the load modules): one set, so a
-# function moved between those modules compiles to the same arithmetic.
+# Compile options of every model function (sim_core.model and the load modules, nb.njit(**MODEL_JIT)):
+# one set, so a function moved between those modules compiles to the same arithmetic. Mentioning njit
+# here keeps this file in the numba cache key (sim_core/__init__.py hashes the files that do).
 MODEL_JIT = dict(cache=True, error_model="numpy", fastmath={"afn", "contract", "arcp", "reassoc"})
