@@ -21,7 +21,9 @@ Parameters (all read at start):
 
 A topic gets its channel in the bag with its first message: topics that never publish leave no
 empty channel.  Each message's CDR bytes are made canonical without decoding
-(:mod:`dcdea_ros.cdr`), and every burst queued on a topic is taken in one executor wake-up.
+(:mod:`dcdea_ros.cdr`).  The recording subscriptions are outside the executor: the spin loop
+takes every topic's queued samples every POLL_PERIOD_S (5 ms) in one burst per topic
+(:meth:`Recorder.poll`), so the per-sample cost is a take, a trim and a record write.
 
 Samples missed per topic are counted from the publishers' sequence numbers (see
 :class:`_Topic`), printed on close (``recorder: missed K of N samples on <topic>``) and written
