@@ -42,7 +42,6 @@ device, a separate node, is not affected.  A bad parameter (``chunk_interval_s:=
 from __future__ import annotations
 
 import json
-import signal
 import sys
 import time
 from datetime import datetime
@@ -56,10 +55,10 @@ from rclpy.exceptions import InvalidParameterValueException, ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 
 from dcdea_ros.bag_io import DEFAULT_CHUNK_INTERVAL_S, STORAGES, BagWriteError, BagWriter, rclpy_message_class
-from dcdea_ros.shutdown import init_ros
+from dcdea_ros.ros_params import accept_integers_for_doubles
+from dcdea_ros.shutdown import init_ros, stop_requested
 from msg_defs import interface as api
 from msg_defs.qos import qos_for
 
@@ -180,6 +179,7 @@ class Recorder(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("dcdea_recorder", **kwargs)
+        accept_integers_for_doubles(self, ["chunk_interval_s"])  # chunk_interval_s:=1
         ro = dict(read_only=True)
         self._declare("topics", [""], ParameterDescriptor(
             description="topics to record; empty = every device topic", **ro))
@@ -408,17 +408,9 @@ class Recorder(Node):
 def main(argv: list[str] | None = None) -> int:
     """Console script ``recorder`` / ``ros2 run dcdea_ros recorder``."""
     argv = sys.argv if argv is None else argv
-    stop = {"signal": None}
-
-    def on_signal(signum, _frame):
-        stop["signal"] = signum
-
-    if not init_ros("recorder", argv, signal_handler_options=SignalHandlerOptions.NO):
+    if not init_ros("recorder", argv):  # also the stop-signal rule of dcdea_ros.shutdown
         return 2
     node = None
-    # handlers first: a signal while the node starts ends the recording cleanly too
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
     try:
         try:
             node = Recorder()
@@ -427,7 +419,7 @@ def main(argv: list[str] | None = None) -> int:
             return 1
         executor = rclpy.executors.SingleThreadedExecutor()
         executor.add_node(node)
-        while stop["signal"] is None and node.failed is None:
+        while not stop_requested() and node.failed is None:
             executor.spin_once(timeout_sec=POLL_PERIOD_S)  # timers, services, /clock for sim time
             node.poll()
             node.tick()
