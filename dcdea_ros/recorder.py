@@ -53,7 +53,6 @@ from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.callback_groups import CallbackGroup
 from rclpy.exceptions import InvalidParameterValueException, ParameterException
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from dcdea_ros.bag_io import DEFAULT_CHUNK_INTERVAL_S, STORAGES, BagWriteError, BagWriter, rclpy_message_class
@@ -72,6 +71,9 @@ DISCOVERY_PERIOD_S = 0.5
 #: How often the spin loop looks for newly matched subscriptions [s].
 MATCH_CHECK_S = 0.02
 CHUNK_INTERVAL_RANGE_S = (0.01, 3600.0)
+#: The recorder's parameters in declaration order, with the kind of value each takes.
+_PARAM_KINDS = {"topics": "list of strings", "namespaces": "list of strings", "discover": "bool",
+                "output": "string", "storage": "string", "chunk_interval_s": "float", "fsync": "bool"}
 #: Bag custom data: JSON {topic: samples missed}, and their sum.
 MISSED_KEY = "dcdea_ros.samples_missed"
 MISSED_TOTAL_KEY = "dcdea_ros.samples_missed_total"
@@ -181,22 +183,25 @@ class Recorder(Node):
         super().__init__("dcdea_recorder", **kwargs)
         accept_integers_for_doubles(self, ["chunk_interval_s"])  # chunk_interval_s:=1
         ro = dict(read_only=True)
-        self._declare("topics", [""], ParameterDescriptor(
-            description="topics to record; empty = every device topic", **ro))
-        self._declare("namespaces", [""], ParameterDescriptor(
-            description="device namespaces to record; empty = the recorder's own", **ro))
-        self._declare("discover", True, ParameterDescriptor(
-            description="also record devices that appear later (with empty topics)", **ro))
-        self._declare("output", "", ParameterDescriptor(
-            description="bag directory (must not exist); default dcdea_bag_<date>_<time>", **ro))
-        self._declare("storage", "mcap", ParameterDescriptor(
-            description="rosbag2 storage plugin: mcap | sqlite3", **ro))
-        self._declare("chunk_interval_s", DEFAULT_CHUNK_INTERVAL_S, ParameterDescriptor(
-            description="[s] wall time between chunk flushes; bounds what a SIGKILL loses",
-            floating_point_range=[FloatingPointRange(from_value=CHUNK_INTERVAL_RANGE_S[0],
-                                                     to_value=CHUNK_INTERVAL_RANGE_S[1])], **ro))
-        self._declare("fsync", False, ParameterDescriptor(
-            description="fsync the bag file at every chunk flush", **ro))
+        try:
+            self.declare_parameter("topics", [""], ParameterDescriptor(
+                description="topics to record; empty = every device topic", **ro))
+            self.declare_parameter("namespaces", [""], ParameterDescriptor(
+                description="device namespaces to record; empty = the recorder's own", **ro))
+            self.declare_parameter("discover", True, ParameterDescriptor(
+                description="also record devices that appear later (with empty topics)", **ro))
+            self.declare_parameter("output", "", ParameterDescriptor(
+                description="bag directory (must not exist); default dcdea_bag_<date>_<time>", **ro))
+            self.declare_parameter("storage", "mcap", ParameterDescriptor(
+                description="rosbag2 storage plugin: mcap | sqlite3", **ro))
+            self.declare_parameter("chunk_interval_s", DEFAULT_CHUNK_INTERVAL_S, ParameterDescriptor(
+                description="[s] wall time between chunk flushes; bounds what a SIGKILL loses",
+                floating_point_range=[FloatingPointRange(from_value=CHUNK_INTERVAL_RANGE_S[0],
+                                                         to_value=CHUNK_INTERVAL_RANGE_S[1])], **ro))
+            self.declare_parameter("fsync", False, ParameterDescriptor(
+                description="fsync the bag file at every chunk flush", **ro))
+        except ParameterException as err:
+            raise self._parameter_error(err) from None
 
         topics = [t for t in self.get_parameter("topics").value if t]
         # a relative namespace resolves under the recorder's own, as a relative topic name would
@@ -239,23 +244,15 @@ class Recorder(Node):
         if self._discover or any(spec is None for spec in self._pending.values()):
             self._scan_timer = self.create_timer(DISCOVERY_PERIOD_S, self._scan_graph)
 
-    def _declare(self, name: str, default: Any, descriptor: ParameterDescriptor) -> None:
-        """declare_parameter, with a bad override as one line naming the parameter and its value
-        (an integer given for a float parameter is taken as that float: ``chunk_interval_s:=1``)."""
-        overrides = getattr(self, "_parameter_overrides", {})
-        override = overrides.get(name)
+    def _parameter_error(self, err: ParameterException) -> "RecorderConfigError":
+        """One line naming the parameter rclpy refused (the first one not declared) and its value."""
+        name = next((n for n in _PARAM_KINDS if not self.has_parameter(n)), "?")
+        override = getattr(self, "_parameter_overrides", {}).get(name)
         value = override.value if override is not None else None
-        if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
-            overrides[name] = Parameter(name, Parameter.Type.DOUBLE, float(value))
-        try:
-            self.declare_parameter(name, default, descriptor)
-        except InvalidParameterValueException:
-            r = descriptor.floating_point_range[0] if descriptor.floating_point_range else None
-            where = f" is outside [{r.from_value:g}, {r.to_value:g}]" if r else " is refused"
-            raise RecorderConfigError(f"parameter {name}: {value!r}{where}") from None
-        except ParameterException:
-            kind = "list of strings" if isinstance(default, list) else type(default).__name__
-            raise RecorderConfigError(f"parameter {name}: {value!r} is not a {kind}") from None
+        if isinstance(err, InvalidParameterValueException) and name == "chunk_interval_s":
+            lo, hi = CHUNK_INTERVAL_RANGE_S
+            return RecorderConfigError(f"parameter {name}: {value!r} is outside [{lo:g}, {hi:g}]")
+        return RecorderConfigError(f"parameter {name}: {value!r} is not a {_PARAM_KINDS.get(name, 'valid value')}")
 
     # -- subscriptions --
     def _subscribe(self, name: str, type_name: str, qos: QoSProfile | None = None) -> None:
