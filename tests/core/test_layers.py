@@ -16,9 +16,9 @@ class Block:
         return None
 sys.meta_path.insert(0, Block())
 import pkgutil, importlib, sim_core
-names = [m.name for m in pkgutil.iter_modules(sim_core.__path__)]
+names = [m.name for m in pkgutil.walk_packages(sim_core.__path__, "sim_core.")]
 for n in names:
-    importlib.import_module("sim_core." + n)
+    importlib.import_module(n)
 from sim_core.scene import load_scene
 from sim_core.simulator import Simulator
 sim = Simulator(load_scene("bare"))
@@ -35,5 +35,5 @@ def test_sim_core_imports_without_ros():
 
 def test_no_ros_import_statement_in_sim_core():
     pattern = re.compile(r"^\s*(import|from)\s+(rclpy|std_msgs|sensor_msgs|msg_defs|dcdea_ros)\b", re.M)
-    offenders = [p.name for p in (ROOT / "sim_core").glob("*.py") if pattern.search(p.read_text())]
+    offenders = [str(p.relative_to(ROOT)) for p in (ROOT / "sim_core").rglob("*.py") if pattern.search(p.read_text())]
     assert offenders == []
