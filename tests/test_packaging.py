@@ -25,8 +25,11 @@ def prefix(tmp_path_factory):
     shutil.copytree(REPO, src, ignore=shutil.ignore_patterns(".git", "out", "build", "*.egg-info", "__pycache__",
                                                              ".pytest_cache", ".hypothesis", "install", "log"))
     prefix = tmp_path_factory.mktemp("prefix")
-    # an ordinary non-editable install (isolated build with setuptools + wheel from the index)
-    r = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--prefix", str(prefix), str(src)],
+    # an ordinary non-editable install (isolated build with setuptools + wheel from the index);
+    # --ignore-installed: without it pip first uninstalls the copy in the running venv, which the
+    # tests that start the installed programs (tests/test_signals.py) need
+    r = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--ignore-installed", "--prefix",
+                        str(prefix), str(src)],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr
     return prefix
