@@ -15,19 +15,31 @@ Parameters (all read at start):
 - ``chunk_interval_s`` (float, default 1.0 s of wall time): the bag is written out, flushed and
   its ``metadata.yaml`` refreshed at least this often, so a SIGKILL loses at most the last
   interval (see ``dcdea_ros.bag_io``).  ``fsync`` (bool, default false) adds an fsync.
-- ``use_sim_time``: log times come from ``/clock`` (messages are stamped with their receive time
-  on the node's clock, as ``ros2 bag record`` does).
+- ``use_sim_time``: log times come from ``/clock``.  A message's log time is its receive time
+  on the node's clock (when the recorder takes it, as ``ros2 bag record`` does), kept strictly
+  increasing per topic so that log-time order is delivery order.
+
+A topic gets its channel in the bag with its first message: topics that never publish leave no
+empty channel.  Each message's CDR bytes are made canonical without decoding
+(:mod:`dcdea_ros.cdr`), and every burst queued on a topic is taken in one executor wake-up.
+
+Samples missed per topic are counted from the publishers' sequence numbers (see
+:class:`_Topic`), printed on close (``recorder: missed K of N samples on <topic>``) and written
+into the bag's custom data (``dcdea_ros.samples_missed``: JSON ``{topic: count}``,
+``dcdea_ros.samples_missed_total``).
 
 Prints ``recorder: matched <topic>`` on stdout when a topic's subscription first matches a
 publisher (tools wait on it rather than sleeping).
 
 SIGINT / SIGTERM: stop subscribing, take every message already delivered, close the bag, exit 0.
 An unwritable ``output`` or a full disk: an error naming the path and the OS error, exit 1; the
-device, a separate node, is not affected.
+device, a separate node, is not affected.  A bad parameter (``chunk_interval_s:=0.0``, an unknown
+``storage``): one line naming it and its value, exit 1, before anything is written.
 """
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 from datetime import datetime
@@ -36,7 +48,10 @@ from typing import Any
 import rclpy
 import rclpy.executors
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rclpy.callback_groups import CallbackGroup
+from rclpy.exceptions import InvalidParameterValueException, ParameterException
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from dcdea_ros.bag_io import DEFAULT_CHUNK_INTERVAL_S, STORAGES, BagWriteError, BagWriter, rclpy_message_class
@@ -45,13 +60,99 @@ from dcdea_ros.shutdown import init_ros, stop_requested
 from msg_defs import interface as api
 from msg_defs.qos import qos_for
 
-__all__ = ["Recorder", "device_topics", "main", "RECORD_QOS"]
+__all__ = ["Recorder", "RecorderConfigError", "device_topics", "main", "RECORD_QOS", "MISSED_KEY",
+           "MISSED_TOTAL_KEY"]
 
 #: What the recorder subscribes with: reliable (matches the device's reliable publishers, so the
 #: middleware retransmits) with a deep queue so a burst never overwrites unread samples.
 RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 DISCOVERY_PERIOD_S = 0.5
+#: How often the spin loop looks for newly matched subscriptions [s].
+MATCH_CHECK_S = 0.02
+CHUNK_INTERVAL_RANGE_S = (0.01, 3600.0)
+#: Bag custom data: JSON {topic: samples missed}, and their sum.
+MISSED_KEY = "dcdea_ros.samples_missed"
+MISSED_TOTAL_KEY = "dcdea_ros.samples_missed_total"
 DRAIN_MAX_S = 2.0
+#: The spin loop takes the recorded topics' samples this often [s] (the DDS queues, 1000 deep,
+#: hold a second at 1 kHz).
+POLL_PERIOD_S = 0.005
+#: Most samples taken from one topic per pass, and passes per poll: a flooded topic cannot
+#: starve the others, the flush or the signal check.
+DRAIN_BATCH = 500
+MAX_PASSES = 8
+
+
+class _Topic:
+    """One recorded topic: its subscription, and what was received and missed on it.
+
+    Missed samples are counted from the publishers' sequence numbers
+    (``publication_sequence_number``, per publisher GID): a jump from n to n + k means k - 1
+    samples that publisher sent never reached the recorder.  Samples sent before the first one
+    received from a publisher (before the subscription matched) are not counted.
+    """
+
+    __slots__ = ("name", "type_name", "msg_cls", "qos", "sub", "received", "missed", "undecodable", "last_log_ns",
+                 "_last_psn")
+
+    def __init__(self, name: str, type_name: str, msg_cls: type, qos: QoSProfile | None) -> None:
+        self.name, self.type_name, self.msg_cls, self.qos = name, type_name, msg_cls, qos
+        self.sub: Any = None
+        self.received = 0
+        self.missed = 0
+        self.undecodable = 0  # received, but not CDR of the topic's type: not written
+        self.last_log_ns = -1
+        self._last_psn: dict[bytes | None, int] = {}
+
+    def account(self, batch: list[tuple[bytes, dict]], now_ns: int) -> list[tuple[int, bytes]]:
+        """Count the batch's samples and gaps; ``[(log time [ns], data)]``.
+
+        The log time is ``now_ns``, the recorder's clock when it took the burst (as ``ros2 bag
+        record`` stamps receive times), made strictly increasing per topic (+1 ns within a burst)
+        so that log-time order is delivery order, which is each publisher's order.  (The
+        middleware's own ``received_timestamp`` is not used: a retransmitted sample carries a
+        later one than the samples after it.)"""
+        last = self._last_psn
+        t = max(now_ns, self.last_log_ns + 1)
+        missed = 0
+        for _data, info in batch:
+            psn = info["publication_sequence_number"]
+            if psn is None:
+                continue
+            gid = info["publisher_gid"]
+            key = gid["data"] if gid else None
+            prev = last.get(key)
+            if prev is None or psn > prev:
+                if prev is not None:
+                    missed += psn - prev - 1
+                last[key] = psn
+            elif psn < prev:  # a late sample fills a gap counted before
+                missed -= 1
+        self.missed = max(0, self.missed + missed)
+        out = [(t + i, data) for i, (data, _info) in enumerate(batch)]
+        t += len(batch)
+        self.last_log_ns = t - 1
+        self.received += len(batch)
+        return out
+
+
+class _Polled(CallbackGroup):
+    """The recording subscriptions' group: the executor never waits on them nor takes from
+    them (:meth:`can_execute` is False); :meth:`Recorder.poll` takes their samples in bursts.
+    Waking the executor per sample cost ~0.1 ms of Python each (1 core at 15 k msg/s)."""
+
+    def can_execute(self, entity: Any) -> bool:
+        return False
+
+    def beginning_execution(self, entity: Any) -> bool:
+        return False
+
+    def ending_execution(self, entity: Any) -> None:
+        pass
+
+
+class RecorderConfigError(ValueError):
+    """A parameter the recorder cannot use (one line naming it and its value)."""
 
 
 def device_topics(namespace: str) -> dict[str, api.TopicSpec]:
@@ -78,20 +179,21 @@ class Recorder(Node):
         super().__init__("dcdea_recorder", **kwargs)
         accept_integers_for_doubles(self, ["chunk_interval_s"])  # chunk_interval_s:=1
         ro = dict(read_only=True)
-        self.declare_parameter("topics", [""], ParameterDescriptor(
+        self._declare("topics", [""], ParameterDescriptor(
             description="topics to record; empty = every device topic", **ro))
-        self.declare_parameter("namespaces", [""], ParameterDescriptor(
+        self._declare("namespaces", [""], ParameterDescriptor(
             description="device namespaces to record; empty = the recorder's own", **ro))
-        self.declare_parameter("discover", True, ParameterDescriptor(
+        self._declare("discover", True, ParameterDescriptor(
             description="also record devices that appear later (with empty topics)", **ro))
-        self.declare_parameter("output", "", ParameterDescriptor(
+        self._declare("output", "", ParameterDescriptor(
             description="bag directory (must not exist); default dcdea_bag_<date>_<time>", **ro))
-        self.declare_parameter("storage", "mcap", ParameterDescriptor(
+        self._declare("storage", "mcap", ParameterDescriptor(
             description="rosbag2 storage plugin: mcap | sqlite3", **ro))
-        self.declare_parameter("chunk_interval_s", DEFAULT_CHUNK_INTERVAL_S, ParameterDescriptor(
+        self._declare("chunk_interval_s", DEFAULT_CHUNK_INTERVAL_S, ParameterDescriptor(
             description="[s] wall time between chunk flushes; bounds what a SIGKILL loses",
-            floating_point_range=[FloatingPointRange(from_value=0.01, to_value=3600.0)], **ro))
-        self.declare_parameter("fsync", False, ParameterDescriptor(
+            floating_point_range=[FloatingPointRange(from_value=CHUNK_INTERVAL_RANGE_S[0],
+                                                     to_value=CHUNK_INTERVAL_RANGE_S[1])], **ro))
+        self._declare("fsync", False, ParameterDescriptor(
             description="fsync the bag file at every chunk flush", **ro))
 
         topics = [t for t in self.get_parameter("topics").value if t]
@@ -102,10 +204,13 @@ class Recorder(Node):
         output = self.get_parameter("output").value or datetime.now().strftime("dcdea_bag_%Y%m%d_%H%M%S")
         storage = self.get_parameter("storage").value
         if storage not in STORAGES:
-            raise BagWriteError(f"parameter storage: {storage!r} is not one of {sorted(STORAGES)}")
+            raise RecorderConfigError(f"parameter storage: {storage!r} is not one of {sorted(STORAGES)}")
 
         self.failed: BagWriteError | None = None
         self.received = 0
+        self.stats: dict[str, _Topic] = {}  # every subscribed topic: received and missed samples
+        self._next_match_check = 0.0
+        self._polled = _Polled()
         self.matched: set[str] = set()  # topics whose subscription has matched a publisher
         self._subs: dict[str, Any] = {}
         self.writer = BagWriter(output, storage=storage,
@@ -132,24 +237,45 @@ class Recorder(Node):
         if self._discover or any(spec is None for spec in self._pending.values()):
             self._scan_timer = self.create_timer(DISCOVERY_PERIOD_S, self._scan_graph)
 
+    def _declare(self, name: str, default: Any, descriptor: ParameterDescriptor) -> None:
+        """declare_parameter, with a bad override as one line naming the parameter and its value
+        (an integer given for a float parameter is taken as that float: ``chunk_interval_s:=1``)."""
+        overrides = getattr(self, "_parameter_overrides", {})
+        override = overrides.get(name)
+        value = override.value if override is not None else None
+        if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+            overrides[name] = Parameter(name, Parameter.Type.DOUBLE, float(value))
+        try:
+            self.declare_parameter(name, default, descriptor)
+        except InvalidParameterValueException:
+            r = descriptor.floating_point_range[0] if descriptor.floating_point_range else None
+            where = f" is outside [{r.from_value:g}, {r.to_value:g}]" if r else " is refused"
+            raise RecorderConfigError(f"parameter {name}: {value!r}{where}") from None
+        except ParameterException:
+            kind = "list of strings" if isinstance(default, list) else type(default).__name__
+            raise RecorderConfigError(f"parameter {name}: {value!r} is not a {kind}") from None
+
     # -- subscriptions --
     def _subscribe(self, name: str, type_name: str, qos: QoSProfile | None = None) -> None:
         if name in self._subs:
             return
         try:
             msg_cls = rclpy_message_class(type_name)
-            self.writer.add_topic(name, type_name, qos)
+            self.writer.check_topic(name, type_name)
         except BagWriteError as err:
             self._on_failure(err)
             return
         except (ImportError, AttributeError, ValueError) as err:
             self.get_logger().warning(f"not recording {name}: cannot import {type_name} ({err})")
             return
+        topic = _Topic(name, type_name, msg_cls, qos)
+        self.stats[name] = topic
 
-        def callback(data: bytes, topic: str = name) -> None:
-            self._on_message(topic, data)
+        def callback(data: bytes, info: dict) -> None:  # never run by the executor (see _Polled)
+            self._on_messages(topic, [(data, info)])
 
-        self._subs[name] = self.create_subscription(msg_cls, name, callback, RECORD_QOS, raw=True)
+        topic.sub = self._subs[name] = self.create_subscription(msg_cls, name, callback, RECORD_QOS, raw=True,
+                                                                callback_group=self._polled)
         self.get_logger().debug(f"recording {name} [{type_name}]")
 
     def _subscribe_pending(self) -> None:
@@ -177,40 +303,99 @@ class Recorder(Node):
             self._scan_timer.cancel()  # every requested topic is subscribed: nothing left to look for
 
     # -- data --
-    def _on_message(self, topic: str, data: bytes) -> None:
+    def poll(self) -> int:
+        """Take every sample queued on every recorded topic and write it; returns how many.
+
+        The recording subscriptions are outside the executor (see :class:`_Polled`): the spin
+        loop calls this every POLL_PERIOD_S, so one pass takes each topic's whole burst (up to
+        DRAIN_BATCH per topic, then another pass) instead of one executor wake-up per sample."""
+        total = 0
+        for _ in range(MAX_PASSES):
+            backlog = False
+            for topic in list(self.stats.values()):
+                if self.failed is not None:
+                    return total
+                n = self._drain(topic)
+                total += n
+                backlog = backlog or n >= DRAIN_BATCH
+            if not backlog:
+                break
+        return total
+
+    def _drain(self, topic: "_Topic") -> int:
+        sub = topic.sub
+        if sub is None:
+            return 0
+        batch = []
+        try:
+            with sub.handle:
+                take = sub.handle.take_message
+                for _ in range(DRAIN_BATCH):
+                    got = take(topic.msg_cls, True)
+                    if got is None:
+                        break
+                    batch.append(got)
+        except Exception:  # noqa: BLE001 - destroyed (shutdown, failure): keep what was taken
+            pass
+        if batch:
+            self._on_messages(topic, batch)
+        return len(batch)
+
+    def _on_messages(self, topic: "_Topic", batch: list[tuple[bytes, dict]]) -> None:
+        """Count and write one topic's ``[(raw CDR, message info)]``."""
         if self.failed is not None:
             return
-        self.received += 1
+        now_ns = self.get_clock().now().nanoseconds
         try:
-            self.writer.write_raw(topic, self.get_clock().now().nanoseconds, data)
+            errors = self.writer.write_batch(topic.name, topic.account(batch, now_ns),
+                                             msgtype=topic.type_name, qos=topic.qos)
         except BagWriteError as err:
             self._on_failure(err)
-        except ValueError as err:  # undecodable sample: skip it, keep recording
-            self.get_logger().warning(f"dropping a sample on {topic}: {err}", throttle_duration_sec=5.0)
+            return
+        finally:
+            self.received += len(batch)
+        if errors:  # undecodable samples: skipped, recording goes on
+            topic.undecodable += len(errors)
+            self.get_logger().warning(f"dropping {len(errors)} sample(s) on {topic.name}: {errors[0]}",
+                                      throttle_duration_sec=5.0)
 
     def _on_failure(self, err: BagWriteError) -> None:
         if self.failed is None:
             self.failed = err
             self.get_logger().error(f"{err}; recording stopped (the device is not affected)")
+            for topic in self.stats.values():
+                topic.sub = None
             for sub in self._subs.values():
                 self.destroy_subscription(sub)
             self._subs.clear()
 
     def tick(self) -> None:
-        """Report newly matched topics; flush when the chunk interval has elapsed (from the spin loop)."""
-        for name, sub in self._subs.items():
-            if name not in self.matched and sub.get_publisher_count() > 0:
-                self.matched.add(name)
-                print(f"recorder: matched {name}", flush=True)  # tools (dcdea_ros.testing) wait on it
+        """Report newly matched topics (every MATCH_CHECK_S); flush when the chunk interval has
+        elapsed (from the spin loop)."""
+        now = time.monotonic()
+        if now >= self._next_match_check:
+            self._next_match_check = now + MATCH_CHECK_S
+            for name, sub in self._subs.items():
+                if name not in self.matched and sub.get_publisher_count() > 0:
+                    self.matched.add(name)
+                    print(f"recorder: matched {name}", flush=True)  # tools (dcdea_ros.testing) wait on it
         if self.failed is None and self.writer.is_open:
             try:
                 self.writer.maybe_flush()
             except BagWriteError as err:
                 self._on_failure(err)
 
+    def missed(self) -> dict[str, int]:
+        """Samples missed per recorded topic (from the publishers' sequence numbers)."""
+        return {name: t.missed for name, t in self.stats.items() if t.received}
+
     def close(self) -> dict[str, int]:
-        """Close the bag; returns messages per topic."""
+        """Close the bag (the missed-sample counts go into its custom data); returns messages per topic."""
         counts = self.writer.counts() if self.writer.is_open else {}
+        if self.writer.is_open:
+            missed = self.missed()
+            self.writer.set_custom_data(MISSED_KEY, json.dumps(missed, sort_keys=True))
+            self.writer.set_custom_data(MISSED_TOTAL_KEY, str(sum(missed.values())))
         try:
             self.writer.close()
         except BagWriteError as err:
@@ -227,13 +412,14 @@ def main(argv: list[str] | None = None) -> int:
     try:
         try:
             node = Recorder()
-        except BagWriteError as err:
+        except (BagWriteError, RecorderConfigError) as err:
             print(f"recorder: error: {err}", file=sys.stderr, flush=True)
             return 1
         executor = rclpy.executors.SingleThreadedExecutor()
         executor.add_node(node)
         while not stop_requested() and node.failed is None:
-            executor.spin_once(timeout_sec=0.05)
+            executor.spin_once(timeout_sec=POLL_PERIOD_S)  # timers, services, /clock for sim time
+            node.poll()
             node.tick()
         if node.failed is None:
             # Take what the middleware already holds: spin until 0.1 s pass with nothing new
@@ -241,7 +427,8 @@ def main(argv: list[str] | None = None) -> int:
             start = idle_since = time.monotonic()
             seen = node.received
             while time.monotonic() - idle_since < 0.1 and time.monotonic() - start < DRAIN_MAX_S:
-                executor.spin_once(timeout_sec=0.02)
+                executor.spin_once(timeout_sec=POLL_PERIOD_S)
+                node.poll()
                 if node.received != seen:
                     idle_since, seen = time.monotonic(), node.received
         counts = node.close()
@@ -250,7 +437,12 @@ def main(argv: list[str] | None = None) -> int:
             return 1
         total = sum(counts.values())
         node.get_logger().info(f"closed {node.writer.path}: {total} messages on {len(counts)} topics")
-        print(f"recorder: wrote {total} messages on {len(counts)} topics to {node.writer.path}", flush=True)
+        missed = node.missed()
+        print(f"recorder: wrote {total} messages on {len(counts)} topics to {node.writer.path}; "
+              f"missed {sum(missed.values())} samples", flush=True)
+        for name, n in sorted(missed.items()):
+            if n:
+                print(f"recorder: missed {n} of {n + node.stats[name].received} samples on {name}", flush=True)
         return 0
     finally:
         if node is not None:

@@ -6,7 +6,10 @@ Health events come back as labelled ``HealthEvent`` objects on their rising edge
 event (non-finite state, numerical instability) the simulator enters its **safe state**: it
 returns to the scene's rest state (discharged, at balance: a garbage state left by an
 unstable step is never kept), forces both inputs to 0 V and switches to the L-stable ``ros2``
-method with 10 sub-steps, and says so in ``safe_state`` (``reset()`` leaves it).
+method with 10 sub-steps, and says so in ``safe_state``. ``solver``, ``n_substeps`` and
+``jac_every`` always name what is in use (the fallback in the safe state; the ``configured_*``
+attributes keep what was asked for); ``reset()`` leaves the safe state and restores the
+configured solver, sub-steps and Jacobian rule.
 """
 from __future__ import annotations
 
@@ -76,7 +79,7 @@ _DETAIL = {
     "loss_of_tension": "a membrane's radial stress fell to zero or below (wrinkling)",
     "dielectric_breakdown": "electric field above the dielectric strength",
     "pull_in": "quasi-static stiffness <= 0 at the held input (electromechanical pull-in)",
-    "unstable": "non-decaying step-to-step velocity alternation: the step is beyond the method's stability",
+    "unstable": "the step is outside the method's stability region on a decaying mode, and the solution grows",
 }
 
 
@@ -88,16 +91,24 @@ class Simulator:
             raise ValueError(f"solver: {solver!r} is not one of {sorted(METHODS)}")
         if int(n_substeps) < 1:
             raise ValueError(f"n_substeps: {n_substeps!r} must be >= 1")
-        self.scene = scene
-        self.solver = solver
-        self.n_substeps = int(n_substeps)
         if int(jac_every) < 1:
             raise ValueError(f"jac_every: {jac_every!r} must be >= 1")
-        self.jac_every = int(jac_every)
-        self._tab = tableau_arrays(METHODS[solver])
+        self.scene = scene
+        self.configured_solver = solver
+        self.configured_n_substeps = int(n_substeps)
+        self.configured_jac_every = int(jac_every)
         self.reset()
 
+    def _use(self, solver: str, n_substeps: int, jac_every: int) -> None:
+        self.solver = solver
+        self.n_substeps = n_substeps
+        self.jac_every = jac_every
+        self._tab = tableau_arrays(METHODS[solver])
+
     def reset(self) -> None:
+        """Rest state at t = 0, no events, out of the safe state, with the configured solver,
+        sub-steps and Jacobian rule (not the safe state's fallback)."""
+        self._use(self.configured_solver, self.configured_n_substeps, self.configured_jac_every)
         self._x = self.scene.x0.copy()
         self.t_s = 0.0
         self._u = np.zeros(2)
@@ -120,16 +131,16 @@ class Simulator:
         balance), both inputs forced to 0 V, and the L-stable ROS2 method at 10 sub-steps."""
         self.safe_state = True
         self._x[:] = self.scene.x0
-        self._tab = tableau_arrays(METHODS["ros2"])
-        self.n_substeps = max(self.n_substeps, 10)
-        self.jac_every = 1
+        self._use("ros2", max(self.n_substeps, 10), 1)
         self._jac_counter[:] = [0.0, np.nan, np.nan]
         self._hist[:] = 0.0
 
-    def step(self, u, dt_s: float) -> tuple:
+    def step(self, u, dt_s: float, n_steps: int = 1) -> tuple:
         """Hold u = (top, bottom) supply voltages [V] for dt_s [s]; return the new HealthEvents.
 
-        The lean real-time path: no Outputs are built (call ``outputs()`` when publishing)."""
+        The lean real-time path: no Outputs are built (call ``outputs()`` when publishing).
+        ``n_steps``: that many steps of dt_s at the same u in the same compiled call (the same
+        numbers as n_steps calls; a lockstep device advances a controller period at once)."""
         u0, u1 = float(u[0]), float(u[1])
         if not (math.isfinite(u0) and math.isfinite(u1)):
             raise ValueError(f"u: {[u0, u1]} is not finite (the caller must filter commands)")
@@ -141,10 +152,13 @@ class Simulator:
         self._u[1] = u1
         kind, A, w, C, gamma = self._tab
         h = dt_s / self.n_substeps
+        n_steps = int(n_steps)
+        if n_steps < 1:
+            raise ValueError(f"n_steps: {n_steps!r} must be >= 1")
         taken, rising = kernels.advance(kind, A, w, C, gamma, self._x, self._u, self.scene.P, self.scene.F, h,
-                                        self.n_substeps, self.scene.algebraic, self._hist, self._flags, self._J,
-                                        self.jac_every, self._jac_counter, self._active)
-        self.t_s += dt_s
+                                        self.n_substeps * n_steps, self.scene.algebraic, self._hist, self._flags,
+                                        self._J, self.jac_every, self._jac_counter, self._active)
+        self.t_s += dt_s * n_steps
         if not rising:
             return ()
         new = []
@@ -152,8 +166,9 @@ class Simulator:
             if not rising >> k & 1:
                 continue
             name = health.EVENT_NAMES[k]
-            new.append(HealthEvent(name, self.t_s, _DETAIL[name] + f" (solver {self.solver}, step {h:g} s, "
-                                   f"{taken}/{self.n_substeps} sub-steps)", name in health.FATAL))
+            fallback = " (safe-state fallback)" if self.safe_state else ""
+            new.append(HealthEvent(name, self.t_s, _DETAIL[name] + f" (solver {self.solver}{fallback}, step {h:g} s, "
+                                   f"{taken}/{self.n_substeps * n_steps} sub-steps)", name in health.FATAL))
         self.events.extend(new)
         if any(ev.fatal for ev in new) and not self.safe_state:
             self._enter_safe_state()
