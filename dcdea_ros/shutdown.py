@@ -10,8 +10,9 @@
 * ``entry``: what the console scripts call (signal rule first, ``--help``, then the program).
 
 The signal rule. SIGINT and SIGTERM never raise KeyboardInterrupt: the first one sets a flag and
-the program shuts down in order (during the imports of a console script and while run_node
-builds the node, where nothing needs an orderly stop yet, it ends that start-up at once); any
+the program shuts down in order (while run_node builds the node, where nothing needs an orderly
+stop yet, it ends that start-up at once; during a console script's imports, about 1 s, it waits
+for them); any
 later one (the terminal sends SIGINT to the whole process group and ``ros2 run`` or launch
 forwards it again, users press Ctrl-C twice) is counted and otherwise ignored, so nothing is
 interrupted half-way (a thread join, rclpy's handle destruction) and the exit status is 0 with
@@ -48,9 +49,9 @@ class _Stop:
     signum: int | None = None  # the first stop signal
     count = 0
     installed = False
-    # while a console script imports the program or run_node builds the node (numba may compile
-    # for many seconds on a first start): the first signal raises _Interrupted, so Ctrl-C ends
-    # the start-up at once; there is nothing to stop yet (the stepping thread starts later)
+    # while run_node builds the node (numba may compile for many seconds on a first start): the
+    # first signal raises _Interrupted, so Ctrl-C ends the start-up at once; there is nothing to
+    # stop yet (the stepping thread starts later)
     raising = False
 
 
@@ -176,14 +177,18 @@ def run_node(prog: str, make_node: Callable, argv: list[str] | None = None, *,
         _Stop.raising = not stop_requested()
         try:
             node = make_node()
-        except _Interrupted:
-            return 0
-        except (ConfigError, ValueError, TypeError) as exc:
-            print(f"{prog}: error: {exc}", file=sys.stderr)
-            return 2
-        except Exception as exc:  # noqa: BLE001 - rclpy's parameter exceptions name the parameter
-            print(f"{prog}: error: {type(exc).__name__}: {exc}", file=sys.stderr)
-            return 2
+        except BaseException as exc:  # noqa: BLE001
+            _Stop.raising = False
+            if stop_requested():
+                # _Interrupted, or what it became inside a library's cleanup: a requested stop
+                return 0
+            if isinstance(exc, (ConfigError, ValueError, TypeError)):
+                print(f"{prog}: error: {exc}", file=sys.stderr)
+                return 2
+            if isinstance(exc, Exception):  # rclpy's parameter exceptions name the parameter
+                print(f"{prog}: error: {type(exc).__name__}: {exc}", file=sys.stderr)
+                return 2
+            raise
         finally:
             _Stop.raising = False
         from dcdea_ros.ros_params import warn_unmatched_params_file_keys
@@ -216,21 +221,16 @@ PROGRAMS = {
 
 def entry(prog: str) -> int:
     """Run program ``prog`` of PROGRAMS as a console script: the stop rule before the (slow)
-    imports, a signal during them exits 0 at once; ``--help`` without starting ROS."""
+    imports (a signal during them is honoured once they are done: raising inside the import
+    machinery leaves its module locks in a state that fails the exit), ``--help`` without
+    starting ROS."""
     install_stop_handlers()
     try:
-        _Stop.raising = _Stop.signum is None
-        try:
-            if wants_help(sys.argv) and prog in ("sim_node", "controller_node", "recorder"):  # HELP_PROGRAMS
-                _Stop.raising = False
-                from dcdea_ros.ros_params import program_help
-                print(program_help(prog))
-                return 0
-            module = importlib.import_module(PROGRAMS[prog])
-        except _Interrupted:
+        if wants_help(sys.argv) and prog in ("sim_node", "controller_node", "recorder"):  # HELP_PROGRAMS
+            from dcdea_ros.ros_params import program_help
+            print(program_help(prog))
             return 0
-        finally:
-            _Stop.raising = False
+        module = importlib.import_module(PROGRAMS[prog])
         if stop_requested():
             return 0
         return module.main()
