@@ -147,7 +147,8 @@ def test_recorder_help_schema_matches_the_recorders_declarations():
     tree = ast.parse((REPO / "dcdea_ros" / "recorder.py").read_text())
     declared = {}
     for call in (n for n in ast.walk(tree) if isinstance(n, ast.Call)):
-        if getattr(call.func, "attr", None) == "declare_parameter":
+        if (getattr(call.func, "attr", None) in ("declare_parameter", "_declare") and len(call.args) >= 2
+                and isinstance(call.args[0], ast.Constant)):
             name, default = call.args[0].value, call.args[1]
             if isinstance(default, ast.Name) and default.id == "DEFAULT_CHUNK_INTERVAL_S":
                 declared[name] = DEFAULT_CHUNK_INTERVAL_S
@@ -155,6 +156,9 @@ def test_recorder_help_schema_matches_the_recorders_declarations():
                 value = ast.literal_eval(default)
                 declared[name] = tuple(v for v in value if v) if isinstance(value, list) else value
     assert declared == {p.name: p.default for p in RECORDER_PARAMS}
+    from dcdea_ros.recorder import CHUNK_INTERVAL_RANGE_S
+    chunk = next(p for p in RECORDER_PARAMS if p.name == "chunk_interval_s")
+    assert (chunk.min, chunk.max) == CHUNK_INTERVAL_RANGE_S
 
 
 def test_devices_launch_gives_each_device_the_names_of_its_urdf():
