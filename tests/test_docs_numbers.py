@@ -89,3 +89,14 @@ def test_model_md_rest_flexions_are_the_models():
     assert _close(d, rest.stroke_m * 1e3), (d, rest.stroke_m * 1e3)
     assert _close(payload_knee, math.degrees(loaded.knee_angle_rad)), (payload_knee,
                                                                       math.degrees(loaded.knee_angle_rad))
+
+
+def test_model_md_fig20_squat_strokes_are_the_studys():
+    from sim_core.studies.leg import compute_figs20_21
+
+    model_md = (REPO / "docs" / "MODEL.md").read_text()
+    bare, loaded = _one(r"swings the knee through (\d+\.\d+)° with body weight alone and (\d+\.\d+)° with the 5 g",
+                        model_md)
+    fig20 = compute_figs20_21(quick=False, progress=False).summary["fig20"]
+    assert _close(bare, fig20["squat_0g"]["knee_stroke_deg"]), (bare, fig20["squat_0g"])
+    assert _close(loaded, fig20["squat_5g"]["knee_stroke_deg"]), (loaded, fig20["squat_5g"])
