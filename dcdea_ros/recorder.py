@@ -56,7 +56,7 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from dcdea_ros.bag_io import DEFAULT_CHUNK_INTERVAL_S, STORAGES, BagWriteError, BagWriter, rclpy_message_class
-from dcdea_ros.ros_params import accept_integers_for_doubles
+from dcdea_ros.ros_params import accept_integers_for_doubles, warn_unmatched_params_file_keys
 from dcdea_ros.shutdown import init_ros, stop_requested
 from msg_defs import interface as api
 from msg_defs.qos import qos_for
@@ -414,6 +414,7 @@ def main(argv: list[str] | None = None) -> int:
         except (BagWriteError, RecorderConfigError) as err:
             print(f"recorder: error: {err}", file=sys.stderr, flush=True)
             return 1
+        warn_unmatched_params_file_keys(node, argv)
         executor = rclpy.executors.SingleThreadedExecutor()
         executor.add_node(node)
         while not stop_requested() and node.failed is None:

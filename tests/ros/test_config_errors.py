@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import pytest
 
+from dcdea_ros.testing import wait_until
+
 pytestmark = pytest.mark.ros
 
 
@@ -115,4 +117,14 @@ def test_a_params_file_key_that_matches_no_node_is_reported(launch, graph, tmp_p
     warned = [line for line in p.output().splitlines() if "dcdea_simm" in line]
     assert len(warned) == 1 and "WARN" in warned[0] and "/leg_left/dcdea_sim" in warned[0], p.output()
     assert not [line for line in p.output().splitlines() if "'/**/dcdea_sim'" in line], p.output()
+    assert p.stop() == 0
+
+
+def test_the_recorder_reports_a_params_file_key_that_matches_no_node(launch, tmp_path):
+    path = tmp_path / "params.yaml"
+    path.write_text("/**/dcdea_recordr:\n  ros__parameters:\n    chunk_interval_s: 2.0\n")
+    p = launch("dcdea_ros.recorder", "--params-file", str(path), "-p", f"output:={tmp_path / 'bag'}")
+    wait_until(lambda: "dcdea_recordr" in p.output() or not p.alive(), 60.0, "the recorder's WARN line")
+    warned = [line for line in p.output().splitlines() if "dcdea_recordr" in line]
+    assert len(warned) == 1 and "WARN" in warned[0] and "does not match this node" in warned[0], p.output()
     assert p.stop() == 0
