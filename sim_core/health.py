@@ -53,10 +53,12 @@ EVENT_NAMES = (
     "dielectric_breakdown",  # |E| above material.dielectric_strength_v_per_m
     "pull_in",  # quasi-static stiffness <= 0 at the held input: no stable balance
     "unstable",  # numerical instability: the step is outside the method's stability region, and grows
+    "step_size_collapse",  # adaptive methods: the error control drove the step below its floor
 )
 N_EVENTS = len(EVENT_NAMES)
-FATAL = frozenset({"non_finite", "unstable"})
-(EV_NON_FINITE, EV_STROKE, EV_STRETCH, EV_TENSION, EV_BREAKDOWN, EV_PULL_IN, EV_UNSTABLE) = range(N_EVENTS)
+FATAL = frozenset({"non_finite", "unstable", "step_size_collapse"})
+(EV_NON_FINITE, EV_STROKE, EV_STRETCH, EV_TENSION, EV_BREAKDOWN, EV_PULL_IN, EV_UNSTABLE,
+ EV_STEP_COLLAPSE) = range(N_EVENTS)
 STRETCH_LIMIT = 8.0
 UNSTABLE_STEPS = 4
 ROUNDOFF_REL = 1e-12

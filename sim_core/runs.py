@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from . import health, kernels, model
+from . import adaptive, health, kernels, model
 from .integrators import METHODS, tableau_arrays
 from .scene import Scene
 from .waveforms import Waveform
@@ -45,15 +45,22 @@ class Run:
 
 def simulate(scene: Scene, solver: str = "ros2", dt_s: float = 1e-3, duration_s: float | None = None,
              drive: Waveform | None = None, record_every: int = 1, x0: np.ndarray | None = None,
-             jac_every: int = 1) -> Run:
-    """Fixed-step run of ``scene`` under ``drive`` (default: the scene's), sampled each step start.
+             jac_every: int = 1, rtol: float | None = None, atol=None) -> Run:
+    """Run of ``scene`` under ``drive`` (default: the scene's).
 
+    Fixed-step solvers (``integrators.METHODS``): steps of dt_s, sampled each step start;
     jac_every: Rosenbrock methods refresh the Jacobian every that many steps and at every
-    input change (1 = every step)."""
-    if solver not in METHODS:
-        raise ValueError(f"solver: {solver!r} is not one of {sorted(METHODS)}")
+    input change (1 = every step). Adaptive solvers (``adaptive.ADAPTIVE_METHODS``): error
+    control at rtol (default 1e-6) and atol (per state; default rtol times the state scales of
+    ``default_atol``), restarted at every drive edge, sampled every dt_s * record_every."""
+    from .solvers import check_solver
+
+    check_solver(solver, "simulate")
     duration = scene.duration_s if duration_s is None else float(duration_s)
     drive = drive or scene.drive
+    if solver in adaptive.ADAPTIVE_METHODS:
+        return _simulate_adaptive(scene, solver, dt_s * record_every, duration, drive, x0,
+                                  1e-6 if rtol is None else float(rtol), atol)
     n_steps = int(round(duration / dt_s))
     rows = n_steps // record_every + 1
     Y = np.empty((rows, model.N_OUT))
@@ -66,6 +73,70 @@ def simulate(scene: Scene, solver: str = "ros2", dt_s: float = 1e-3, duration_s:
     events = [(health.EVENT_NAMES[k], float(ev[k])) for k in range(health.N_EVENTS) if not math.isnan(ev[k])]
     return Run(scene.name, solver, T[:n].copy(), {name: Y[:n, k].copy() for k, name in enumerate(model.OUT_NAMES)},
                events, x, _series_resistance(scene))
+
+
+def default_atol(scene: Scene, rtol: float) -> np.ndarray:
+    """Per-state absolute tolerance: rtol times the state's scale (d 1 mm, v 1 cm/s, q 3 uC,
+    Maxwell stretches 1), as for the scipy reference."""
+    scale = np.ones(scene.n_states)
+    scale[scene.F[model.F_I_D]] = 1e-3
+    if scene.F[model.F_I_V] >= 0:
+        scale[scene.F[model.F_I_V]] = 1e-2
+    for k in (model.F_I_Q_TOP, model.F_I_Q_BOTTOM):
+        if scene.F[k] >= 0:
+            scale[scene.F[k]] = 3e-6
+    return rtol * scale
+
+
+def segments(drive: Waveform, t_end: float, hold_dt_s: float | None = None):
+    """(bounds, U): the intervals on which the input is held (square: between switching edges,
+    exact; sine: sub-intervals of 1/(200 f), held at their start; hold_dt_s: the zero-order hold
+    at that period) and the input on each. The reference and the adaptive loop share it."""
+    if hold_dt_s:
+        breaks = list(np.arange(0.0, t_end, hold_dt_s)[1:])
+    elif drive.kind == "square" or drive.kind == "constant":
+        breaks = drive.edges(0.0, t_end)
+    else:
+        breaks = list(np.arange(0.0, t_end, 1.0 / (200.0 * drive.frequency_hz))[1:])
+    bounds = [0.0] + [b for b in breaks if 1e-13 < b < t_end - 1e-13] + [t_end]
+    U = []
+    for t0, t1 in zip(bounds[:-1], bounds[1:]):
+        if hold_dt_s:
+            U.append(drive.value(t0))
+        else:
+            U.append(drive.value(0.5 * (t0 + t1)) if drive.kind == "square" else drive.value(t0))
+    return np.array(bounds, dtype=float), np.array(U, dtype=float).reshape(-1, 2)
+
+
+def _simulate_adaptive(scene, solver, sample_dt, duration, drive, x0, rtol, atol):
+    if scene.algebraic:
+        raise ValueError(f"solver: {solver!r} is adaptive; the algebraic scene {scene.name!r} has no ODE "
+                         "(use a fixed-step solver)")
+    if not (math.isfinite(rtol) and rtol > 0):
+        raise ValueError(f"rtol: {rtol!r} must be a positive number")
+    atol_v = default_atol(scene, rtol) if atol is None else np.broadcast_to(np.asarray(atol, dtype=float),
+                                                                            (scene.n_states,)).copy()
+    if not np.all(np.isfinite(atol_v) & (atol_v > 0)):
+        raise ValueError(f"atol: {atol!r} must be positive numbers (one, or one per state)")
+    n_out = int(round(duration / sample_dt))
+    t_out = np.arange(n_out + 1) * sample_dt
+    t_out[-1] = min(t_out[-1], duration)
+    bounds, U = segments(drive, duration)
+    Y = np.empty((len(t_out), model.N_OUT))
+    ev = np.empty(health.N_EVENTS)
+    stats = np.zeros(6)
+    x_final = np.empty(scene.n_states)
+    tab = adaptive.adaptive_arrays(adaptive.ADAPTIVE_METHODS[solver])
+    x_start = scene.x0 if x0 is None else np.asarray(x0, dtype=float)
+    n = adaptive.integrate(*tab, np.ascontiguousarray(x_start, dtype=float), scene.P, scene.F, bounds, U, t_out, Y,
+                           rtol, atol_v, min(1e-4, duration), ev, stats, x_final)
+    events = [(health.EVENT_NAMES[k], float(ev[k])) for k in range(health.N_EVENTS) if not math.isnan(ev[k])]
+    run = Run(scene.name, solver, t_out[:n].copy(), {name: Y[:n, k].copy() for k, name in enumerate(model.OUT_NAMES)},
+              events, x_final, _series_resistance(scene))
+    run.stats = {"accepted": int(stats[0]), "rejected": int(stats[1]), "nfev": int(stats[2]),
+                 "njev": int(stats[3]), "h_min": float(stats[4]), "h_max": float(stats[5])}
+    run.nfev = int(stats[2])
+    return run
 
 
 def outputs_series(run: Run, scene: Scene, drive: Waveform | None = None, every: int = 1):

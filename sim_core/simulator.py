@@ -79,6 +79,7 @@ _DETAIL = {
     "loss_of_tension": "a membrane's radial stress fell to zero or below (wrinkling)",
     "dielectric_breakdown": "electric field above the dielectric strength",
     "pull_in": "quasi-static stiffness <= 0 at the held input (electromechanical pull-in)",
+    "step_size_collapse": "the adaptive error control drove the step size below its floor",
     "unstable": "the step is outside the method's stability region on a decaying mode, and the solution grows",
 }
 

@@ -1,0 +1,370 @@
+"""Adaptive, compiled, edge-aware integrators for offline work (issue 11).
+
+A method is data (as scipy's ``_ivp/rk.py``): an embedded explicit Runge-Kutta pair
+(Butcher A, b and the error weights E = b - b_hat) or an embedded Rosenbrock pair in the
+Hairer-Wanner form used by KPP/RODAS,
+
+    (I / (h gamma) - J) k_i = f(x + sum_j a_ij k_j) + sum_j (c_ij / h) k_j,
+    x+ = x + sum_i m_i k_i,    err = sum_i e_i k_i,
+
+with J the forward-difference Jacobian at the step start (fresh at every step; a rejected step
+reuses it). Error control is the standard one: err_norm = RMS over states of
+err_q / (atol_q + rtol max(|x_q|, |x+_q|)), accept when <= 1, next h = h min(5, max(0.2,
+0.9 err_norm^(-1/(p_hat + 1)))) with p_hat the lower of the two orders.
+
+Edges: the drive is cut into segments on which the input is held (a square drive's switching
+edges, exactly as ``runs.reference`` does; a sine is held over sub-intervals of 1/(200 f)).
+Every segment is integrated on its own and its last step lands exactly on the segment end, so
+**no step straddles an edge**; the step size carries over (the next step is bounded by the
+segment length). Samples at requested times come from cubic Hermite interpolation on the
+accepted step (x, f(x), x+, f(x+): f(x+) is the next step's first stage, so it costs nothing).
+
+Health: the validity events of ``health.check_step`` after every accepted step; ``non_finite``
+ends the run; a step size driven below ``H_MIN_REL`` times the time scale (or a non-finite
+error norm that no step reduction cures) is ``step_size_collapse`` (fatal). The explicit
+pairs control the error of a stiff mode by shrinking the step to their stability limit (a cost,
+not an event); the Rosenbrock ones are A-stable (``ros3p``) or L-stable (``rodas3``).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+
+from . import health, model
+from .integrators import _lu_apply, _lu_factor_inplace, _workspace, jacobian_fd_ws
+
+__all__ = ["AdaptiveMethod", "ADAPTIVE_METHODS", "adaptive_arrays", "integrate", "H_MIN_REL"]
+
+H_MIN_REL = 1e-12  # step-size floor relative to max(|t|, segment length); below it: step_size_collapse
+
+
+@dataclass(frozen=True)
+class AdaptiveMethod:
+    """An embedded pair as coefficients. kind: 0 explicit RK (A, b, E = b - b_hat),
+    2 Rosenbrock in the KPP/RODAS form (A, C, m, E, gamma)."""
+
+    name: str
+    kind: int
+    order: int
+    error_order: int  # order of the embedded solution
+    A: tuple
+    weights: tuple  # b (explicit) or m (Rosenbrock)
+    E: tuple  # error weights
+    gamma: float = 0.0
+    C: tuple = ()
+    fsal: bool = False  # explicit: the last stage is f(x+)
+    l_stable: bool = False
+    description: str = ""
+
+
+_S3 = math.sqrt(3.0)
+
+
+def _tri(sub, s):
+    """Rows of a strictly lower-triangular s x s matrix from its subdiagonal entries in row order
+    (the KPP/RODAS storage: A(2,1), A(3,1), A(3,2), ...)."""
+    rows = []
+    k = 0
+    for i in range(s):
+        rows.append(tuple(sub[k:k + i]) + (0.0,) * (s - i))
+        k += i
+    return tuple(rows)
+ADAPTIVE_METHODS = {
+    "bs32": AdaptiveMethod(
+        "bs32", 0, 3, 2,
+        ((0, 0, 0, 0), (1 / 2, 0, 0, 0), (0, 3 / 4, 0, 0), (2 / 9, 1 / 3, 4 / 9, 0)),
+        (2 / 9, 1 / 3, 4 / 9, 0),
+        (2 / 9 - 7 / 24, 1 / 3 - 1 / 4, 4 / 9 - 1 / 3, -1 / 8),
+        fsal=True, description="Bogacki-Shampine 3(2), FSAL (scipy RK23)",
+    ),
+    "dp54": AdaptiveMethod(
+        "dp54", 0, 5, 4,
+        ((0, 0, 0, 0, 0, 0, 0),
+         (1 / 5, 0, 0, 0, 0, 0, 0),
+         (3 / 40, 9 / 40, 0, 0, 0, 0, 0),
+         (44 / 45, -56 / 15, 32 / 9, 0, 0, 0, 0),
+         (19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729, 0, 0, 0),
+         (9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656, 0, 0),
+         (35 / 384, 0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84, 0)),
+        (35 / 384, 0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84, 0),
+        (71 / 57600, 0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525, -1 / 40),
+        fsal=True, description="Dormand-Prince 5(4), FSAL (scipy RK45)",
+    ),
+    "ros3p": AdaptiveMethod(
+        "ros3p", 2, 3, 2,
+        ((0, 0, 0), (1.267949192431123, 0, 0),
+         (1.267949192431123, 0, 0)),
+        (2.0, 0.5773502691896258, 0.4226497308103742),
+        (2.0 - 2.113248654051871, 0.5773502691896258 - 1.0, 0.0),
+        gamma=0.5 + _S3 / 6,
+        C=((0, 0, 0), (-1.607695154586736, 0, 0), (-3.464101615137755, -1.732050807568877, 0)),
+        description="ROS3P of Lang & Verwer (2001), 3(2), A-stable",
+    ),
+    "rodas3": AdaptiveMethod(
+        "rodas3", 2, 3, 2,
+        ((0, 0, 0, 0), (0, 0, 0, 0), (2, 0, 0, 0), (2, 0, 1, 0)),
+        (2.0, 0.0, 1.0, 1.0),
+        (0.0, 0.0, 0.0, 1.0),
+        gamma=0.5,
+        C=((0, 0, 0, 0), (4, 0, 0, 0), (1, -1, 0, 0), (1, -1, -8 / 3, 0)),
+        l_stable=True, description="RODAS3 (Sandu et al. 1997), 3(2), stiffly accurate, L-stable",
+    ),
+    "rodas4": AdaptiveMethod(
+        "rodas4", 2, 4, 3,
+        _tri((0.1544000000000000e+01, 0.9466785280815826, 0.2557011698983284, 0.3314825187068521e+01,
+              0.2896124015972201e+01, 0.9986419139977817, 0.1221224509226641e+01, 0.6019134481288629e+01,
+              0.1253708332932087e+02, -0.6878860361058950, 0.1221224509226641e+01, 0.6019134481288629e+01,
+              0.1253708332932087e+02, -0.6878860361058950, 1.0), 6),
+        (0.1221224509226641e+01, 0.6019134481288629e+01, 0.1253708332932087e+02, -0.6878860361058950, 1.0, 1.0),
+        (0.0, 0.0, 0.0, 0.0, 0.0, 1.0),
+        gamma=0.25,
+        C=_tri((-0.5668800000000000e+01, -0.2430093356833875e+01, -0.2063599157091915, -0.1073529058151375,
+                -0.9594562251023355e+01, -0.2047028614809616e+02, 0.7496443313967647e+01, -0.1024680431464352e+02,
+                -0.3399990352819905e+02, 0.1170890893206160e+02, 0.8083246795921522e+01, -0.7981132988064893e+01,
+                -0.3152159432874371e+02, 0.1631930543123136e+02, -0.6058818238834054e+01), 6),
+        l_stable=True, description="RODAS4 of Hairer & Wanner (1996), 4(3), stiffly accurate, L-stable",
+    ),
+}
+
+
+def adaptive_arrays(method: AdaptiveMethod):
+    """(kind, A[s,s], w[s], E[s], C[s,s], gamma, fsal, q) for the compiled loop; q = the
+    exponent order p_hat + 1 of the step-size rule."""
+    s = len(method.weights)
+    A = np.zeros((s, s))
+    C = np.zeros((s, s))
+    for i, row in enumerate(method.A):
+        A[i, : len(row)] = row
+    for i, row in enumerate(method.C):
+        C[i, : len(row)] = row
+    return (method.kind, A, np.array(method.weights, dtype=float), np.array(method.E, dtype=float), C,
+            float(method.gamma), bool(method.fsal), float(min(method.order, method.error_order) + 1))
+
+
+_jit = nb.njit(cache=True, error_model="numpy")
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, xs, J, LU, piv, xp, fp):
+    """One attempted step from x (f_x = f(x, u)); x_new, err filled. Returns rhs calls."""
+    n = x.shape[0]
+    s = w.shape[0]
+    calls = 0
+    if kind == 0:
+        for q in range(n):
+            K[0, q] = f_x[q]
+        for i in range(1, s):
+            for q in range(n):
+                acc = x[q]
+                for j in range(i):
+                    acc += h * A[i, j] * K[j, q]
+                xs[q] = acc
+            model.rhs(xs, u, P, F, K[i])
+            calls += 1
+        for q in range(n):
+            acc = x[q]
+            e = 0.0
+            for i in range(s):
+                acc += h * w[i] * K[i, q]
+                e += h * E[i] * K[i, q]
+            x_new[q] = acc
+            err[q] = e
+        return calls
+    # Rosenbrock (KPP form): G = I/(h gamma) - J factorised once per attempt
+    for r in range(n):
+        for q in range(n):
+            LU[r, q] = -J[r, q]
+        LU[r, r] += 1.0 / (h * gamma)
+    _lu_factor_inplace(LU, piv)
+    for i in range(s):
+        new_f = True
+        if i == 0:
+            for q in range(n):
+                K[0, q] = f_x[q]
+            new_f = False
+        else:
+            same = True  # a stage at the previous stage's point reuses its f (RODAS3's stage 2)
+            for j in range(i):
+                if A[i, j] != A[i - 1, j]:
+                    same = False
+            for q in range(n):
+                acc = x[q]
+                for j in range(i):
+                    acc += A[i, j] * K[j, q]
+                xs[q] = acc
+            if same:
+                for q in range(n):
+                    K[i, q] = fp[q]
+                new_f = False
+        if new_f:
+            model.rhs(xs, u, P, F, K[i])
+            calls += 1
+        for q in range(n):
+            fp[q] = K[i, q]  # the field at this stage point (for a following stage at the same point)
+        for j in range(i):
+            cij = C[i, j] / h
+            if cij != 0.0:
+                for q in range(n):
+                    K[i, q] += cij * K[j, q]
+        _lu_apply(LU, piv, K[i])
+    for q in range(n):
+        acc = x[q]
+        e = 0.0
+        for i in range(s):
+            acc += w[i] * K[i, q]
+            e += E[i] * K[i, q]
+        x_new[q] = acc
+        err[q] = e
+    return calls
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def _hermite(x0, f0, x1, f1, h, theta, out):
+    t2 = theta * theta
+    t3 = t2 * theta
+    h00 = 2 * t3 - 3 * t2 + 1
+    h10 = t3 - 2 * t2 + theta
+    h01 = -2 * t3 + 3 * t2
+    h11 = t3 - t2
+    for q in range(x0.shape[0]):
+        out[q] = h00 * x0[q] + h10 * h * f0[q] + h01 * x1[q] + h11 * h * f1[q]
+
+
+@_jit
+def integrate(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, bounds, U, t_out, Y, rtol, atol, h_first,
+              ev_time, stats, x_final):
+    """Integrate from x0 at bounds[0] over the segments [bounds[k], bounds[k+1]) with the input
+    U[k] held; Y[j] = outputs at t_out[j] (sorted, within [bounds[0], bounds[-1]]); ev_time[k]
+    = first time of event k (NaN if none); stats = (accepted, rejected, rhs calls, Jacobians,
+    smallest h, largest h). Returns the number of rows written (all unless a fatal event)."""
+    n = x0.shape[0]
+    s = w.shape[0]
+    for k in range(ev_time.shape[0]):
+        ev_time[k] = np.nan
+    for k in range(stats.shape[0]):
+        stats[k] = 0.0
+    stats[4] = 1e300
+    ws = _workspace(n, s)
+    K = ws[0]
+    xs = ws[1]
+    xp = ws[3]
+    fp = ws[4]
+    LU = ws[5]
+    piv = ws[6]
+    J = np.zeros((n, n))
+    hist = np.zeros(health.HIST_SIZE)
+    flags = np.zeros(health.N_EVENTS, dtype=np.int64)
+    x = x0.copy()
+    x_new = np.empty(n)
+    f_x = np.empty(n)
+    f_new = np.empty(n)
+    err = np.empty(n)
+    xo = np.empty(n)
+    j_out = 0
+    n_out = t_out.shape[0]
+    h = h_first
+    t_end = bounds[bounds.shape[0] - 1]
+    for seg in range(bounds.shape[0] - 1):
+        t = bounds[seg]
+        t1 = bounds[seg + 1]
+        if t1 - t <= 0.0:
+            continue
+        u = U[seg]
+        model.rhs(x, u, P, F, f_x)
+        stats[2] += 1
+        last_seg = seg == bounds.shape[0] - 2
+        h_floor = H_MIN_REL * max(abs(t1), t1 - t, 1e-300)
+        have_j = False
+        while True:
+            remaining = t1 - t
+            land = False
+            if h >= remaining * (1.0 - 1e-12):
+                h = remaining
+                land = True
+            if kind == 2 and not have_j:
+                jacobian_fd_ws(x, u, P, F, f_x, J, xp, fp)
+                stats[2] += n
+                stats[3] += 1
+                have_j = True
+            stats[2] += _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, xs, J, LU, piv,
+                                  xp, fp)
+            acc = 0.0
+            for q in range(n):
+                sc = atol[q] + rtol * max(abs(x[q]), abs(x_new[q]))
+                acc += (err[q] / sc) ** 2
+            en = math.sqrt(acc / n)
+            if not (en <= 1.0):  # reject (a NaN error norm too)
+                stats[1] += 1
+                if math.isfinite(en):
+                    h *= max(0.2, 0.9 * en ** (-1.0 / qexp))
+                else:
+                    h *= 0.2
+                if h < h_floor:
+                    ev_time[health.EV_STEP_COLLAPSE] = t
+                    for q in range(n):
+                        x_final[q] = x[q]
+                    return j_out
+                continue
+            # accepted
+            stats[0] += 1
+            stats[4] = min(stats[4], h)
+            stats[5] = max(stats[5], h)
+            t_new = t1 if land else t + h
+            if fsal and kind == 0:  # the last stage is f(x_new) bit for bit (its point sums the same terms)
+                for q in range(n):
+                    f_new[q] = K[s - 1, q]
+            else:
+                model.rhs(x_new, u, P, F, f_new)  # the next step's first stage (and the Hermite end slope)
+                stats[2] += 1
+            for k in range(flags.shape[0]):
+                flags[k] = 0
+            health.check_step(kind, A, w, C, gamma, x, x_new, h, u, P, F, ws, J, True, hist, flags)
+            for k in range(health.N_EVENTS):
+                if flags[k] and math.isnan(ev_time[k]):
+                    ev_time[k] = t_new
+            if flags[health.EV_NON_FINITE]:
+                for q in range(n):
+                    x_final[q] = x[q]
+                return j_out
+            final = land and last_seg
+            while j_out < n_out and (t_out[j_out] < t_new or (final and t_out[j_out] <= t_end * (1 + 1e-12))):
+                theta = (t_out[j_out] - t) / h
+                theta = min(max(theta, 0.0), 1.0)
+                _hermite(x, f_x, x_new, f_new, h, theta, xo)
+                model.outputs(xo, u, P, F, Y[j_out])
+                j_out += 1
+            for q in range(n):
+                x[q] = x_new[q]
+                f_x[q] = f_new[q]
+            have_j = False
+            t = t_new
+            h *= min(5.0, max(0.2, 0.9 * max(en, 1e-10) ** (-1.0 / qexp)))
+            if land:
+                break
+    for q in range(n):
+        x_final[q] = x[q]
+    return j_out
+
+
+@_jit
+def fixed_steps(kind, A, w, E, C, gamma, fsal, qexp, x0, u, P, F, h, n_steps, err_out):
+    """n_steps steps of size h without error control (the order tests); err_out = the last
+    step's error estimate. Returns the final state."""
+    n = x0.shape[0]
+    ws = _workspace(n, w.shape[0])
+    J = np.zeros((n, n))
+    x = x0.copy()
+    x_new = np.empty(n)
+    f_x = np.empty(n)
+    for _ in range(n_steps):
+        model.rhs(x, u, P, F, f_x)
+        if kind == 2:
+            jacobian_fd_ws(x, u, P, F, f_x, J, ws[3], ws[4])
+        _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err_out, ws[0], ws[1], J, ws[5], ws[6],
+                  ws[3], ws[4])
+        for q in range(n):
+            x[q] = x_new[q]
+    return x

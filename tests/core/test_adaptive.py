@@ -1,0 +1,150 @@
+"""Adaptive edge-aware integrators (issue 11): order of each method and of its error estimate,
+error control honoured against a tight reference, exact restarts at the drive's edges, the
+step-size collapse event, and the registry every list derives from."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sim_core import adaptive, health, runs, solvers
+from sim_core.adaptive import ADAPTIVE_METHODS, adaptive_arrays
+from sim_core.scene import load_scene
+from sim_core.waveforms import constant_pair, square_pair
+
+T_END = 0.064
+DRIVE = constant_pair(3000.0, 0.0)
+ADAPTIVE = solvers.names("adaptive")
+
+
+@pytest.fixture(scope="module")
+def smooth():
+    scene = load_scene("leg_energy_recovery")
+    ref = runs.reference(scene, np.array([0.0, T_END]), drive=DRIVE, method="DOP853", rtol=1e-13)
+    return scene, ref.x_final
+
+
+def _fixed(scene, name, h):
+    tab = adaptive_arrays(ADAPTIVE_METHODS[name])
+    err = np.empty(scene.n_states)
+    x = adaptive.fixed_steps(*tab, scene.x0.copy(), np.array([3000.0, 0.0]), scene.P, scene.F, h,
+                             int(round(T_END / h)), err)
+    return x, err
+
+
+STEPS = {"bs32": (2e-3, 1e-3, 5e-4), "dp54": (2e-3, 1e-3, 5e-4), "ros3p": (4e-3, 2e-3, 1e-3),
+         "rodas3": (4e-3, 2e-3, 1e-3), "rodas4": (4e-3, 2e-3, 1e-3)}
+
+
+@pytest.mark.parametrize("name", ADAPTIVE)
+def test_convergence_order(smooth, name):
+    """Global order of the propagated solution (fixed steps, no error control)."""
+    scene, x_ref = smooth
+    scale = np.maximum(np.abs(x_ref), 1e-12)
+    errs = [np.max(np.abs(_fixed(scene, name, h)[0] - x_ref) / scale) for h in STEPS[name]]
+    slope = np.polyfit(np.log(STEPS[name]), np.log(errs), 1)[0]
+    assert abs(slope - ADAPTIVE_METHODS[name].order) <= 0.35, (name, slope, errs)
+
+
+@pytest.mark.parametrize("name", ADAPTIVE)
+def test_error_estimate_order(smooth, name):
+    """The embedded estimate of one step from the same state scales as h^(p_hat + 1)."""
+    scene, _ = smooth
+    tab = adaptive_arrays(ADAPTIVE_METHODS[name])
+    x0 = runs.simulate(scene, "rk4", 1e-5, duration_s=0.01, drive=DRIVE, record_every=10**9).x_final
+    hs = np.array([1e-3, 5e-4, 2.5e-4] if name == "rodas4" else [2e-4, 1e-4, 5e-5])  # above round-off
+    est = []
+    for h in hs:
+        err = np.empty(scene.n_states)
+        adaptive.fixed_steps(*tab, x0, np.array([3000.0, 0.0]), scene.P, scene.F, h, 1, err)
+        est.append(np.linalg.norm(err / runs.default_atol(scene, 1.0)))
+    slope = np.polyfit(np.log(hs), np.log(est), 1)[0]
+    p_hat = ADAPTIVE_METHODS[name].error_order
+    assert abs(slope - (p_hat + 1)) <= 0.5, (name, slope, est)
+
+
+@pytest.mark.parametrize("name", ADAPTIVE)
+@pytest.mark.parametrize("scene_name", ["mass_dashpot", "leg_energy_recovery"])
+def test_error_control_is_honoured(name, scene_name):
+    """Measured RMS stroke error (over the peak-to-peak) against LSODA at rtol 1e-11 shrinks with
+    rtol and stays within a small factor of it (square drive: the edges are restarts)."""
+    scene = load_scene(scene_name)
+    T = 2.0
+    t = np.arange(0.0, T + 5e-4, 1e-3)
+    ref = runs.reference(scene, t, method="LSODA", rtol=1e-11)
+    errs = []
+    for rtol in (1e-4, 1e-6):
+        run = runs.simulate(scene, name, 1e-3, duration_s=T, rtol=rtol)
+        assert run.stable, run.events
+        assert len(run.t_s) == len(t) and np.allclose(run.t_s, t)
+        errs.append(np.sqrt(np.mean((run["stroke_m"] - ref["stroke_m"]) ** 2)) / np.ptp(ref["stroke_m"]))
+    assert errs[1] < errs[0] / 10, errs
+    assert errs[0] <= 30 * 1e-4 and errs[1] <= 30 * 1e-6, errs
+
+
+def test_no_step_straddles_an_edge():
+    """A square drive with edges that are not on any sample or step grid: each accepted step lies
+    inside one held-input segment (the last step of a segment lands exactly on its end): the
+    segments are the drive's edges, and the run agrees with a reference restarted there."""
+    scene = load_scene("mass_dashpot")
+    wave = square_pair(3000.0, 7.3, 0.37, 0.21, 0.013, 0.5)
+    bounds, U = runs.segments(wave, 1.0)
+    edges = wave.edges(0.0, 1.0)
+    assert len(edges) > 10 and np.allclose(bounds[1:-1], edges)
+    for k in range(len(U)):  # each segment's input is the drive's on its whole interior
+        for tt in np.linspace(bounds[k], bounds[k + 1], 7)[1:-1]:
+            assert tuple(U[k]) == wave.value(tt)
+    t = np.arange(0.0, 1.0 + 5e-4, 1e-3)
+    ref = runs.reference(scene, t, drive=wave, method="LSODA", rtol=1e-11)
+    run = runs.simulate(scene, "rodas3", 1e-3, duration_s=1.0, drive=wave, rtol=1e-8)
+    err = np.max(np.abs(run["stroke_m"] - ref["stroke_m"])) / np.ptp(ref["stroke_m"])
+    assert err < 1e-5, err
+    assert run.stats["accepted"] >= len(bounds) - 1  # at least one step per held segment
+
+
+def test_edges_are_landed_on_exactly():
+    """The loop's time reaches each segment end exactly: a segment list cut at arbitrary times
+    with the same input on both sides gives the same result as one segment up to the tolerance."""
+    scene = load_scene("leg_energy_recovery")
+    tab = adaptive_arrays(ADAPTIVE_METHODS["dp54"])
+    t_out = np.array([0.0, 0.1234567, 0.3])
+    out = []
+    for bounds in (np.array([0.0, 0.3]), np.array([0.0, 0.0333, 0.1234567, 0.2, 0.3])):
+        U = np.tile([3000.0, 0.0], (len(bounds) - 1, 1))
+        Y = np.empty((3, len(runs.model.OUT_NAMES)))
+        ev = np.empty(health.N_EVENTS)
+        st = np.zeros(6)
+        xf = np.empty(scene.n_states)
+        n = adaptive.integrate(*tab, scene.x0.copy(), scene.P, scene.F, bounds, U, t_out, Y, 1e-10,
+                               runs.default_atol(scene, 1e-10), 1e-4, ev, st, xf)
+        assert n == 3
+        out.append(xf.copy())
+    assert np.allclose(out[0], out[1], rtol=1e-7, atol=1e-12)
+
+
+def test_step_size_collapse_is_a_named_fatal_event():
+    """An absurd tolerance that no step can meet in double precision drives h below its floor:
+    'step_size_collapse' is raised (fatal), with its time, never an endless loop."""
+    scene = load_scene("mass_dashpot")
+    run = runs.simulate(scene, "dp54", 1e-3, duration_s=0.1, rtol=1e-30, atol=1e-300)
+    names = [n for n, _ in run.events]
+    assert "step_size_collapse" in names and not run.stable
+    assert "step_size_collapse" in health.FATAL
+
+
+def test_adaptive_agrees_with_the_fixed_step_solution():
+    """At a tight tolerance every adaptive method agrees with RK4 at 10 us on the leg scene."""
+    scene = load_scene("leg_energy_recovery")
+    fine = runs.simulate(scene, "rk4", 1e-5, duration_s=1.0, record_every=100)
+    for name in ADAPTIVE:
+        run = runs.simulate(scene, name, 1e-3, duration_s=1.0, rtol=1e-9)
+        assert np.max(np.abs(run["stroke_m"] - fine["stroke_m"])) < 1e-6 * np.ptp(fine["stroke_m"]) + 1e-12, name
+
+
+def test_registry_is_the_one_list():
+    assert set(solvers.names("fixed")) == set(runs.METHODS)
+    assert set(solvers.names("adaptive")) == set(ADAPTIVE_METHODS)
+    assert solvers.names(realtime=True) == solvers.names("fixed")
+    with pytest.raises(ValueError, match="solver: 'nope' is not one of"):
+        runs.simulate(load_scene("bare"), "nope", 1e-3, duration_s=0.01)
+    with pytest.raises(ValueError, match="rtol"):
+        runs.simulate(load_scene("bare"), "dp54", 1e-3, duration_s=0.01, rtol=-1.0)
