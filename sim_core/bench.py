@@ -46,6 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import solvers as _solvers
 from .studies import jsonable as _jsonable
 
 __all__ = ["main", "Row", "bench_rows", "sweep", "SAMPLE_S", "REF_RTOL"]
@@ -54,11 +55,16 @@ SAMPLE_S = 1e-3  # error sample grid [s] (coarser steps sample on their own grid
 REF_RTOL = 1e-11
 REF_METHOD = "LSODA"
 JAC_REUSE = 10  # jac_every of the "/j10" Rosenbrock variants
-FIXED = (("euler", 1), ("heun", 1), ("rk4", 1), ("lie", 1), ("ros2", 1), ("lie", JAC_REUSE), ("ros2", JAC_REUSE))
+FIXED = tuple((s, 1) for s in _solvers.names("fixed")) + tuple((s, JAC_REUSE) for s in
+                                                                  _solvers.names("fixed", stiff_stable=True))
+ADAPTIVE = _solvers.names("adaptive")  # the compiled adaptive methods (sim_core.adaptive)
+ADAPTIVE_RTOL_FULL = (1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9)
+ADAPTIVE_RTOL_QUICK = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8)
+MATCH_ERRORS = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7)  # stroke errors at which adaptive methods meet LSODA
 DT_FULL = (1e-5, 1e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2)
 DT_QUICK = (1e-4, 1e-3, 1e-2)
 RTOL_FULL = {"LSODA": (1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9), "Radau": (1e-3, 1e-5, 1e-7)}
-RTOL_QUICK = {"LSODA": (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-9)}
+RTOL_QUICK = {"LSODA": (1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-9)}
 SCENES_FULL = ("bare", "quasi_static", "mass_dashpot", "payload", "leg_squat", "leg_energy_recovery")
 SCENES_QUICK = ("bare", "mass_dashpot", "leg_energy_recovery")
 # (full scene, label, overrides or a scene name) -- what each reduced scene drops
@@ -274,10 +280,26 @@ def _adaptive_row(scene, method, rtol, truth, budget) -> Row:
     end = np.array([0.0, T])
     wall, reps = _best_time(lambda: runs.reference(scene, end, method=method, rtol=rtol), budget, 3)
     return Row("adaptive", scene.name, f"solve_ivp:{method}", wall / T, e_s, e_e, obs, run.stable,
-               ";".join(n for n, _ in run.events), "", None, None, rtol, scene.n_states, reps, getattr(run, "nfev", None))
+               ";".join(n for n, _ in run.events), "", None, None, rtol, scene.n_states, reps,
+               getattr(run, "nfev", None))
 
 
-def bench_rows(scenes, dts, rtols, budget_s, quiet=False, truths=None):
+def _own_adaptive_row(scene, solver, rtol, truth, budget) -> Row:
+    """A compiled adaptive method (sim_core.adaptive) at rtol: the error from a run sampled on
+    the 1 ms grid, the cost from a run that records only its two end points."""
+    from . import runs
+
+    T = scene.duration_s
+    run = runs.simulate(scene, solver, SAMPLE_S, rtol=rtol)  # compiles; the error run
+    e_s, e_e = _errors(truth, *_run_series(run, truth.observable))
+    if not run.stable:
+        e_s = e_e = float("nan")
+    wall, reps = _best_time(lambda: runs.simulate(scene, solver, T, rtol=rtol), budget)
+    return Row("adaptive", scene.name, solver, wall / T, e_s, e_e, truth.observable, run.stable,
+               ";".join(n for n, _ in run.events), "", None, None, rtol, scene.n_states, reps, run.nfev)
+
+
+def bench_rows(scenes, dts, rtols, budget_s, quiet=False, truths=None, adaptive_rtols=ADAPTIVE_RTOL_QUICK):
     """Fixed-step and adaptive rows for every scene (quasi_static rows go to the reduced set)."""
     from .scene import load_scene
 
@@ -303,6 +325,13 @@ def bench_rows(scenes, dts, rtols, budget_s, quiet=False, truths=None):
                 rows.append(row)
                 _log(f"  {name:20s} {method:5s} rtol={rtol:<7g} {row.wall_s_per_sim_s * 1e3:8.3f} ms/s "
                      f"err_d={row.stroke_error_rel:.2e} err_E={row.energy_error_rel:.2e}", quiet)
+        for solver in ADAPTIVE:
+            for rtol in adaptive_rtols:
+                row = _own_adaptive_row(scene, solver, rtol, truth, budget_s)
+                rows.append(row)
+                _log(f"  {name:20s} {solver:6s} rtol={rtol:<7g} {row.wall_s_per_sim_s * 1e3:8.3f} ms/s "
+                     f"err_d={row.stroke_error_rel:.2e} err_E={row.energy_error_rel:.2e} nfev={row.nfev} "
+                     f"{row.events}", quiet)
     return rows, truths
 
 
@@ -351,9 +380,51 @@ def reduced_rows(labels, budget_s, quiet=False, truths=None):
         row.speedup_vs_full = t_full / full.duration_s / (t_red / red.duration_s)
         row.scene = key  # the quasi_static twin (gravity off) is its own full scene, not 'bare'
         rows.append(row)
-        _log(f"  reduced {full_name:20s} {label:36s} {row.wall_s_per_sim_s * 1e3:8.3f} ms/s (x{row.speedup_vs_full:.2f} "
-             f"vs full) err_d={row.stroke_error_rel:.2e} "
+        _log(f"  reduced {full_name:20s} {label:36s} {row.wall_s_per_sim_s * 1e3:8.3f} ms/s "
+             f"(x{row.speedup_vs_full:.2f} vs full) err_d={row.stroke_error_rel:.2e} "
              f"err_E={row.energy_error_rel:.2e}", quiet)
+    return rows
+
+
+REDUCED_ADAPTIVE = ("rodas3", 1e-6)  # (method, rtol) of the reduced-vs-full comparison at one tolerance
+
+
+def reduced_adaptive_rows(labels, budget_s, quiet=False, truths=None, solver=REDUCED_ADAPTIVE[0],
+                          rtol=REDUCED_ADAPTIVE[1]):
+    """Issue 11 item 3: each (dynamic) reduced scene against its full scene with the same
+    adaptive method at the same tolerance: the error on the full scene's reference, and the
+    speed-up from alternating timings (where a reduction removes a time scale, the adaptive
+    step can grow). Algebraic reductions are skipped (no ODE: the fixed-step rows have them)."""
+    from . import runs
+    from .scene import load_scene
+
+    rows = []
+    truths = {} if truths is None else truths
+    fulls = {}
+    for full_name, label, spec in REDUCTIONS:
+        if label not in labels or isinstance(spec, str):
+            continue
+        full = load_scene(full_name)
+        red = load_scene(full_name, overrides=spec)
+        if full_name not in truths:
+            truths[full_name] = _truth(full)
+        truth = truths[full_name]
+        if full_name not in fulls:
+            fulls[full_name] = _own_adaptive_row(full, solver, rtol, truth, budget_s)
+            fulls[full_name].kind = "reduced_adaptive"
+            fulls[full_name].variant = "full"
+            rows.append(fulls[full_name])
+        row = _own_adaptive_row(red, solver, rtol, truth, budget_s)
+        row.kind = "reduced_adaptive"
+        row.variant = label
+        T = full.duration_s
+        t_full, t_red = _best_time_pair(lambda: runs.simulate(full, solver, T, rtol=rtol),
+                                        lambda: runs.simulate(red, solver, T, rtol=rtol), budget_s)
+        row.speedup_vs_full = t_full / t_red
+        rows.append(row)
+        _log(f"  reduced/adaptive {full_name:20s} {label:36s} {solver} rtol={rtol:g} x{row.speedup_vs_full:.2f} "
+             f"err_d={row.stroke_error_rel:.2e} err_E={row.energy_error_rel:.2e} nfev {row.nfev} "
+             f"(full {fulls[full_name].nfev})", quiet)
     return rows
 
 
@@ -463,7 +534,7 @@ REGION_SCENARIOS = (  # (label, scene, overrides, drive or None = the scene's, h
 REGION_HORIZON_S = 2.0
 
 
-def stability_regions(solvers=("euler", "heun", "rk4", "lie", "ros2"), dts=REGION_DTS, quiet=False) -> list[dict]:
+def stability_regions(solvers=_solvers.names("fixed"), dts=REGION_DTS, quiet=False) -> list[dict]:
     """Largest step (on a 6-per-decade grid from 10 us to 100 ms) up to which every step is
     free of fatal events over the first REGION_HORIZON_S of the scene's drive (3 kV), per
     solver and scenario. Also the first failing step and the event it raised."""
@@ -492,12 +563,12 @@ def stability_regions(solvers=("euler", "heun", "rk4", "lie", "ros2"), dts=REGIO
 
 
 # ------------------------------------------------------------------------------------ summary
-def _lsoda_cost_at(rows, scene, err):
-    """LSODA cost at stroke error ``err`` by log-log interpolation over its tolerance sweep.
-    Returns (cost, status): status 'matched', 'below_range' (err smaller than LSODA's
-    tightest: cost of the tightest = a lower bound) or 'above_range'."""
+def _lsoda_cost_at(rows, scene, err, solver="solve_ivp:LSODA"):
+    """Cost of ``solver`` (default LSODA) at stroke error ``err`` by log-log interpolation over
+    its tolerance sweep. Returns (cost, status): status 'matched', 'below_range' (err smaller
+    than its tightest: cost of the tightest = a lower bound) or 'above_range'."""
     pts = sorted((r.stroke_error_rel, r.wall_s_per_sim_s) for r in rows
-                 if r.kind == "adaptive" and r.scene == scene and r.solver == "solve_ivp:LSODA"
+                 if r.kind == "adaptive" and r.scene == scene and r.solver == solver and r.stable
                  and np.isfinite(r.stroke_error_rel) and r.stroke_error_rel > 0)
     if not pts or not np.isfinite(err) or err <= 0:
         return float("nan"), "no_data"
@@ -511,6 +582,30 @@ def _lsoda_cost_at(rows, scene, err):
     # the sweep's error is not strictly monotone in rtol: use the cheapest point at least as
     # accurate as the target, interpolated between its neighbours on the sorted curve
     return float(math.exp(np.interp(le, e, c))), "matched"
+
+
+def adaptive_speedups(rows) -> dict:
+    """Per compiled adaptive method, per dynamic scene, per stroke error in MATCH_ERRORS: LSODA's
+    cost over the method's cost, both interpolated on their work-precision curves ('matched'
+    only when the error lies inside both sweeps). A method's figure is its worst matched case
+    (the claim 'at every scene and error')."""
+    scenes = sorted({r.scene for r in rows if r.kind == "adaptive" and r.solver in ADAPTIVE})
+    out = {}
+    for solver in ADAPTIVE:
+        table = {}
+        worst = float("inf")
+        for scene in scenes:
+            table[scene] = {}
+            for err in MATCH_ERRORS:
+                c_l, st_l = _lsoda_cost_at(rows, scene, err)
+                c_m, st_m = _lsoda_cost_at(rows, scene, err, solver)
+                ok = st_l == "matched" and st_m == "matched"
+                sp = c_l / c_m if ok else float("nan")
+                table[scene][f"{err:g}"] = {"speedup": sp, "lsoda": st_l, "method": st_m}
+                if ok:
+                    worst = min(worst, sp)
+        out[solver] = {"worst_matched_speedup": worst if math.isfinite(worst) else float("nan"), "by_scene": table}
+    return out
 
 
 def summarize(rows, sw, extra) -> dict:
@@ -535,8 +630,16 @@ def summarize(rows, sw, extra) -> dict:
     ok = {k: v for k, v in speedups.items() if v["stable"] and v["stroke_error_rel"] <= TARGET_STROKE_ERR}
     chosen = max(ok, key=lambda k: ok[k]["real_time_factor"]) if ok else None
     best = max(ok, key=lambda k: ok[k]["speedup"]) if ok else None
+    ad = adaptive_speedups(rows)
+    best_ad = max((k for k in ad if math.isfinite(ad[k]["worst_matched_speedup"])),
+                  key=lambda k: ad[k]["worst_matched_speedup"], default=None)
     summary = {
-        "speedup_vs_solve_ivp": speedups[chosen]["speedup"] if chosen else float("nan"),
+        "speedup_vs_solve_ivp": ad[best_ad]["worst_matched_speedup"] if best_ad else float("nan"),
+        "speedup_vs_solve_ivp_solver": best_ad,
+        "speedup_vs_solve_ivp_rule": (f"best compiled adaptive method's worst speed-up over LSODA at matched stroke "
+                                      f"error, over every dynamic scene and errors {MATCH_ERRORS}"),
+        "speedup_adaptive": ad,
+        "speedup_vs_solve_ivp_fixed": speedups[chosen]["speedup"] if chosen else float("nan"),
         "speedup_solver": chosen,
         "speedup_best": {"solver": best, "speedup": speedups[best]["speedup"]} if best else None,
         "speedup_by_solver_1ms": speedups,
@@ -560,6 +663,12 @@ def summarize(rows, sw, extra) -> dict:
                 "energy_observable": r.energy_observable, "n_states": r.n_states,
                 "full_n_states": full.n_states if full else None, "solver": r.solver}
     summary["reduced"] = reduced
+    summary["reduced_adaptive"] = {
+        f"{r.scene}:{r.variant}": {"solver": r.solver, "rtol": r.rtol, "speedup_vs_full": r.speedup_vs_full,
+                                   "stroke_error_rel_vs_full": r.stroke_error_rel,
+                                   "energy_error_rel_vs_full": r.energy_error_rel,
+                                   "energy_observable": r.energy_observable, "nfev": r.nfev}
+        for r in rows if r.kind == "reduced_adaptive" and r.variant != "full"}
     best_red = max((v for k, v in reduced.items() if "adds physics" not in k and v["speedup_vs_full"]),
                    key=lambda v: v["speedup_vs_full"], default=None)
     rt = speedups.get(chosen) or {}
@@ -692,9 +801,11 @@ def main(argv=None) -> int:
     old_threads = numba.get_num_threads()
     numba.set_num_threads(1)  # per-run timing on one core (kernels.run is serial anyway)
     try:
-        rows, truths = bench_rows(scenes, dts, rtols, budget, quiet)
+        rows, truths = bench_rows(scenes, dts, rtols, budget, quiet,
+                                  adaptive_rtols=ADAPTIVE_RTOL_QUICK if args.quick else ADAPTIVE_RTOL_FULL)
         labels = REDUCTIONS_QUICK if args.quick else tuple(lbl for _, lbl, _ in REDUCTIONS)
         rows += reduced_rows(labels, budget, quiet, truths)
+        rows += reduced_adaptive_rows(labels, budget, quiet, truths)
         extra = {"mode": "quick" if args.quick else "full", "dts": list(dts), "rtols": rtols}
         extra["simulator_advance_wall_s_per_sim_s_1ms"] = simulator_cost()
         if not args.quick and "leg_energy_recovery" in truths:
@@ -731,7 +842,9 @@ def main(argv=None) -> int:
         print(json.dumps(obj))
     else:
         print(format_table(rows))
-        print(json.dumps(_jsonable({k: summary[k] for k in ("speedup_vs_solve_ivp", "speedup_solver", "sweep_wall_s",
+        print(json.dumps(_jsonable({k: summary[k] for k in ("speedup_vs_solve_ivp", "speedup_vs_solve_ivp_solver",
+                                                            "speedup_vs_solve_ivp_fixed", "speedup_solver",
+                                                            "sweep_wall_s", "reduced_adaptive",
                                                             "targets", "bench_wall_s", "load_average_1min")}),
                          indent=1))
         print(f"wrote {out / 'bench.csv'}, {out / 'work_precision.png'}, {out / 'bench.json'}")

@@ -27,14 +27,14 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from sim_core import health, model, runs
+from sim_core import health, model, runs, solvers
 from sim_core.scene import load_scene
 from sim_core.simulator import Simulator
 from sim_core.waveforms import reduced_duty_pair, square_pair
 
-SOLVERS = ("euler", "heun", "rk4", "lie", "ros2")
-ORDER = {"euler": 1, "heun": 2, "rk4": 4, "lie": 1, "ros2": 2}
-L_STABLE = ("lie", "ros2")
+SOLVERS = solvers.names("fixed")  # the registry: a new fixed-step method joins the matrix
+ORDER = {s: solvers.SOLVERS[s].order for s in SOLVERS}
+L_STABLE = solvers.names("fixed", stiff_stable=True)
 DAMPINGS = (0.1, 100.0)
 FREQS = (0.1, 10.0)
 MASSES = (0.5e-3, 0.2)
@@ -230,8 +230,8 @@ CONTROL_DT = 1e-3
 def _configs(scene_name):
     """(solver, n_substeps, jac_every): the L-stable methods at the control period (also with
     a reused Jacobian) and the explicit ones inside their stable step."""
-    out = [("ros2", 1, 1), ("lie", 1, 1), ("ros2", 1, 10), ("lie", 1, 10)]
-    out += [(s, EXPLICIT_SUBSTEPS[scene_name], 1) for s in ("euler", "heun", "rk4")]
+    out = [(s, 1, je) for s in L_STABLE for je in (1, 10)]
+    out += [(s, EXPLICIT_SUBSTEPS[scene_name], 1) for s in solvers.names("fixed", stiff_stable=False)]
     return out
 
 
