@@ -123,7 +123,8 @@ def _cmd_simulate(args) -> int:
     if args.record_every < 1:
         return _err(f"--record-every ({args.record_every}) must be >= 1")
     try:
-        run = runs.simulate(scene, args.solver, args.dt_s, args.duration_s, record_every=args.record_every)
+        run = runs.simulate(scene, args.solver, args.dt_s, args.duration_s, record_every=args.record_every,
+                            rtol=args.rtol, atol=args.atol)
     except (ValueError, ConfigError) as exc:
         return _err(str(exc))
     cols = simulate_columns(scene, run, scene.drive)
@@ -181,7 +182,7 @@ def _cmd_plot(args) -> int:
 # ----------------------------------------------------------------------------------- parser
 
 def build_parser() -> argparse.ArgumentParser:
-    from sim_core.runs import METHODS
+    from sim_core import solvers
 
     p = argparse.ArgumentParser(prog="dcdea", description="Offline tools for the DCDEA model (no ROS needed).")
     sub = p.add_subparsers(dest="verb", required=True, metavar="VERB")
@@ -203,8 +204,12 @@ def build_parser() -> argparse.ArgumentParser:
     m = sub.add_parser("simulate", help="run one scene offline and write labelled columns")
     m.add_argument("--scene", required=True, help="scene name (config/scenes) or a scene YAML path")
     m.add_argument("--set", action="append", metavar="SECTION.FIELD=VALUE", help="override a parameter (repeatable)")
-    m.add_argument("--solver", default="ros2", choices=sorted(METHODS), help="fixed-step method (default ros2)")
-    m.add_argument("--dt-s", type=float, default=5e-4, help="step [s] (default 0.5 ms)")
+    m.add_argument("--solver", default="ros2", choices=solvers.names("fixed") + solvers.names("adaptive"),
+                   help="fixed-step or adaptive method (sim_core.solvers; default ros2)")
+    m.add_argument("--dt-s", type=float, default=5e-4, help="step [s] (default 0.5 ms); adaptive: the sample period")
+    m.add_argument("--rtol", type=float, default=None, help="adaptive solvers: relative tolerance (default 1e-6)")
+    m.add_argument("--atol", type=float, default=None,
+                   help="adaptive solvers: absolute tolerance, all states (default rtol x each state's scale)")
     m.add_argument("--duration-s", type=float, required=True, help="simulated time [s]")
     m.add_argument("--record-every", type=int, default=1, help="write every N-th step (default 1)")
     m.add_argument("--csv", default=None, help="CSV output path")
