@@ -25,6 +25,7 @@ from std_srvs.srv import Trigger
 from msg_defs import convert
 from msg_defs.interface import CHANNELS, SCALAR_OUTPUTS, service, topic
 from msg_defs.qos import qos_for
+from sim_core import solvers
 from sim_core.params import ConfigError, parameter_specs
 from sim_core.scene import load_scene
 from sim_core.simulator import Simulator
@@ -43,7 +44,7 @@ SIM_PARAMS: tuple[NodeParam, ...] = (
     NodeParam("scene", "leg_energy_recovery", "", "scene name (config/scenes) or path to a scene YAML",
               read_only=True),
     NodeParam("solver", "ros2", "", "real-time integration method of sim_core", read_only=True,
-              choices=("euler", "heun", "rk4", "lie", "ros2")),
+              choices=solvers.names(realtime=True)),
     NodeParam("n_substeps", 1, "1", "solver sub-steps per control period", 1, 1000, read_only=True),
     NodeParam("control_rate_hz", 1000.0, "Hz", "model steps per simulated second", 10.0, 20000.0, read_only=True),
     NodeParam("publish_rate_hz", 250.0, "Hz", "output publish rate in simulated time (capped at control_rate_hz)",
