@@ -35,9 +35,11 @@ import numpy as np
 
 from . import health, model
 from .integrators import _lu_apply, _lu_factor_inplace, _workspace, jacobian_fd_ws
+from .waveforms import wave_value
 
 __all__ = ["AdaptiveMethod", "ADAPTIVE_METHODS", "adaptive_arrays", "integrate", "H_MIN_REL"]
 
+SAMPLE_STRIDE = 4  # batch: in the sampled cycle a step spans at most this many grid intervals
 H_MIN_REL = 1e-12  # step-size floor relative to max(|t|, segment length); below it: step_size_collapse
 
 
@@ -368,3 +370,202 @@ def fixed_steps(kind, A, w, E, C, gamma, fsal, qexp, x0, u, P, F, h, n_steps, er
         for q in range(n):
             x[q] = x_new[q]
     return x
+
+
+# ------------------------------------------------------------------------------------ batch
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def _next_break(wp, t, t_max):
+    """The end of the held-input segment that starts at t: a square drive's next switching edge,
+    a sine's next 1/(200 f) sub-interval end (as ``runs.segments``), capped at t_max."""
+    kind = int(wp[0])
+    if kind == 3:  # KIND_CONSTANT
+        return t_max
+    f = wp[2]
+    best = t_max
+    tiny = 1e-12 / f
+    if kind == 0:  # KIND_SQUARE
+        for k in range(2):
+            dr = wp[3 + k]
+            if dr <= 0.0 or dr >= 1.0:
+                continue
+            for off in (wp[5 + k], wp[5 + k] + dr):
+                m = math.floor(t * f - off) + 1.0
+                te = (m + off) / f
+                while te <= t + tiny:
+                    m += 1.0
+                    te = (m + off) / f
+                best = min(best, te)
+        return best
+    dt = 1.0 / (200.0 * f)
+    m = math.floor(t / dt) + 1.0
+    te = m * dt
+    while te <= t + tiny:
+        m += 1.0
+        te = m * dt
+    return min(best, te)
+
+
+@_jit
+def cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, wp, n_cycles, steps_per_cycle, rtol, atol, res):
+    """kernels.BATCH_NAMES metrics of the last of n_cycles under wp, integrated adaptively
+    (restarted at every held-input segment: a square's edges; a sine held at its midpoint value
+    over sub-intervals of 1/(200 f), a second-order hold) and sampled by Hermite interpolation on the same
+    grid of steps_per_cycle points per cycle as the fixed-step batch (trapezoids there; an input
+    switch at a grid point closes the interval on its left limit). In the sampled last cycle the
+    steps land on the grid (a cubic Hermite sample of a long Rosenbrock step misses the fast
+    velocity transients that W_out = int c v^2 sums). res[10] = 0 on a fatal event
+    (then NaN metrics)."""
+    n = x0.shape[0]
+    s = w.shape[0]
+    f = wp[2]
+    hg = 1.0 / (f * steps_per_cycle)
+    first = (n_cycles - 1) * steps_per_cycle
+    total = n_cycles * steps_per_cycle
+    t_end = total * hg
+    for k in range(res.shape[0]):
+        res[k] = 0.0
+    res[5] = -1e9
+    res[6] = 1e9
+    es_min = 1e30
+    es_max = -1e30
+    ek_min = 1e30
+    ek_max = -1e30
+    ws = _workspace(n, s)
+    K = ws[0]
+    xs = ws[1]
+    xp = ws[3]
+    fp = ws[4]
+    LU = ws[5]
+    piv = ws[6]
+    J = np.zeros((n, n))
+    hist = np.zeros(health.HIST_SIZE)
+    flags = np.zeros(health.N_EVENTS, dtype=np.int64)
+    x = x0.copy()
+    x_new = np.empty(n)
+    f_x = np.empty(n)
+    f_new = np.empty(n)
+    err = np.empty(n)
+    xo = np.empty(n)
+    y = np.empty(model.N_OUT)
+    y_left = np.empty(model.N_OUT)
+    u = np.empty(2)
+    u_prev = np.zeros(2)
+    j_grid = first
+    prev_pw = 0.0
+    prev_prec = 0.0
+    prev_pl = 0.0
+    prev_passive = False
+    h = min(1e-4, hg)
+    t = 0.0
+    seg_start = True
+    t_first = first * hg
+    while t < t_end:
+        t1 = _next_break(wp, t, t_end)
+        if t >= t_first - 1e-9 * hg:  # the sampled cycle: land every SAMPLE_STRIDE grid points (Hermite between)
+            t1 = min(t1, (math.floor(t / (SAMPLE_STRIDE * hg) + 1e-9) + 1.0) * SAMPLE_STRIDE * hg)
+        elif t1 > t_first:
+            t1 = t_first
+        wave_value(wp, 0.5 * (t + t1), u)  # square: the level between edges; sine: the midpoint hold
+        model.rhs(x, u, P, F, f_x)
+        h_floor = H_MIN_REL * max(t1, 1e-300)
+        have_j = False
+        seg_start = True
+        while True:
+            remaining = t1 - t
+            land = False
+            if h >= remaining * (1.0 - 1e-12):
+                h = remaining
+                land = True
+            if kind == 2 and not have_j:
+                jacobian_fd_ws(x, u, P, F, f_x, J, xp, fp)
+                have_j = True
+            _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, xs, J, LU, piv, xp, fp)
+            acc = 0.0
+            for q in range(n):
+                sc = atol[q] + rtol * max(abs(x[q]), abs(x_new[q]))
+                acc += (err[q] / sc) ** 2
+            en = math.sqrt(acc / n)
+            if not (en <= 1.0):
+                h *= max(0.2, 0.9 * en ** (-1.0 / qexp)) if math.isfinite(en) else 0.2
+                if h < h_floor:
+                    for k in range(res.shape[0]):
+                        res[k] = np.nan
+                    res[10] = 0.0
+                    return
+                continue
+            t_new = t1 if land else t + h
+            if fsal and kind == 0:
+                for q in range(n):
+                    f_new[q] = K[s - 1, q]
+            else:
+                model.rhs(x_new, u, P, F, f_new)
+            for k in range(flags.shape[0]):
+                flags[k] = 0
+            health.check_step(kind, A, w, C, gamma, x, x_new, h, u, P, F, ws, J, True, hist, flags)
+            if flags[health.EV_NON_FINITE]:
+                for k in range(res.shape[0]):
+                    res[k] = np.nan
+                res[10] = 0.0
+                return
+            final = land and t1 >= t_end
+            while j_grid <= total:
+                tg = j_grid * hg
+                if not (tg < t_new or (final and j_grid == total)):
+                    break
+                theta = min(max((tg - t) / h, 0.0), 1.0)
+                _hermite(x, f_x, x_new, f_new, h, theta, xo)
+                model.outputs(xo, u, P, F, y)
+                p_top = u[0] * y[model.O_CURRENT_TOP_A]
+                p_bot = u[1] * y[model.O_CURRENT_BOTTOM_A]
+                pw = max(p_top, 0.0) + max(p_bot, 0.0)
+                prec = p_top + p_bot
+                pl = y[model.O_P_LOAD_W]
+                passive = u[0] == 0.0 and u[1] == 0.0
+                if j_grid > first:
+                    pw_end, prec_end = pw, prec
+                    if seg_start and theta == 0.0 and (u[0] != u_prev[0] or u[1] != u_prev[1]):
+                        model.outputs(xo, u_prev, P, F, y_left)  # the interval ends on its left limit
+                        lt = u_prev[0] * y_left[model.O_CURRENT_TOP_A]
+                        lb = u_prev[1] * y_left[model.O_CURRENT_BOTTOM_A]
+                        pw_end = max(lt, 0.0) + max(lb, 0.0)
+                        prec_end = lt + lb
+                    res[0] += 0.5 * hg * (pl + prev_pl)
+                    res[1] += 0.5 * hg * (pw_end + prev_pw)
+                    res[2] += 0.5 * hg * (prec_end + prev_prec)
+                    if passive and prev_passive:
+                        res[3] += 0.5 * hg * (pl + prev_pl)
+                prev_pw, prev_prec, prev_pl, prev_passive = pw, prec, pl, passive
+                d = y[model.O_STROKE_M]
+                res[5] = max(res[5], d)
+                res[6] = min(res[6], d)
+                es = y[model.O_STRAIN_ENERGY_J]
+                ek = y[model.O_KINETIC_ENERGY_J]
+                es_min = min(es_min, es)
+                es_max = max(es_max, es)
+                ek_min = min(ek_min, ek)
+                ek_max = max(ek_max, ek)
+                res[9] = max(res[9], abs(y[model.O_CURRENT_TOP_A]), abs(y[model.O_CURRENT_BOTTOM_A]))
+                j_grid += 1
+            seg_start = False
+            for q in range(n):
+                x[q] = x_new[q]
+                f_x[q] = f_new[q]
+            have_j = False
+            t = t_new
+            h *= min(5.0, max(0.2, 0.9 * max(en, 1e-10) ** (-1.0 / qexp)))
+            if land:
+                break
+        u_prev[0] = u[0]
+        u_prev[1] = u[1]
+    res[4] = res[5] - res[6]
+    res[7] = es_max - es_min
+    res[8] = ek_max - ek_min
+    res[10] = 1.0
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def run_batch(kind, A, w, E, C, gamma, fsal, qexp, X0, PP, F, WP, n_cycles, steps_per_cycle, rtol, ATOL, RES):
+    """RES[j] = last-cycle metrics (kernels.BATCH_NAMES) of scenario j, adaptive."""
+    for j in nb.prange(PP.shape[0]):
+        cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, X0[j], PP[j], F, WP[j], n_cycles, steps_per_cycle, rtol,
+                      ATOL, RES[j])

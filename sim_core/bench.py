@@ -97,6 +97,8 @@ TARGET_RTF = 1000.0
 TARGET_STROKE_ERR = 0.01
 TARGET_SPEEDUP = 20.0
 TARGET_SWEEP_S = 10.0
+TARGET_SWEEP_ADAPTIVE_S = 2.0  # issue 11: the map at its present W_out accuracy, 2 cores
+SWEEP_ADAPTIVE = ("rodas3", 1e-3)  # (method, rtol) of the adaptive map
 CSV_FIELDS = ("kind", "scene", "variant", "solver", "jac_every", "dt_s", "rtol", "wall_s_per_sim_s",
               "real_time_factor", "stroke_error_rel", "energy_error_rel", "energy_observable", "stable", "events",
               "n_states", "repeats", "nfev", "speedup_vs_full")
@@ -453,7 +455,7 @@ def sweep_plan(f):
     return n_cycles, steps
 
 
-def sweep(n=SWEEP_N, threads=SWEEP_THREADS, jac_every=JAC_REUSE) -> dict:
+def sweep(n=SWEEP_N, threads=SWEEP_THREADS, jac_every=JAC_REUSE, solver="ros2", rtol=None) -> dict:
     """Time the (f, c) x waveform map through runs.run_batch: one batch call per frequency
     (2 n scenarios: every c, both waveforms), with ``sweep_plan(f)``. Returns the wall time
     and a few numbers of the map (so that the work is checked, not optimised away)."""
@@ -470,14 +472,15 @@ def sweep(n=SWEEP_N, threads=SWEEP_THREADS, jac_every=JAC_REUSE) -> dict:
     total_steps = 0
     try:
         P2 = np.tile(scene.P, (2, 1))
-        runs.run_batch(scene, P2, [rows[0][2], rows[n][2]], "ros2", 1, 20, jac_every=jac_every)  # compile
+        runs.run_batch(scene, P2, [rows[0][2], rows[n][2]], solver, 1, 20, jac_every=jac_every, rtol=rtol)  # compile
         t0 = time.perf_counter()
         for jf, f in enumerate(freqs):
             idx = np.arange(jf * 2 * n, (jf + 1) * 2 * n)
             P = np.tile(scene.P, (len(idx), 1))
             P[:, model.P_C] = [rows[j][1] for j in idx]
             n_cycles, spc = sweep_plan(f)
-            R[idx] = runs.run_batch(scene, P, [rows[j][2] for j in idx], "ros2", n_cycles, spc, jac_every=jac_every)
+            R[idx] = runs.run_batch(scene, P, [rows[j][2] for j in idx], solver, n_cycles, spc, jac_every=jac_every,
+                                    rtol=rtol)
             total_steps += len(idx) * n_cycles * spc
         wall = time.perf_counter() - t0
         used = numba.get_num_threads()
@@ -487,7 +490,7 @@ def sweep(n=SWEEP_N, threads=SWEEP_THREADS, jac_every=JAC_REUSE) -> dict:
     power = R[:, iw] * np.array([f for f, _, _ in rows])
     return {"sweep_wall_s": wall, "threads": used, "n_scenarios": len(rows), "grid": [n, n, 2],
             "plan": {"dt_max_s": SWEEP_DT_MAX_S, "settle_s": SWEEP_SETTLE_S, "min_cycles": SWEEP_MIN_CYCLES},
-            "total_steps": total_steps, "solver": "ros2", "jac_every": jac_every,
+            "total_steps": total_steps, "solver": solver, "rtol": rtol, "jac_every": jac_every,
             "wall_s_per_step_per_thread": wall * used / total_steps,
             "all_stable": bool(np.all(R[:, kernels.BATCH_NAMES.index("stable")] == 1.0)),
             "max_power_mw": float(np.nanmax(power) * 1e3), "_R": R, "_rows": rows}
@@ -682,6 +685,14 @@ def summarize(rows, sw, extra) -> dict:
                              "met": bool(summary["speedup_vs_solve_ivp"] >= TARGET_SPEEDUP)},
         "sweep": {"target_s": TARGET_SWEEP_S, "measured_s": summary["sweep_wall_s"],
                   "met": bool(summary["sweep_wall_s"] < TARGET_SWEEP_S)},
+        "sweep_adaptive": {"target_s": TARGET_SWEEP_ADAPTIVE_S,
+                           "measured_s": (extra.get("sweep_adaptive") or {}).get("sweep_wall_s"),
+                           "w_out_error_rel_vs_finer": (extra.get("sweep_adaptive") or {}).get(
+                               "w_out_error_rel_vs_finer"),
+                           "fixed_w_out_error_rel_vs_finer": (sw or {}).get("w_out_error_rel_vs_finer"),
+                           "met": bool(extra.get("sweep_adaptive") and sw and extra["sweep_adaptive"]["sweep_wall_s"]
+                                       <= TARGET_SWEEP_ADAPTIVE_S and extra["sweep_adaptive"][
+                                           "w_out_error_rel_vs_finer"] <= sw["w_out_error_rel_vs_finer"])},
         "reduced_cheaper": {"best_speedup_vs_full": best_red["speedup_vs_full"] if best_red else None,
                             "met": bool(best_red and best_red["speedup_vs_full"] > 1.2)},
     }
@@ -826,6 +837,12 @@ def main(argv=None) -> int:
         sw["w_out_error_rel_vs_finer"] = sweep_accuracy(sw)
         _log(f"[bench] sweep {sw['n_scenarios']} scenarios on {sw['threads']} threads: {sw['sweep_wall_s']:.2f} s "
              f"(W_out within {sw['w_out_error_rel_vs_finer']:.1%} of 4x steps / 3x cycles)", quiet)
+    if not args.no_sweep:
+        swa = sweep(solver=SWEEP_ADAPTIVE[0], rtol=SWEEP_ADAPTIVE[1])
+        swa["w_out_error_rel_vs_finer"] = sweep_accuracy(swa)
+        extra["sweep_adaptive"] = {k: v for k, v in swa.items() if not k.startswith("_")}
+        _log(f"[bench] adaptive sweep ({SWEEP_ADAPTIVE[0]} rtol {SWEEP_ADAPTIVE[1]:g}): {swa['sweep_wall_s']:.2f} s "
+             f"(W_out within {swa['w_out_error_rel_vs_finer']:.1%} of the fixed 4x steps / 3x cycles)", quiet)
     if (args.regions or not args.quick) and not args.no_regions:
         extra["stability_regions"] = stability_regions(quiet=quiet)
     summary = summarize(rows, sw, extra)

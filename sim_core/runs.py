@@ -228,13 +228,31 @@ def reference(scene: Scene, t_eval: np.ndarray, drive: Waveform | None = None, m
 
 def run_batch(scene: Scene, P_rows: np.ndarray, waves: list[Waveform], solver: str = "ros2",
               n_cycles: int = 4, steps_per_cycle: int = 1000, x0_rows: np.ndarray | None = None,
-              jac_every: int = 1) -> np.ndarray:
-    """Last-cycle energetics (kernels.BATCH_NAMES columns) for each (P_rows[j], waves[j])."""
-    kind, A, w, C, gamma = tableau_arrays(METHODS[solver])
+              jac_every: int = 1, rtol: float | None = None, atol=None) -> np.ndarray:
+    """Last-cycle energetics (kernels.BATCH_NAMES columns) for each (P_rows[j], waves[j]).
+
+    Fixed-step solvers step 1 / (f steps_per_cycle); adaptive ones (same call, another solver
+    name, rtol default 1e-6) integrate under error control, restarted at every edge, and sample
+    the last cycle on that same grid (the metrics' trapezoids are the same)."""
+    from .solvers import check_solver
+
+    check_solver(solver, "run_batch")
     P_rows = np.ascontiguousarray(P_rows, dtype=float)
     WP = np.ascontiguousarray(np.stack([wv.packed for wv in waves]))
     X0 = np.ascontiguousarray(np.tile(scene.x0, (len(P_rows), 1)) if x0_rows is None else x0_rows)
     RES = np.empty((len(P_rows), len(kernels.BATCH_NAMES)))
+    if solver in adaptive.ADAPTIVE_METHODS:
+        if scene.algebraic:
+            raise ValueError(f"solver: {solver!r} is adaptive; the algebraic scene {scene.name!r} has no ODE")
+        r = 1e-6 if rtol is None else float(rtol)
+        if not (math.isfinite(r) and r > 0):
+            raise ValueError(f"rtol: {rtol!r} must be a positive number")
+        atol_v = default_atol(scene, r) if atol is None else np.broadcast_to(np.asarray(atol, dtype=float),
+                                                                             (scene.n_states,)).copy()
+        tab = adaptive.adaptive_arrays(adaptive.ADAPTIVE_METHODS[solver])
+        adaptive.run_batch(*tab, X0, P_rows, scene.F, WP, int(n_cycles), int(steps_per_cycle), r, atol_v, RES)
+        return RES
+    kind, A, w, C, gamma = tableau_arrays(METHODS[solver])
     kernels.run_batch(kind, A, w, C, gamma, X0, P_rows, scene.F, WP, int(n_cycles), int(steps_per_cycle),
                       scene.algebraic, RES, int(jac_every))
     return RES

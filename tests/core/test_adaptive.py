@@ -148,3 +148,23 @@ def test_registry_is_the_one_list():
         runs.simulate(load_scene("bare"), "nope", 1e-3, duration_s=0.01)
     with pytest.raises(ValueError, match="rtol"):
         runs.simulate(load_scene("bare"), "dp54", 1e-3, duration_s=0.01, rtol=-1.0)
+
+
+@pytest.mark.parametrize("name", ["rodas3", "bs32"])
+def test_batch_switches_with_one_argument(name):
+    """runs.run_batch with an adaptive solver name (same call otherwise): the last-cycle W_out
+    and stroke agree with the fixed-step batch at 4x its steps and 3x its cycles within 1 %
+    (square and half-wave sine, 0.1 and 10 Hz)."""
+    from sim_core import kernels
+    from sim_core.waveforms import sine_pair
+
+    scene = load_scene("mass_dashpot")
+    iw, isd, ist = (kernels.BATCH_NAMES.index(k) for k in ("w_out_j", "stroke_pp_m", "stable"))
+    for f, nc, spc in ((0.1, 2, 2000), (10.0, 11, 200)):
+        for wave in (square_pair(3000.0, f), sine_pair(3000.0, f, "half_wave")):
+            P = scene.P[None, :].copy()
+            fine = runs.run_batch(scene, P, [wave], "ros2", 3 * nc, 4 * spc)[0]
+            got = runs.run_batch(scene, P, [wave], name, nc, spc, rtol=1e-4)[0]
+            assert got[ist] == 1.0
+            assert abs(got[iw] - fine[iw]) <= 0.01 * abs(fine[iw]), (f, wave.kind, got[iw], fine[iw])
+            assert abs(got[isd] - fine[isd]) <= 0.01 * fine[isd]
