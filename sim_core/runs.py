@@ -45,8 +45,9 @@ class Run:
 
 def simulate(scene: Scene, solver: str = "ros2", dt_s: float = 1e-3, duration_s: float | None = None,
              drive: Waveform | None = None, record_every: int = 1, x0: np.ndarray | None = None,
-             jac_every: int = 1, rtol: float | None = None, atol=None) -> Run:
-    """Run of ``scene`` under ``drive`` (default: the scene's).
+             jac_every: int = 1, t0_s: float = 0.0, rtol: float | None = None, atol=None) -> Run:
+    """Run of ``scene`` under ``drive`` (default: the scene's); t0_s: the start time (a run
+    continued from ``x0``).
 
     Fixed-step solvers (``integrators.METHODS``): steps of dt_s, sampled each step start;
     jac_every: Rosenbrock methods refresh the Jacobian every that many steps and at every
@@ -60,7 +61,7 @@ def simulate(scene: Scene, solver: str = "ros2", dt_s: float = 1e-3, duration_s:
     drive = drive or scene.drive
     if solver in adaptive.ADAPTIVE_METHODS:
         return _simulate_adaptive(scene, solver, dt_s * record_every, duration, drive, x0,
-                                  1e-6 if rtol is None else float(rtol), atol)
+                                  1e-6 if rtol is None else float(rtol), atol, float(t0_s))
     n_steps = int(round(duration / dt_s))
     rows = n_steps // record_every + 1
     Y = np.empty((rows, model.N_OUT))
@@ -68,7 +69,7 @@ def simulate(scene: Scene, solver: str = "ros2", dt_s: float = 1e-3, duration_s:
     ev = np.empty(health.N_EVENTS)
     kind, A, w, C, gamma = tableau_arrays(METHODS[solver])
     x_start = scene.x0 if x0 is None else np.asarray(x0, dtype=float)
-    n, x = kernels.run(kind, A, w, C, gamma, x_start, scene.P, scene.F, drive.packed, 0.0, n_steps, dt_s,
+    n, x = kernels.run(kind, A, w, C, gamma, x_start, scene.P, scene.F, drive.packed, float(t0_s), n_steps, dt_s,
                        record_every, scene.algebraic, Y, T, ev, int(jac_every))
     events = [(health.EVENT_NAMES[k], float(ev[k])) for k in range(health.N_EVENTS) if not math.isnan(ev[k])]
     return Run(scene.name, solver, T[:n].copy(), {name: Y[:n, k].copy() for k, name in enumerate(model.OUT_NAMES)},
@@ -88,17 +89,17 @@ def default_atol(scene: Scene, rtol: float) -> np.ndarray:
     return rtol * scale
 
 
-def segments(drive: Waveform, t_end: float, hold_dt_s: float | None = None):
+def segments(drive: Waveform, t_end: float, hold_dt_s: float | None = None, t0: float = 0.0):
     """(bounds, U): the intervals on which the input is held (square: between switching edges,
     exact; sine: sub-intervals of 1/(200 f), held at their start; hold_dt_s: the zero-order hold
     at that period) and the input on each. The reference and the adaptive loop share it."""
     if hold_dt_s:
         breaks = list(np.arange(0.0, t_end, hold_dt_s)[1:])
     elif drive.kind == "square" or drive.kind == "constant":
-        breaks = drive.edges(0.0, t_end)
+        breaks = drive.edges(t0, t_end)
     else:
         breaks = list(np.arange(0.0, t_end, 1.0 / (200.0 * drive.frequency_hz))[1:])
-    bounds = [0.0] + [b for b in breaks if 1e-13 < b < t_end - 1e-13] + [t_end]
+    bounds = [t0] + [b for b in breaks if t0 + 1e-13 < b < t_end - 1e-13] + [t_end]
     U = []
     for t0, t1 in zip(bounds[:-1], bounds[1:]):
         if hold_dt_s:
@@ -108,7 +109,7 @@ def segments(drive: Waveform, t_end: float, hold_dt_s: float | None = None):
     return np.array(bounds, dtype=float), np.array(U, dtype=float).reshape(-1, 2)
 
 
-def _simulate_adaptive(scene, solver, sample_dt, duration, drive, x0, rtol, atol):
+def _simulate_adaptive(scene, solver, sample_dt, duration, drive, x0, rtol, atol, t0=0.0):
     if scene.algebraic:
         raise ValueError(f"solver: {solver!r} is adaptive; the algebraic scene {scene.name!r} has no ODE "
                          "(use a fixed-step solver)")
@@ -119,9 +120,9 @@ def _simulate_adaptive(scene, solver, sample_dt, duration, drive, x0, rtol, atol
     if not np.all(np.isfinite(atol_v) & (atol_v > 0)):
         raise ValueError(f"atol: {atol!r} must be positive numbers (one, or one per state)")
     n_out = int(round(duration / sample_dt))
-    t_out = np.arange(n_out + 1) * sample_dt
-    t_out[-1] = min(t_out[-1], duration)
-    bounds, U = segments(drive, duration)
+    t_out = t0 + np.arange(n_out + 1) * sample_dt
+    t_out[-1] = min(t_out[-1], t0 + duration)
+    bounds, U = segments(drive, t0 + duration, t0=t0)
     Y = np.empty((len(t_out), model.N_OUT))
     ev = np.empty(health.N_EVENTS)
     stats = np.zeros(6)
