@@ -408,8 +408,9 @@ def _next_break(wp, t, t_max):
 @_jit
 def cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, wp, n_cycles, steps_per_cycle, rtol, atol, res):
     """kernels.BATCH_NAMES metrics of the last of n_cycles under wp, integrated adaptively
-    (restarted at every held-input segment: a square's edges; a sine held at its midpoint value
-    over sub-intervals of 1/(200 f), a second-order hold) and sampled by Hermite interpolation on the same
+    (restarted at every held-input segment: a square's edges; a sine held at its value at each
+    grid point, the fixed batch's zero-order hold, so both integrate the same input: a coarser
+    1/(200 f) hold put current spikes of +30 % into the sine rows' peak current) and sampled by Hermite interpolation on the same
     grid of steps_per_cycle points per cycle as the fixed-step batch (trapezoids there; an input
     switch at a grid point closes the interval on its left limit). In the sampled last cycle the
     steps land on the grid (a cubic Hermite sample of a long Rosenbrock step misses the fast
@@ -461,11 +462,14 @@ def cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, wp, n_cycles, s
     t_first = first * hg
     while t < t_end:
         t1 = _next_break(wp, t, t_end)
+        sine = int(wp[0]) == 1 or int(wp[0]) == 2
+        if sine:  # held at its grid value as in the fixed batch (a coarser hold makes current spikes)
+            t1 = min(t1, (math.floor(t / hg + 1e-9) + 1.0) * hg)
         if t >= t_first - 1e-9 * hg:  # the sampled cycle: land every SAMPLE_STRIDE grid points (Hermite between)
             t1 = min(t1, (math.floor(t / (SAMPLE_STRIDE * hg) + 1e-9) + 1.0) * SAMPLE_STRIDE * hg)
         elif t1 > t_first:
             t1 = t_first
-        wave_value(wp, 0.5 * (t + t1), u)  # square: the level between edges; sine: the midpoint hold
+        wave_value(wp, t if sine else 0.5 * (t + t1), u)  # square: the level between its edges
         model.rhs(x, u, P, F, f_x)
         h_floor = H_MIN_REL * max(t1, 1e-300)
         have_j = False

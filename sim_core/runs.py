@@ -94,7 +94,7 @@ def segments(drive: Waveform, t_end: float, hold_dt_s: float | None = None, t0: 
     exact; sine: sub-intervals of 1/(200 f), held at their start; hold_dt_s: the zero-order hold
     at that period) and the input on each. The reference and the adaptive loop share it."""
     if hold_dt_s:
-        breaks = list(np.arange(0.0, t_end, hold_dt_s)[1:])
+        breaks = list(np.arange(0.0, t_end + 0.5 * hold_dt_s, hold_dt_s)[1:])
     elif drive.kind == "square" or drive.kind == "constant":
         breaks = drive.edges(t0, t_end)
     else:
@@ -122,7 +122,10 @@ def _simulate_adaptive(scene, solver, sample_dt, duration, drive, x0, rtol, atol
     n_out = int(round(duration / sample_dt))
     t_out = t0 + np.arange(n_out + 1) * sample_dt
     t_out[-1] = min(t_out[-1], t0 + duration)
-    bounds, U = segments(drive, t0 + duration, t0=t0)
+    # a sine is held at its start value over each sample period (the fixed-step path's zero-order
+    # hold at that step; the reference's 1/(200 f) hold makes current spikes at every hold step)
+    hold = min(sample_dt, 1.0 / (200.0 * drive.frequency_hz)) if drive.kind.startswith("sine") else None
+    bounds, U = segments(drive, t0 + duration, hold_dt_s=hold, t0=t0)
     Y = np.empty((len(t_out), model.N_OUT))
     ev = np.empty(health.N_EVENTS)
     stats = np.zeros(6)
@@ -181,7 +184,7 @@ def reference(scene: Scene, t_eval: np.ndarray, drive: Waveform | None = None, m
     t_eval = np.asarray(t_eval, dtype=float)
     t_end = float(t_eval[-1])
     if hold_dt_s:
-        breaks = list(np.arange(0.0, t_end, hold_dt_s)[1:])
+        breaks = list(np.arange(0.0, t_end + 0.5 * hold_dt_s, hold_dt_s)[1:])
     elif drive.kind == "square" or drive.kind == "constant":
         breaks = drive.edges(0.0, t_end)
     else:
@@ -227,13 +230,17 @@ def reference(scene: Scene, t_eval: np.ndarray, drive: Waveform | None = None, m
     return run
 
 
+BATCH_RTOL = 1e-3  # run_batch's default tolerance for adaptive solvers
+
+
 def run_batch(scene: Scene, P_rows: np.ndarray, waves: list[Waveform], solver: str = "ros2",
               n_cycles: int = 4, steps_per_cycle: int = 1000, x0_rows: np.ndarray | None = None,
               jac_every: int = 1, rtol: float | None = None, atol=None) -> np.ndarray:
     """Last-cycle energetics (kernels.BATCH_NAMES columns) for each (P_rows[j], waves[j]).
 
     Fixed-step solvers step 1 / (f steps_per_cycle); adaptive ones (same call, another solver
-    name, rtol default 1e-6) integrate under error control, restarted at every edge, and sample
+    name, rtol default BATCH_RTOL = 1e-3: W_out of the 30 x 30 x 2 map within 0.24 % of the finer
+    fixed map, the fixed ros2/j10 path 1.46 %) integrate under error control, restarted at every edge, and sample
     the last cycle on that same grid (the metrics' trapezoids are the same)."""
     from .solvers import check_solver
 
@@ -245,7 +252,7 @@ def run_batch(scene: Scene, P_rows: np.ndarray, waves: list[Waveform], solver: s
     if solver in adaptive.ADAPTIVE_METHODS:
         if scene.algebraic:
             raise ValueError(f"solver: {solver!r} is adaptive; the algebraic scene {scene.name!r} has no ODE")
-        r = 1e-6 if rtol is None else float(rtol)
+        r = BATCH_RTOL if rtol is None else float(rtol)
         if not (math.isfinite(r) and r > 0):
             raise ValueError(f"rtol: {rtol!r} must be a positive number")
         atol_v = default_atol(scene, r) if atol is None else np.broadcast_to(np.asarray(atol, dtype=float),
