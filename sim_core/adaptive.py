@@ -410,11 +410,12 @@ def cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, wp, n_cycles, s
     """kernels.BATCH_NAMES metrics of the last of n_cycles under wp, integrated adaptively
     (restarted at every held-input segment: a square's edges; a sine held at its value at each
     grid point, the fixed batch's zero-order hold, so both integrate the same input: a coarser
-    1/(200 f) hold put current spikes of +30 % into the sine rows' peak current) and sampled by Hermite interpolation on the same
-    grid of steps_per_cycle points per cycle as the fixed-step batch (trapezoids there; an input
-    switch at a grid point closes the interval on its left limit). In the sampled last cycle the
-    steps land on the grid (a cubic Hermite sample of a long Rosenbrock step misses the fast
-    velocity transients that W_out = int c v^2 sums). res[10] = 0 on a fatal event
+    1/(200 f) hold put current spikes of +30 % into the sine rows' peak current) and sampled
+    by Hermite interpolation on the same grid of steps_per_cycle points per cycle as the
+    fixed-step batch (trapezoids there; an input switch at a grid point closes the interval on its
+    left limit). In the sampled last cycle a step spans at most SAMPLE_STRIDE grid intervals (a
+    cubic Hermite sample of a long Rosenbrock step misses the fast velocity transients that
+    W_out = int c v^2 sums). res[10] = 0 on a fatal event
     (then NaN metrics)."""
     n = x0.shape[0]
     s = w.shape[0]
