@@ -31,7 +31,7 @@ MIN_CYCLES = 3
 DT_FULL_S = 0.25e-3
 DT_QUICK_S = 1.0e-3
 AMPLITUDE_V = 3000.0
-SOLVER = "ros2"
+SOLVER = "rodas3"
 
 
 @dataclass
