@@ -126,7 +126,7 @@ def _run_chunks(args, scene, n_steps: int):
     while done < n_steps or done == 0:
         k = min(per_chunk, n_steps - done)
         run = runs.simulate(scene, args.solver, args.dt_s, k * args.dt_s, record_every=args.record_every, x0=x,
-                            t0_s=done * args.dt_s)
+                            t0_s=done * args.dt_s, rtol=args.rtol, atol=args.atol)
         done += k
         x = run.x_final
         yield run, k
@@ -463,7 +463,7 @@ def _cmd_plot(args) -> int:
 # ----------------------------------------------------------------------------------- parser
 
 def build_parser() -> argparse.ArgumentParser:
-    from sim_core.runs import METHODS
+    from sim_core import solvers
 
     p = argparse.ArgumentParser(prog="dcdea", description="Offline tools for the DCDEA model (no ROS needed).")
     sub = p.add_subparsers(dest="verb", required=True, metavar="VERB")
@@ -485,7 +485,11 @@ def build_parser() -> argparse.ArgumentParser:
     m = sub.add_parser("simulate", help="run one scene offline and write labelled columns")
     m.add_argument("--scene", required=True, help="scene name (config/scenes) or a scene YAML path")
     m.add_argument("--set", action="append", metavar="SECTION.FIELD=VALUE", help="override a parameter (repeatable)")
-    m.add_argument("--solver", default="ros2", choices=sorted(METHODS), help="fixed-step method (default ros2)")
+    m.add_argument("--solver", default="ros2", choices=solvers.names("fixed") + solvers.names("adaptive"),
+                   help="fixed-step or adaptive method (sim_core.solvers; default ros2)")
+    m.add_argument("--rtol", type=float, default=None, help="adaptive solvers: relative tolerance (default 1e-6)")
+    m.add_argument("--atol", type=float, default=None,
+                   help="adaptive solvers: absolute tolerance, all states (default rtol x each state's scale)")
     m.add_argument("--dt-s", type=float, default=5e-4, help="step [s] (default 0.5 ms)")
     m.add_argument("--duration-s", type=float, required=True, help="simulated time [s]")
     m.add_argument("--record-every", type=int, default=1, help="write every N-th step (default 1)")
