@@ -515,7 +515,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--scene", required=True, help="scene name (config/scenes) or a scene YAML path: the start values")
     f.add_argument("--fit", required=True, metavar="SECTION.FIELD[,...]", help="the parameters to fit")
     f.add_argument("--set", action="append", metavar="PATH=VALUE", help="override a parameter or drive field first")
-    f.add_argument("--solver", default="ros2", choices=sorted(METHODS), help="fixed-step method (default ros2)")
+    f.add_argument("--solver", default="ros2", choices=solvers.names("fixed"),
+                   help="fixed-step method (sim_core.solvers; default ros2)")
     f.add_argument("--dt-s", type=float, default=5e-4, help="simulation step [s] (default 0.5 ms)")
     f.add_argument("--drive", default="auto", choices=("auto", "scene", "recorded"),
                    help="the model's input: the scene's drive, the recorded supplies (zero-order hold), or auto "
