@@ -67,7 +67,7 @@ setup(
     install_requires=["numpy", "scipy", "numba", "pyyaml", "matplotlib", "tqdm", "rosbags", "dask[distributed]"],
     extras_require={
         "ros": ROS_REQUIRES,
-        "test": ["pytest", "hypothesis", "mcap", "mcap-ros2-support"],
+        "test": ["pytest", "hypothesis", "mcap", "mcap-ros2-support", "ruff"],
     },
     license="Apache-2.0",
     license_files=["LICENSE"],

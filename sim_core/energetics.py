@@ -141,22 +141,24 @@ def audit(scene: Scene, drive: Waveform | None = None, duration_s: float = 2.0, 
     m = run.t_s >= run.t_s[-1] - window - 1e-12
     t = run.t_s[m]
 
-    def I(name):
+    def integral(name):
         return integrate(t, run[name][m])
 
-    def D(name):
+    def change(name):
         v = run[name][m]
         return float(v[-1] - v[0])
 
     k = kappa(scene)
-    w_es = I("p_electrostatic_w")
-    d_v, d_m, w_l = I("p_viscous_w"), I("p_maxwell_w"), I("p_load_w")
-    ds, dmx, dk, dp = k * D("strain_energy_j"), D("maxwell_energy_j"), D("kinetic_energy_j"), D("potential_energy_j")
+    w_es = integral("p_electrostatic_w")
+    d_v, d_m, w_l = integral("p_viscous_w"), integral("p_maxwell_w"), integral("p_load_w")
+    ds, dmx = k * change("strain_energy_j"), change("maxwell_energy_j")
+    dk, dp = change("kinetic_energy_j"), change("potential_energy_j")
     mech_terms = [d_v, d_m, w_l, ds, dmx, dk, dp]
     mech_res = w_es - sum(mech_terms)
     mech_scale = abs(w_es) + sum(abs(x) for x in mech_terms)
-    e_sup = I("input_power_w")
-    d_r, d_l, dc, w_c = I("p_resistive_w"), I("p_leakage_w"), D("capacitor_energy_j"), I("p_cap_conversion_w")
+    e_sup = integral("input_power_w")
+    d_r, d_l = integral("p_resistive_w"), integral("p_leakage_w")
+    dc, w_c = change("capacitor_energy_j"), integral("p_cap_conversion_w")
     el_terms = [d_r, d_l, dc, w_c]
     el_res = e_sup - sum(el_terms)
     el_scale = abs(e_sup) + sum(abs(x) for x in el_terms)

@@ -20,4 +20,4 @@ def executables() -> dict:
 
 def ros_extra() -> list:
     lines = (SETUP.parent / "requirements-ros.txt").read_text().splitlines()
-    return [l.strip() for l in lines if l.strip() and not l.startswith("#")]
+    return [line.strip() for line in lines if line.strip() and not line.startswith("#")]
