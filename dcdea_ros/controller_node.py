@@ -1,23 +1,29 @@
 """controller_node: the paper's antagonistic drive (duty-ratio square pairs, sine option) as commands.
 
-Publishes ``dcdea/top/voltage_cmd`` and ``dcdea/bottom/voltage_cmd`` at ``publish_rate_hz``,
-sampling a ``sim_core.waveforms.Waveform`` at grid instants ``k / publish_rate_hz`` (so edges are
-exact multiples of the publish period and every sample is exactly 0 V or the amplitude).
+Publishes ``dcdea/top/voltage_cmd`` and ``dcdea/bottom/voltage_cmd`` from a
+``sim_core.waveforms.Waveform``. By default (``publish_rate_hz`` 0) at each edge of the
+waveform (the exact switching instant) plus a keep-alive every ``keep_alive_s``, well inside the
+device's command watchdog (``command_timeout_s``, 0.5 s): a square wave costs a few wake-ups a
+second (``EdgeSchedule``); a sine, having no edges, is sampled at ``SINE_RATE_HZ``. With
+``publish_rate_hz`` > 0, at grid instants ``k / publish_rate_hz`` (edges fall on the grid and
+every sample is exactly 0 V or the amplitude).
 
 Time base: with ``use_sim_time:=true`` the node follows ``/clock`` and publishes once per new
-publish tick of simulated time (t = simulated time, so a lockstep run is reproducible): the first
+publish tick of simulated time (``publish_rate_hz`` 0: once per new ``/clock`` stamp; t = simulated
+time, so a lockstep run is reproducible): the first
 ``/clock`` stamp of a tick is answered, later stamps of the same tick are not. An exact repeat of
 the stamp it answered (a lockstep simulator still waiting at that handshake) is answered again
 only when a command reader matched after the answer was sent (it may be the simulator's, which
 missed it); otherwise the reliable answer is already on its way, and a second one would complete
 the simulator's *next* handshake with this tick's values (one period of lag). Otherwise
-it runs on a steady wall timer with t = 0 at start. Every waveform parameter is live; setting
+it runs on the steady wall clock with t = 0 at start. Every waveform parameter is live; setting
 ``preset`` loads that preset's values into them. A change of ``frequency_hz`` or ``preset``
 restarts the cycle at the next tick (no partial period, no glitch).
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import rclpy
@@ -35,7 +41,10 @@ from sim_core.waveforms import PRESETS, Waveform
 from dcdea_ros.ros_params import NodeParam, choices_validator, declare_node_params, unknown_overrides
 from dcdea_ros.shutdown import run_node
 
-__all__ = ["CONTROLLER_PARAMS", "ControllerNode", "waveform_from_params", "main"]
+__all__ = ["CONTROLLER_PARAMS", "ControllerNode", "EdgeSchedule", "SINE_RATE_HZ", "waveform_from_params", "main"]
+
+#: publish rate of a waveform without edges (sines) when ``publish_rate_hz`` is 0
+SINE_RATE_HZ = 1000.0
 
 NODE_NAME = "dcdea_controller"
 WAVEFORM_FIELDS = ("waveform", "amplitude_v", "amplitude_bottom_v", "frequency_hz", "duty_ratio_top",
@@ -55,7 +64,10 @@ CONTROLLER_PARAMS: tuple[NodeParam, ...] = (
     NodeParam("phase_top", 0.0, "1", "start of the top on-phase, in cycles", 0.0, 1.0),
     NodeParam("phase_bottom", 0.6, "1", "start of the bottom on-phase, in cycles (1 - both = passive gap)",
               0.0, 1.0),
-    NodeParam("publish_rate_hz", 1000.0, "Hz", "command publish rate (edges fall on its grid)", 0.1, 10000.0),
+    NodeParam("publish_rate_hz", 0.0, "Hz", "command publish rate (edges fall on its grid); 0 = at each edge plus "
+              "a keep-alive every keep_alive_s (sines: 1 kHz; on /clock: once per new stamp)", 0.0, 10000.0),
+    NodeParam("keep_alive_s", 0.1, "s", "with publish_rate_hz 0: longest time between two publishes (keep it well "
+              "inside the device's command_timeout_s, 0.5 s by default)", 0.001, 3600.0),
     NodeParam("enabled", True, "", "false: publish 0 V on both channels"),
     NodeParam("duration_s", 0.0, "s", "after this long (node time base), publish 0 V once and stop; 0 = run "
               "forever", 0.0, 1e9),
@@ -68,6 +80,29 @@ def waveform_from_params(values: dict[str, Any]) -> Waveform:
     return Waveform(values["waveform"], float(values["amplitude_v"]), float(values["frequency_hz"]),
                     float(values["duty_ratio_top"]), float(values["duty_ratio_bottom"]), float(values["phase_top"]),
                     float(values["phase_bottom"]), None if bottom < 0 else float(bottom))
+
+
+class EdgeSchedule:
+    """When to publish a waveform's commands in edge mode (pure: times in seconds of the node's clock).
+
+    ``next_after(t_pub)``: the next publish instant after the one at ``t_pub`` and whether it is
+    an edge: the first switching instant within ``keep_alive_s``, else ``t_pub + keep_alive_s``,
+    and never beyond ``end_s`` (the duration's end). Waveform time is ``t - anchor_s``.
+    """
+
+    def __init__(self, waveform: Waveform, keep_alive_s: float, anchor_s: float = 0.0, end_s: float = math.inf):
+        self.waveform, self.keep_alive_s, self.anchor_s, self.end_s = waveform, float(keep_alive_s), anchor_s, end_s
+
+    def next_after(self, t_pub: float) -> tuple[float, bool]:
+        horizon = t_pub + self.keep_alive_s
+        edges = self.waveform.edges(t_pub - self.anchor_s, horizon - self.anchor_s)
+        t, is_edge = (edges[0] + self.anchor_s, True) if edges else (horizon, False)
+        if self.end_s <= t:
+            return max(self.end_s, t_pub), True
+        return t, is_edge
+
+    def value(self, t: float) -> tuple[float, float]:
+        return self.waveform.value(t - self.anchor_s)
 
 
 def preset_values(name: str) -> dict[str, Any]:
@@ -105,7 +140,8 @@ class ControllerNode(Node):
         self._finished = False
         self._last_values: tuple[float, float] | None = None
         self.published = 0
-        self._sim_time = bool(self.get_parameter("use_sim_time").value)
+        self._sim_time = self._sim_time_param()
+        self._timer = None
         self._period_ns = self._period()
         if self._sim_time:
             self._clock_sub = self.create_subscription(ClockMsg, topic("clock").name, self._on_clock,
@@ -114,13 +150,66 @@ class ControllerNode(Node):
         else:
             self._steady = Clock(clock_type=ClockType.STEADY_TIME)
             self._t0_ns = self._steady.now().nanoseconds
-            self._timer = self.create_timer(self._period_ns * 1e-9, self._on_timer, clock=self._steady)
+            self._edges: EdgeSchedule | None = None
+            self._start_wall_timer()
+        rate = self.cfg["publish_rate_hz"]
+        how = f"at {rate:g} Hz" if rate > 0 else ("once per /clock stamp" if self._sim_time else
+                                                  f"at each edge + keep-alive every {self.cfg['keep_alive_s']:g} s")
         self.get_logger().info(
-            f"{self.waveform} at {self.cfg['publish_rate_hz']:g} Hz, time base "
-            f"{'/clock (sim time)' if self._sim_time else 'steady wall clock'}")
+            f"{self.waveform} {how}, time base {'/clock (sim time)' if self._sim_time else 'steady wall clock'}")
 
     def _period(self) -> int:
-        return max(1, int(round(1e9 / self.cfg["publish_rate_hz"])))
+        rate = self.cfg["publish_rate_hz"]
+        if rate <= 0:
+            if self._sim_time_param():
+                return 1  # every new /clock stamp is a tick
+            rate = SINE_RATE_HZ  # edge mode: the grid of a waveform without edges
+        return max(1, int(round(1e9 / rate)))
+
+    def _sim_time_param(self) -> bool:
+        return bool(self.get_parameter("use_sim_time").value)
+
+    def _edge_mode(self) -> bool:
+        return self.cfg["publish_rate_hz"] <= 0 and self.waveform.kind in ("square", "constant")
+
+    def _now_s(self) -> float:
+        return (self._steady.now().nanoseconds - self._t0_ns) * 1e-9
+
+    def _start_wall_timer(self) -> None:
+        """A fixed-rate timer, or (edge mode) the first publish now and a one-shot timer per next instant."""
+        if self._timer is not None:
+            self._timer.cancel()
+            self.destroy_timer(self._timer)
+            self._timer = None
+        if not self._edge_mode():
+            self._edges = None
+            self._t0_ns = self._steady.now().nanoseconds
+            self._anchor_tick = 0
+            self._timer = self.create_timer(self._period_ns * 1e-9, self._on_timer, clock=self._steady)
+            return
+        now = self._now_s()
+        duration = self.cfg["duration_s"]
+        self._edges = EdgeSchedule(self.waveform, self.cfg["keep_alive_s"], anchor_s=now,
+                                   end_s=duration if duration > 0 else math.inf)
+        self._publish_edge(now)
+
+    def _publish_edge(self, t: float) -> None:
+        """Edge mode: publish the value at ``t``; re-arm the one timer for the next instant."""
+        self._publish_at(t, self._edges.value(t))
+        if self._finished:
+            if self._timer is not None:
+                self._timer.cancel()
+            return
+        self._t_next, _ = self._edges.next_after(t)
+        period_ns = max(1000, int((self._t_next - self._now_s()) * 1e9))
+        if self._timer is None:
+            self._timer = self.create_timer(period_ns * 1e-9, self._on_edge_timer, clock=self._steady)
+        else:
+            self._timer.timer_period_ns = period_ns
+            self._timer.reset()
+
+    def _on_edge_timer(self) -> None:
+        self._publish_edge(self._t_next)
 
     # ------------------------------------------------------------ parameters
     def _validate(self, parameters):
@@ -155,12 +244,9 @@ class ControllerNode(Node):
             self._period_ns = self._period()
             self._last_tick = None
             self._last_stamp_ns = None
-            if self._timer is not None:
-                self._timer.cancel()
-                self.destroy_timer(self._timer)
-                self._t0_ns = self._steady.now().nanoseconds
-                self._anchor_tick = 0
-                self._timer = self.create_timer(self._period_ns * 1e-9, self._on_timer, clock=self._steady)
+        if not self._sim_time and (names & {"publish_rate_hz", "keep_alive_s", "duration_s", "enabled", "preset"}
+                                   or names & set(WAVEFORM_FIELDS)) and not self._finished:
+            self._start_wall_timer()  # edge mode: the new values at once, the cycle restarts now
 
     # ------------------------------------------------------------ ticks
     def _on_clock(self, msg: ClockMsg) -> None:
@@ -194,7 +280,12 @@ class ControllerNode(Node):
         if self._last_tick is not None and tick <= self._last_tick:
             return  # a later /clock of a tick already answered (lockstep_period_steps > 1)
         self._last_tick = tick
-        t_s = tick * self._period_ns * 1e-9
+        self._last_stamp_ns = stamp_ns
+        self._publish_at(tick * self._period_ns * 1e-9, None, tick)
+
+    def _publish_at(self, t_s: float, values: tuple[float, float] | None, tick: int | None = None) -> None:
+        """Publish the commands of time ``t_s`` (the waveform's ``values``, or those of ``tick``),
+        0 V when disabled or past ``duration_s`` (then stop)."""
         duration = self.cfg["duration_s"]
         if duration > 0 and t_s >= duration:
             self._finished = True
@@ -203,9 +294,8 @@ class ControllerNode(Node):
         elif not self.cfg["enabled"]:
             top, bottom = 0.0, 0.0
         else:
-            top, bottom = self.value_at_tick(tick)
+            top, bottom = values if values is not None else self.value_at_tick(tick)
         self._matched_at_answer = self._matched()  # before publishing: a reader matching later re-gets it
-        self._last_stamp_ns = stamp_ns
         self._pubs[0].publish(Float64(data=top))
         self._pubs[1].publish(Float64(data=bottom))
         self._last_values = (top, bottom)

@@ -250,6 +250,7 @@ class DeviceRun(dict):
     wall_s: float  # wall time from the first handshake (the first state after t=0) to the end of the run
     bag_missing: int
     stats: dict
+    cpu_s: dict  # CPU seconds of each process over the run (DDS: "driver", "sim_node", "recorder", ...)
 
 
 class VirtualDevice:
@@ -260,7 +261,8 @@ class VirtualDevice:
     command handshake per controller period; must divide the control rate),
     ``publish_rate_hz`` (outputs; a multiple of the controller rate, default the largest one up to
     250 Hz, the device's default), ``bag`` (directory; default a temporary one), ``record``
-    (``"essential"``: ``ESSENTIAL_TOPICS``, or ``"all"`` device topics), ``storage``, ``solver``, ``real_time_factor``
+    (``"essential"``: ``ESSENTIAL_TOPICS``,
+    ``"all"`` device topics, or ``"off"``: no recorder, no bag), ``storage``, ``solver``, ``real_time_factor``
     (0 = as fast as possible), ``lockstep_timeout_s`` (wall time before the simulator advances
     without commands; counted in ``stats``), ``sim_params`` (extra sim_node parameters),
     ``publish_topics`` (the output topic keys the device publishes, or ``"all"``; default: the
@@ -303,8 +305,8 @@ class VirtualDevice:
         self.real_time_factor = float(real_time_factor)
         self.lockstep_timeout_s = float(lockstep_timeout_s)
         self.sim_params = dict(sim_params or {})
-        if record not in ("essential", "all"):
-            raise ValueError(f"record must be 'essential' or 'all', got {record!r}")
+        if record not in ("essential", "all", "off"):
+            raise ValueError(f"record must be 'essential', 'all' or 'off', got {record!r}")
         self.record = record
         self.publish_topics = publish_topics
         self.startup_timeout_s = float(startup_timeout_s)
@@ -396,6 +398,8 @@ class VirtualDevice:
             keys = [t.key for t in api.TOPICS if t.direction == "out"]
         elif self.publish_topics is not None:
             keys = list(self.publish_topics)
+        elif self.record == "off":
+            keys = ["state"]
         else:
             keys = [t.key for t in api.TOPICS if t.direction == "out" and (self.record == "all"
                                                                            or t.key in ESSENTIAL_TOPICS)]
@@ -415,7 +419,7 @@ class VirtualDevice:
             "lockstep_timeout_s": self.lockstep_timeout_s, "real_time_factor": self.real_time_factor,
             "command_timeout_s": 0.0, "diagnostics_rate_hz": 1.0,
             # t=0 only once the recorder's and our dcdea/state readers are matched (see DeviceRun)
-            "lockstep_wait_for_subscribers": 2,
+            "lockstep_wait_for_subscribers": 1 if self.record == "off" else 2,
         }
         params.update(self.overrides)
         params.update(self.sim_params)
@@ -473,12 +477,19 @@ class VirtualDevice:
 
             if self._driver is not None:
                 subscribe_state()
-            rec_topics = {"topics": self._record_topics()} if self.record != "all" else {}
-            rec = RosProcess.python_module(
-                "dcdea_ros.recorder", self.domain_id, "--ros-args",
-                *_ros_args({"output": str(self.bag), "storage": self.storage, "use_sim_time": True,
-                            "namespaces": ["/"], "discover": False, **rec_topics}))
-            self._procs.append(rec)
+                if self.record == "off":  # sim_node starts once /clock has a reader (a controller's)
+                    from rosgraph_msgs.msg import Clock
+
+                    node.create_subscription(Clock, api.absolute_name("/", api.topic("clock").name),
+                                             lambda _msg: None, qos_for(api.topic("clock")))
+            rec = None
+            if self.record != "off":
+                rec_topics = {"topics": self._record_topics()} if self.record != "all" else {}
+                rec = RosProcess.python_module(
+                    "dcdea_ros.recorder", self.domain_id, "--ros-args",
+                    *_ros_args({"output": str(self.bag), "storage": self.storage, "use_sim_time": True,
+                                "namespaces": ["/"], "discover": False, **rec_topics}))
+                self._procs.append(rec)
             sim = RosProcess.python_module("dcdea_ros.sim_node", self.domain_id, "--ros-args", *self._sim_args())
             self._procs.append(sim)
 
@@ -494,17 +505,20 @@ class VirtualDevice:
             sim_topics = [n for n in self._record_topics(outputs_only=True)]
 
             def recorder_matched(names: Sequence[str]) -> bool:
+                if rec is None:
+                    return True
                 out = rec.output
                 return all(f"recorder: matched {n}" in out for n in names)
 
+            readers = 1 if rec is None else 2  # of our commands: the simulator's (and the recorder's)
             _spin_until(node, lambda: node.count_publishers(state_topic) >= 1 and recorder_matched(sim_topics),
-                        self.startup_timeout_s, "the recorder to match the simulator's outputs", [sim, rec])
+                        self.startup_timeout_s, "the recorder to match the simulator's outputs", self._procs)
             cmd_names = [api.absolute_name("/", s.name) for s in cmd_specs]
             if self._driver is not None:
                 cmd_pubs.extend(node.create_publisher(Float64, n, qos_for(s)) for n, s in zip(cmd_names, cmd_specs))
                 _spin_until(node, lambda: bool(first) and recorder_matched(cmd_names)
-                            and all(p.get_subscription_count() >= 2 for p in cmd_pubs),
-                            self.startup_timeout_s, "the first lockstep handshake", [sim, rec])
+                            and all(p.get_subscription_count() >= readers for p in cmd_pubs),
+                            self.startup_timeout_s, "the first lockstep handshake", self._procs)
                 respond(first[0])
             else:
                 argv = self._controller_command or [sys.executable, "-m", "dcdea_ros.controller_node"]
@@ -516,19 +530,34 @@ class VirtualDevice:
                 # reader matches after it (controller_node re-sends an answer to a /clock(0)
                 # repeat when one does: a second answer would complete the next handshake)
                 _spin_until(node, lambda: recorder_matched(cmd_names), self.startup_timeout_s,
-                            "the recorder to match the controller's commands", [sim, rec, ctl])
+                            "the recorder to match the controller's commands", self._procs)
                 subscribe_state()
-            wall_start = started[0] if started else time.perf_counter()
+            wall_start = time.perf_counter()
+            cpu0 = _cpu_seconds(self._procs)
             _spin_until(node, done.is_set, max(60.0, duration_s * 600.0), f"simulated time {duration_s:g} s",
                         self._procs)
-            self.last_wall_s = time.perf_counter() - wall_start
+            self.last_wall_s = time.perf_counter() - (started[0] if started else wall_start)
+            cpu1 = _cpu_seconds(self._procs)
+            self.last_cpu_s = {k: round(cpu1[k] - cpu0.get(k, 0.0), 3) for k in cpu1}
             sim.stop(signal.SIGINT)
             if self._driver is None:
                 self._procs[-1].stop(signal.SIGINT)
+        if rec is None:
+            return self._unrecorded(duration_s, seen, labels)
         rc = rec.stop(signal.SIGINT)
         if rc != 0:
             raise RuntimeError(f"recorder failed ({rc}):\n{rec.output}")
         return self._read(duration_s, seen, labels)
+
+    def _unrecorded(self, duration_s: float, seen: dict[int, tuple[float, ...]], labels: list[str]) -> DeviceRun:
+        """The samples received, without a bag (``record="off"`` or in-process without ``bag``)."""
+        end_ns = int(round(duration_s * 1e9))
+        keys = sorted(k for k in seen if k <= end_ns)
+        run = DeviceRun({label: _column(seen, keys, i) for i, label in enumerate(labels)})
+        run.bag, run.bag_missing, run.stats = None, 0, {}
+        run.wall_s = getattr(self, "last_wall_s", float("nan"))
+        run.cpu_s = dict(getattr(self, "last_cpu_s", {}))
+        return run
 
     def _inprocess_driver(self) -> Callable[[float, dict], tuple[float, float]]:
         """drive(...)'s law, or what our controller_node would answer (on /clock at the controller rate)."""
@@ -565,18 +594,16 @@ class VirtualDevice:
                               period_steps=self.period_steps,
                               publish_every=int(round(self.control_rate_hz / self.publish_rate_hz)), params=params)
         record = [t.key for t in _recorded_specs(self.record)]
-        result = dev.run(self._inprocess_driver(), duration_s, bag=self.bag, storage=self.storage, record=record)
+        bag = self.bag if self.record != "off" else None
+        result = dev.run(self._inprocess_driver(), duration_s, bag=bag, storage=self.storage, record=record)
         self.last_wall_s = result.wall_s
         from msg_defs import interface as api
 
         labels = [label for label, _ in api.STATE_FIELDS]
-        if self.bag is not None:
+        if bag is not None:
             run = self._read(duration_s, result.samples, labels)
         else:
-            end_ns = int(round(duration_s * 1e9))
-            keys = sorted(k for k in result.samples if k <= end_ns)
-            run = DeviceRun({label: _column(result.samples, keys, i) for i, label in enumerate(labels)})
-            run.bag, run.bag_missing, run.wall_s = None, 0, result.wall_s
+            run = self._unrecorded(duration_s, result.samples, labels)
         run.stats = {"lockstep_handshakes": float(result.handshakes), "lockstep_timeouts": 0.0,
                      "achieved_real_time_factor": duration_s / result.wall_s if result.wall_s > 0 else math.inf,
                      "simulator_calls": float(result.calls)}
@@ -609,7 +636,21 @@ class VirtualDevice:
         run.wall_s = getattr(self, "last_wall_s", float("nan"))
         run.bag_missing = sum(1 for k in keys if k not in in_bag)
         run.stats = _lockstep_stats(series.get("/diagnostics"))
+        run.cpu_s = dict(getattr(self, "last_cpu_s", {}))
         return run
+
+
+def _cpu_seconds(procs: Sequence[RosProcess]) -> dict[str, float]:
+    """CPU seconds so far of this process ("driver") and of each child (by module name)."""
+    out = {"driver": time.process_time()}
+    for p in procs:
+        try:
+            fields = Path(f"/proc/{p.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        name = p.argv[2].rsplit(".", 1)[-1] if len(p.argv) > 2 else str(p.argv[0])
+        out[name] = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return out
 
 
 def _recorded_specs(record: str):

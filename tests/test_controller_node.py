@@ -98,3 +98,34 @@ def test_on_clock_answers_each_tick_once_and_repeats_only_for_a_new_reader():
             node.destroy_node()
         finally:
             rclpy.try_shutdown(context=ctx)
+
+
+def test_edge_schedule_publishes_at_each_edge_and_keeps_alive():
+    """Edge mode without DDS: the exact switching instants of the square pair, a keep-alive after
+    at most keep_alive_s, and the duration's end; a constant pair is keep-alives only."""
+    from dcdea_ros.controller_node import EdgeSchedule
+    from sim_core.waveforms import constant_pair
+
+    w = PRESETS["leg_energy_recovery"]  # 0.5 Hz: top on 0-1 s, bottom on 1.2-2 s
+    sched = EdgeSchedule(w, keep_alive_s=0.1, anchor_s=5.0, end_s=7.5)
+    t, instants = 5.0, []
+    while t < 7.5:
+        t, edge = sched.next_after(t)
+        instants.append((round(t - 5.0, 9), edge))
+    edges = [x for x, e in instants if e]
+    assert edges[:3] == [1.0, 1.2, 2.0] and edges[-1] == 2.5  # the last: the duration's end
+    assert all(b - a <= 0.1 + 1e-9 for (a, _), (b, _) in zip(instants, instants[1:]))
+    assert 25 <= len(instants) <= 25 + 4  # keep-alives over 2.5 s, the edges between them, the end
+    assert sched.value(5.0 + 1.0) == (0.0, 0.0) and sched.value(5.0 + 1.2) == (0.0, 3000.0)
+    const = EdgeSchedule(constant_pair(2500.0, 0.0), keep_alive_s=0.2)
+    assert const.next_after(0.0) == (0.2, False)
+
+
+def test_controller_in_edge_mode_publishes_a_few_times_a_second(controller):
+    """Default publish_rate_hz 0 on the wall clock: one publish at start, then edges and
+    keep-alives only (no 1 kHz timer)."""
+    node = controller(Parameter("preset", value="leg_energy_recovery"))
+    assert node.published == 1 and node._timer is not None
+    assert node._timer.timer_period_ns <= 100_000_000  # the next instant: within keep_alive_s
+    fixed = controller(Parameter("preset", value="leg_energy_recovery"), Parameter("publish_rate_hz", value=500.0))
+    assert fixed._timer.timer_period_ns == 2_000_000

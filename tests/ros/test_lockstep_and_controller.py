@@ -106,3 +106,37 @@ def test_lockstep_waits_for_subscribers_before_t0(launch, graph):
     assert log.rows[0]["t_s"] == 0.0
     assert clocks[0].clock.sec == 0 and clocks[0].clock.nanosec == 0
     assert sim.stop() == 0, sim.output()
+
+
+def test_controller_publishes_at_edges_with_a_keep_alive(launch, graph):
+    """Default (publish_rate_hz 0), wall clock: a 1 Hz square pair gives the commands at each edge
+    and a keep-alive every keep_alive_s, far inside the device's 0.5 s watchdog, instead of a
+    1 kHz stream (the count is bounded above; load only makes it smaller)."""
+    import time as _time
+
+    from std_msgs.msg import Float64
+
+    from msg_defs.interface import absolute_name, topic
+    from msg_defs.qos import qos_for
+    got = {"top": [], "bottom": []}
+    for ch in got:
+        spec = topic(f"{ch}_voltage_cmd")
+        graph.node.create_subscription(Float64, absolute_name("/", spec.name),
+                                       lambda m, ch=ch: got[ch].append((_time.monotonic(), m.data)), qos_for(spec))
+    ctl = launch("dcdea_ros.controller_node", "-p", "preset:=energetic_1hz", "-p", "keep_alive_s:=0.1")
+
+    def changes(ch):
+        return [t for (t, v), (_, w) in zip(got[ch], got[ch][1:]) if v != w]
+
+    graph.spin_until(lambda: len(changes("top")) >= 4, 60, "four edges of the top command")
+    top = got["top"]
+    ch = changes("top")
+    window = ch[-1] - ch[0]
+    n = sum(1 for t, _ in top if ch[0] <= t <= ch[-1])
+    assert n <= window / 0.1 * 1.3 + 6, (n, window)  # keep-alives and edges, not 1 kHz
+    assert {v for _, v in top} == {0.0, 3000.0} and {v for _, v in got["bottom"]} == {0.0, 3000.0}
+    gaps = [b - a for (a, _), (b, _) in zip(top, top[1:])]
+    assert max(gaps) < 0.5, max(gaps)  # inside the device's command_timeout_s
+    # the edges come every half period (1 Hz, duty 0.5): loose bounds, the wall clock of a busy box
+    assert all(0.3 < b - a < 0.7 for a, b in zip(ch, ch[1:])), ch
+    assert ctl.stop(signal.SIGINT) == 0, ctl.output()
