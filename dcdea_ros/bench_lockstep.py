@@ -1,10 +1,14 @@
 """Benchmark (a program, not a test): lockstep real-time factors, bag sizes and write rates.
 
-    python -m dcdea_ros.bench_lockstep [--out out/bench_lockstep] [--sim-s 5] [--quick]
+    python -m dcdea_ros.bench_lockstep [--json] [--quick] [--out out/bench_lockstep] [--sim-s 5]
 
-1. Lockstep: ``sim_node`` (1 kHz control, ros2 solver, leg scene) with ``controller_node`` on
-   ``/clock`` at 100 Hz and at 1 kHz, recorded by the recorder; and with the in-process Python
-   driver of ``dcdea_ros.testing``.  Real-time factor = simulated seconds / wall seconds.
+0. The DDS floor: reliable std_msgs/Float64 ping-pong between two rclpy processes (p50/p99);
+   ``10 ms / p50`` and ``1 ms / p50`` bound a lockstep loop at 100 Hz and 1 kHz handshakes.
+1. Lockstep (1 kHz control, ros2 solver, leg scene, outputs at the handshake rate): each driver
+   (``controller_node`` on ``/clock``, the Python driver of ``dcdea_ros.testing`` over DDS, the
+   same driver in-process, ``transport="inprocess"``) x handshake rate (100 Hz, 1 kHz) x recorder
+   on (essential topics) / off. Real-time factor = simulated seconds / wall seconds from the first
+   handshake; its ratio to the floor; CPU microseconds per handshake of each process.
 2. Bag writing without DDS: ``BagWriter`` raw throughput (std_msgs/Float64, mcap / sqlite3,
    with and without fsync) and ``write_offline_bag`` of the leg scene (the device's topics at
    250 Hz), messages/s, MB/s and bytes per simulated second.
@@ -65,32 +69,116 @@ def _dir_bytes(path: Path) -> int:
 
 # ------------------------------------------------------------------------------- lockstep
 
-def bench_lockstep(sim_s: float, tmp: Path) -> list[dict[str, Any]]:
+def _echo(domain_id: int) -> int:
+    """The far end of the ping-pong floor: answer every ``bench_ping`` with a ``bench_pong``."""
+    import rclpy
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Float64
+
+    from dcdea_ros.testing import _executor
+
+    rclpy.init(domain_id=domain_id)
+    node = rclpy.create_node("bench_echo")
+    qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    pong = node.create_publisher(Float64, "bench_pong", qos)
+    node.create_subscription(Float64, "bench_ping", lambda m: pong.publish(m), qos)
+    executor = _executor(node.context)
+    executor.add_node(node)
+    print("echo ready", flush=True)
+    try:
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, Exception):  # noqa: BLE001 - the benchmark ends it with SIGINT
+        pass
+    return 0
+
+
+def bench_floor(n: int) -> dict[str, Any]:
+    """DDS floor: reliable std_msgs/Float64 round trips between this process and an echo process
+    (both rclpy, the same executor as the harness's driver). A handshake cannot be cheaper."""
+    import numpy as np
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Float64
+
+    from dcdea_ros.testing import RosProcess, _executor, claim_domain_id, ros_context
+
+    with claim_domain_id() as claim:
+        echo = RosProcess([sys.executable, "-m", "dcdea_ros.bench_lockstep", "--echo", str(claim.domain_id)],
+                          claim.domain_id)
+        try:
+            echo.wait_for_line("echo ready", 120)
+            with ros_context(claim.domain_id, "bench_ping") as node:
+                qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+                got: list[float] = []
+                node.create_subscription(Float64, "bench_pong", lambda m: got.append(m.data), qos)
+                ping = node.create_publisher(Float64, "bench_ping", qos)
+                executor = _executor(node.context)
+                executor.add_node(node)
+                deadline = time.monotonic() + 60
+                while (ping.get_subscription_count() < 1 or node.count_publishers("bench_pong") < 1) \
+                        and time.monotonic() < deadline:
+                    executor.spin_once(timeout_sec=0.01)
+                rtt = []
+                for i in range(n + 50):
+                    t0 = time.perf_counter()
+                    ping.publish(Float64(data=float(i)))
+                    while not got or got[-1] != float(i):
+                        executor.spin_once(timeout_sec=1.0)
+                        if time.perf_counter() - t0 > 5.0:
+                            raise TimeoutError("ping-pong: no answer within 5 s")
+                    if i >= 50:  # warm-up
+                        rtt.append(time.perf_counter() - t0)
+                executor.shutdown()
+        finally:
+            echo.stop(signal.SIGINT)
+    ms = np.array(rtt) * 1e3
+    p50 = float(np.percentile(ms, 50))
+    return {"round_trips": n, "p50_ms": p50, "p90_ms": float(np.percentile(ms, 90)),
+            "p99_ms": float(np.percentile(ms, 99)), "max_ms": float(ms.max()),
+            "floor_rtf_100hz": 10.0 / p50, "floor_rtf_1khz": 1.0 / p50, "load_avg_1m": os.getloadavg()[0]}
+
+
+LOOP_CASES = [(driver, rate, rec) for driver in ("controller_node", "python driver (DDS)", "in-process")
+              for rate in (100.0, 1000.0) for rec in (True, False)]
+
+
+def bench_lockstep(sim_s: float, tmp: Path, floor: dict[str, Any] | None = None,
+                   cases=LOOP_CASES) -> list[dict[str, Any]]:
+    """Each driver x handshake rate x recorder on/off: the real-time factor (simulated seconds per
+    wall second from the first handshake), its ratio to the DDS floor, the CPU per handshake of
+    every process (where the time goes)."""
     from dcdea_ros.bag_io import bag_summary
     from dcdea_ros.testing import VirtualDevice
     from sim_core.waveforms import PRESETS
 
     rows = []
-    cases = [("controller_node", 100.0), ("controller_node", 1000.0), ("python driver", 100.0),
-             ("python driver", 1000.0)]
-    for who, rate in cases:
-        bag = tmp / f"lockstep_{who.replace(' ', '_')}_{rate:g}"
-        dev = VirtualDevice("leg_energy_recovery", controller_rate_hz=rate, publish_rate_hz=None, bag=bag)
+    for who, rate, recorder in cases:
+        bag = tmp / f"lockstep_{who.split()[0]}_{rate:g}_{recorder}"
+        transport = "inprocess" if who == "in-process" else "dds"
+        dev = VirtualDevice("leg_energy_recovery", controller_rate_hz=rate, publish_rate_hz=rate, bag=bag,
+                            transport=transport, record="essential" if recorder else "off")
         with dev:
             if who == "controller_node":
                 dev.attach_controller(preset="leg_energy_recovery")
             else:
                 dev.drive(PRESETS["leg_energy_recovery"])
             run = dev.run(sim_s)
-        summary = bag_summary(bag)
-        rows.append({
-            "driver": who, "control_hz": 1000.0, "controller_hz": rate, "publish_hz": dev.publish_rate_hz,
-            "sim_s": sim_s, "wall_s": run.wall_s, "rtf": sim_s / run.wall_s,
-            "sim_reported_rtf": run.stats.get("achieved_real_time_factor", float("nan")),
+        handshakes = sim_s * rate
+        rtf = (sim_s - 1.0 / rate) / run.wall_s if transport == "dds" else sim_s / run.wall_s
+        floor_rtf = (floor or {}).get("floor_rtf_100hz" if rate == 100.0 else "floor_rtf_1khz", float("nan"))
+        row = {
+            "driver": who, "handshake_hz": rate, "recorder": "on" if recorder else "off", "sim_s": sim_s,
+            "wall_s": run.wall_s, "rtf": rtf, "rtf_over_floor": rtf / floor_rtf if floor_rtf else float("nan"),
             "lockstep_timeouts": run.stats.get("lockstep_timeouts", float("nan")),
-            "bag_msgs": summary["messages"], "bag_bytes": summary["bytes"], "bag_missing_states": run.bag_missing,
-        })
-        print(f"  lockstep {who} {rate:g} Hz: rtf {sim_s / run.wall_s:.3f}", flush=True)
+            "bag_msgs": bag_summary(bag)["messages"] if recorder and bag.exists() else 0,
+            "bag_missing_states": run.bag_missing, "load_avg_1m": os.getloadavg()[0],
+        }
+        for proc in ("driver", "sim_node", "controller_node", "recorder"):
+            row[f"cpu_us_per_handshake_{proc}"] = 1e6 * run.cpu_s.get(proc, 0.0) / handshakes \
+                if transport == "dds" else (1e6 * run.wall_s / handshakes if proc == "driver" else 0.0)
+        rows.append(row)
+        print(f"  {who} {rate:g} Hz recorder {'on' if recorder else 'off'}: rtf {rtf:.3f} "
+              f"({row['rtf_over_floor']:.2f} of the floor), load {row['load_avg_1m']:.1f}", flush=True)
     return rows
 
 
@@ -189,24 +277,36 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sim-s", type=float, default=5.0, help="simulated seconds per lockstep case")
     ap.add_argument("--live-s", type=float, default=10.0, help="wall seconds of live recording")
     ap.add_argument("--writer-n", type=int, default=50_000, help="messages per BagWriter case")
-    ap.add_argument("--quick", action="store_true", help="1 s lockstep, 3 s live, 10k writes")
-    ap.add_argument("--only", choices=("lockstep", "writer", "offline", "live"), action="append")
+    ap.add_argument("--quick", action="store_true", help="2 s lockstep, 3 s live, 10k writes, 500 round trips")
+    ap.add_argument("--round-trips", type=int, default=2000, help="ping-pong round trips of the DDS floor")
+    ap.add_argument("--json", action="store_true", help="print the results as JSON (after the tables)")
+    ap.add_argument("--only", choices=("floor", "lockstep", "writer", "offline", "live"), action="append")
+    ap.add_argument("--echo", type=int, metavar="DOMAIN", help=argparse.SUPPRESS)  # the floor's far end
     args = ap.parse_args(argv)
+    if args.echo is not None:
+        return _echo(args.echo)
     if args.quick:
-        args.sim_s, args.live_s, args.writer_n = 1.0, 3.0, 10_000
+        args.sim_s, args.live_s, args.writer_n, args.round_trips = 2.0, 3.0, 10_000, 500
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    only = set(args.only or ("lockstep", "writer", "offline", "live"))
+    only = set(args.only or ("floor", "lockstep", "writer", "offline", "live"))
     results: dict[str, Any] = {"machine": {"python": sys.version.split()[0], "cpus": os.cpu_count(),
                                            "platform": platform.platform(),
                                            "load_avg_1m": os.getloadavg()[0]}}
     with tempfile.TemporaryDirectory(prefix="dcdea_bench_") as tmpdir:
         tmp = Path(tmpdir)
+        floor: dict[str, Any] = {}
+        if "floor" in only or "lockstep" in only:
+            print("running floor ...", flush=True)
+            floor = bench_floor(args.round_trips)
+            results["floor"] = floor
+            _write_csv(out / "floor.csv", [floor])
+            print(_table("DDS floor: Float64 ping-pong between two rclpy processes", [floor]) + "\n", flush=True)
         stages = [("writer", "BagWriter throughput (no DDS)", lambda: bench_writer(args.writer_n, tmp)),
                   ("offline", "Offline bag (dcdea simulate --bag): leg scene at 250 Hz",
                    lambda: bench_offline(max(args.sim_s, 10.0), tmp)),
-                  ("lockstep", "Lockstep real-time factor (1 kHz control, leg scene, recorder on)",
-                   lambda: bench_lockstep(args.sim_s, tmp)),
+                  ("lockstep", "Lockstep real-time factor (1 kHz control, leg scene, outputs at the handshake rate)",
+                   lambda: bench_lockstep(args.sim_s, tmp, floor)),
                   ("live", "Live recording of a free-running device (250 Hz, every topic)",
                    lambda: bench_live(args.live_s, tmp))]
         for key, title, fn in stages:
@@ -219,6 +319,8 @@ def main(argv: list[str] | None = None) -> int:
             print(_table(title, rows) + "\n", flush=True)
     results["machine"]["load_avg_1m_end"] = os.getloadavg()[0]
     (out / "results.json").write_text(json.dumps(results, indent=2))
+    if args.json:
+        print(json.dumps(results, indent=2))
     print(f"wrote {out}/results.json")
     return 0
 
