@@ -141,6 +141,15 @@ class ChannelGuard:
         self.flooding = False
         return max(0.0, min(self.held_v, ramped)), started
 
+    def applied_v(self, t_s: float) -> float:
+        """What ``value(t_s)`` gives, without its side effects (counting): for messages."""
+        if self.last_accept_t_s is None or self.rules.command_timeout_s <= 0:
+            return self.held_v
+        late = t_s - self.last_accept_t_s - self.rules.command_timeout_s
+        if late < 0:
+            return self.held_v
+        return max(0.0, min(self.held_v, self.held_v - self.rules.timeout_ramp_v_per_s * late))
+
     def constant_until_s(self, t_s: float) -> float:
         """Simulated time before which ``value`` stays what it is at ``t_s`` (no new command
         assumed): the start of the command timeout, ``t_s`` itself while the ramp runs, inf when

@@ -209,7 +209,8 @@ class ControllerNode(Node):
             self._timer.reset()
 
     def _on_edge_timer(self) -> None:
-        self._publish_edge(self._t_next)
+        # late (a busy machine, a late first spin): the value of now, never a replay of the past
+        self._publish_edge(max(self._t_next, self._now_s()))
 
     # ------------------------------------------------------------ parameters
     def _validate(self, parameters):
@@ -244,8 +245,11 @@ class ControllerNode(Node):
             self._period_ns = self._period()
             self._last_tick = None
             self._last_stamp_ns = None
-        if not self._sim_time and (names & {"publish_rate_hz", "keep_alive_s", "duration_s", "enabled", "preset"}
-                                   or names & set(WAVEFORM_FIELDS)) and not self._finished:
+        if self._sim_time or self._finished:
+            return
+        if "publish_rate_hz" in names or (self._edge_mode() or self._edges is not None) and (
+                names & {"keep_alive_s", "duration_s", "enabled", "preset"} or names & set(WAVEFORM_FIELDS)):
+            self._last_tick = None
             self._start_wall_timer()  # edge mode: the new values at once, the cycle restarts now
 
     # ------------------------------------------------------------ ticks

@@ -1,8 +1,15 @@
 """The device's diagnostics as plain data (no ROS): counters in, ``StatusReport`` entries out.
 
-``DiagnosticsReporter.reports()`` gives four entries (simulator, solver events, one per command
+``DiagnosticsReporter.reports()`` gives five entries (simulator, solver events, one per command
 channel, clock); the node publishes them as a ``DiagnosticArray``. Rates and the CPU share are
 measured over the window since the previous report; the counters are cumulative.
+
+Recovery rule: a **transient** (a clock resync, a lockstep timeout, a non-fatal solver event, a
+step error or non-finite output, a bad command) raises its entry to WARN (ERROR for step errors
+and non-finite outputs) when it happens and for ``hold_s`` of wall time after it last happened,
+then the entry returns to OK; its counter stays in the values. A **state** (the safe state, a
+command timeout in progress, a flood, more than one publisher or a publisher of another type on
+a command topic) is reported for as long as it lasts.
 """
 
 from __future__ import annotations
@@ -11,12 +18,15 @@ import time
 from typing import Any, Callable, Mapping
 
 from msg_defs import convert
-from msg_defs.interface import CHANNELS
+from msg_defs.interface import CHANNELS, topic
 
 from dcdea_ros.command_rules import BAD_VERDICTS, CommandGuard
 from dcdea_ros.pacing import Pacer
 
-__all__ = ["DiagnosticsReporter"]
+__all__ = ["DiagnosticsReporter", "COMMAND_TYPE"]
+
+#: the message type of the voltage commands (a publisher of another type never matches)
+COMMAND_TYPE = topic(f"{CHANNELS[0]}_voltage_cmd").type_name
 
 
 class DiagnosticsReporter:
@@ -29,7 +39,7 @@ class DiagnosticsReporter:
 
     def __init__(self, hardware_id: str, scene_name: str, cfg: Mapping[str, Any], pacer: Pacer,
                  guard: CommandGuard, dt_s: float, gate=None, clock: Callable[[], float] = time.monotonic,
-                 cpu: Callable[[], float] = time.process_time) -> None:
+                 cpu: Callable[[], float] = time.process_time, hold_s: float = 10.0) -> None:
         self.hardware_id = hardware_id
         self.scene_name = scene_name
         self.cfg = cfg
@@ -38,6 +48,11 @@ class DiagnosticsReporter:
         self.gate = gate
         self.dt_s = dt_s
         self._clock, self._cpu = clock, cpu
+        self.hold_s = float(hold_s)
+        self._seen: dict[str, float] = {}  # counter -> its value at the last report
+        self._last_rise: dict[str, float] = {}  # counter -> wall time of the report that saw it grow
+        #: per command channel: [(publishing node, message type)] on its topic (set by the node)
+        self.publishers: dict[str, list[tuple[str, str]]] = {}
         self.stats: dict[str, Any] = {
             "published": 0, "non_finite_outputs": 0, "step_errors": 0, "events_total": 0, "resets": 0,
             "clock_published": 0,
@@ -66,10 +81,21 @@ class DiagnosticsReporter:
     def lockstep_timeouts(self) -> int:
         return self.gate.timeouts if self.gate is not None else 0
 
-    def reports(self, sim, sim_time_s: float, epoch_ns: int = 0) -> list[convert.StatusReport]:
-        """The status entries now; closes the rate window."""
+    def _recent(self, key: str, value: float, now: float) -> bool:
+        """True while counter ``key`` grew within ``hold_s`` (the transient rule)."""
+        if value > self._seen.get(key, 0):
+            self._last_rise[key] = now
+        self._seen[key] = value
+        last = self._last_rise.get(key)
+        return last is not None and now - last < self.hold_s
+
+    def reports(self, sim, sim_time_s: float, epoch_ns: int = 0,
+                wall_ns: int | None = None) -> list[convert.StatusReport]:
+        """The status entries now; closes the rate window. ``wall_ns``: the wall clock now (for the
+        stamps' offset from it)."""
         return [self._simulator(sim, sim_time_s), self._events(sim),
-                *(self._channel(i, ch) for i, ch in enumerate(CHANNELS)), self._clock_report(epoch_ns)]
+                *(self._channel(i, ch) for i, ch in enumerate(CHANNELS)),
+                self._clock_report(epoch_ns, sim_time_s, wall_ns)]
 
     def _simulator(self, sim, sim_time_s: float) -> convert.StatusReport:
         now, cpu = self._clock(), self._cpu()
@@ -83,12 +109,15 @@ class DiagnosticsReporter:
         self._window = {"wall": now, "steps": pacer.steps_done, "published": stats["published"], "cpu": cpu}
         pacer.lateness_window.reset()
         level, msg = convert.OK, "running"
+        bad = self._recent("non_finite_outputs", stats["non_finite_outputs"], now)
+        bad = self._recent("step_errors", stats["step_errors"], now) or bad
+        resynced = self._recent("resyncs", pacer.resyncs, now)
         if sim.safe_state:
             level, msg = convert.ERROR, "safe state: inputs forced to 0 V (call dcdea/reset)"
-        elif stats["non_finite_outputs"] or stats["step_errors"]:
-            level, msg = convert.ERROR, "non-finite outputs or step errors (see values)"
-        elif pacer.resyncs:
-            level, msg = convert.WARN, "clock lock re-anchored (resync) at least once"
+        elif bad:
+            level, msg = convert.ERROR, f"non-finite outputs or step errors within {self.hold_s:g} s (see values)"
+        elif resynced:
+            level, msg = convert.WARN, f"clock lock re-anchored (resync) within {self.hold_s:g} s"
         return convert.StatusReport(f"{self.hardware_id}: simulator", level, msg, self.hardware_id, {
             "scene": self.scene_name, "solver": sim.solver, "sim_time_s": f"{sim_time_s:.6f}",
             "steps": pacer.steps_done, "control_rate_hz": cfg["control_rate_hz"],
@@ -110,7 +139,8 @@ class DiagnosticsReporter:
         })
 
     def _events(self, sim) -> convert.StatusReport:
-        level = convert.ERROR if sim.safe_state else (convert.WARN if self.events_by_name else convert.OK)
+        recent = self._recent("events_total", self.stats["events_total"], self._clock())
+        level = convert.ERROR if sim.safe_state else (convert.WARN if recent else convert.OK)
         last = self.last_event
         msg = "no solver events" if not self.events_by_name else f"last: {last.name} at t={last.t_s:.6f} s"
         return convert.StatusReport(f"{self.hardware_id}: solver events", level, msg, self.hardware_id, {
@@ -123,25 +153,43 @@ class DiagnosticsReporter:
         c = g.counters()
         last, self._reported_counts[i] = self._reported_counts[i], c
         bad = [k for k in BAD_VERDICTS if c[k] > last[k]]
+        pubs = self.publishers.get(ch, [])
+        good = sorted(n for n, t in pubs if t == COMMAND_TYPE)
+        other = sorted(f"{n} ({t})" for n, t in pubs if t != COMMAND_TYPE)
+        values = dict(c)
+        values.update({"publishers": len(good), "publisher_nodes": ", ".join(good),
+                       "other_type_publishers": ", ".join(other)})
         level, msg = convert.OK, "ok" if g.received else "no command received yet (holding 0 V)"
         if g.timed_out:
             level, msg = convert.WARN, "command timeout: ramping to 0 V"
+        elif len(good) > 1:
+            level, msg = convert.WARN, f"{len(good)} publishers ({', '.join(good)}): the latest command wins"
+        elif other:
+            level, msg = convert.WARN, f"publisher(s) of another type never match: {', '.join(other)}"
         elif g.flooding:
             level, msg = convert.WARN, f"command flood ({g.arrival_rate_hz:.0f} Hz)"
         elif bad:
             problems = bad + (["timeout"] if c["timeouts"] > last["timeouts"] else [])
             level, msg = convert.WARN, "bad commands since the last report: " + ", ".join(problems)
-        return convert.StatusReport(f"{self.hardware_id}: {ch} command", level, msg, self.hardware_id, c)
+        return convert.StatusReport(f"{self.hardware_id}: {ch} command", level, msg, self.hardware_id, values)
 
-    def _clock_report(self, epoch_ns: int) -> convert.StatusReport:
+    def _clock_report(self, epoch_ns: int, sim_time_s: float, wall_ns: int | None) -> convert.StatusReport:
         cfg = self.cfg
-        level = convert.WARN if self.lockstep_timeouts else convert.OK
-        return convert.StatusReport(f"{self.hardware_id}: clock", level,
-                                    "lockstep" if cfg["lockstep"] else "free-running", self.hardware_id, {
+        recent = self._recent("lockstep_timeouts", self.lockstep_timeouts, self._clock())
+        level = convert.WARN if recent else convert.OK
+        msg = "lockstep" if cfg["lockstep"] else "free-running"
+        if recent:
+            msg += f": lockstep timeout(s) within {self.hold_s:g} s"
+        # stamps = epoch + simulated time (never re-anchored): a pause or a resync leaves them behind
+        # the wall clock by the time skipped; say by how much
+        lag = float("nan") if (wall_ns is None or cfg["publish_clock"]) else \
+            round((wall_ns - epoch_ns) * 1e-9 - sim_time_s, 6)
+        return convert.StatusReport(f"{self.hardware_id}: clock", level, msg, self.hardware_id, {
             "publish_clock": cfg["publish_clock"], "lockstep": cfg["lockstep"],
             "lockstep_period_steps": cfg["lockstep_period_steps"],
             "lockstep_handshakes": self.lockstep_handshakes,
             "lockstep_timeouts": self.lockstep_timeouts,
             "clock_published": self.stats["clock_published"],
             "stamp_epoch_ns": 0 if cfg["publish_clock"] else epoch_ns,
+            "stamp_lag_s": lag,
         })

@@ -30,7 +30,7 @@ from sim_core.scene import load_scene
 from sim_core.simulator import Simulator
 
 from dcdea_ros.command_rules import CommandGuard, InputRules, Verdict
-from dcdea_ros.diagnostics import DiagnosticsReporter
+from dcdea_ros.diagnostics import COMMAND_TYPE, DiagnosticsReporter
 from dcdea_ros.lockstep import HANDSHAKE, STOPPED, DeviceStepper, LockstepGate, ZeroRepeat
 from dcdea_ros.pacing import Pacer, name_os_thread
 from dcdea_ros.shutdown import run_node
@@ -54,6 +54,9 @@ SIM_PARAMS: tuple[NodeParam, ...] = (
               "empty = every output topic", read_only=True),
     NodeParam("diagnostics_rate_hz", 1.0, "Hz", "diagnostics publish rate (wall clock); events publish at once",
               0.1, 100.0),
+    NodeParam("diagnostics_hold_s", 10.0, "s", "a transient (resync, lockstep timeout, solver event, step error, "
+              "non-finite output) keeps its diagnostics entry WARN/ERROR this long (wall) after it last happened, "
+              "then OK (its counter stays)", 0.0, 86400.0),
     NodeParam("max_voltage_v", 4000.0, "V", "commands above are clamped to it (below 0: clamped to 0)",
               0.0, 20000.0),
     NodeParam("command_timeout_s", 0.5, "s", "simulated time without a command before the held value ramps "
@@ -158,7 +161,8 @@ class SimNode(Node):
         self.pacer = Pacer(self._dt_s, self.cfg["real_time_factor"], self.cfg["max_lag_s"])
         self._epoch_ns = 0
         self.reporter = DiagnosticsReporter(self.get_fully_qualified_name(), self.scene.name, self.cfg, self.pacer,
-                                            self.guard, self._dt_s, self.gate if self.cfg["lockstep"] else None)
+                                            self.guard, self._dt_s, self.gate if self.cfg["lockstep"] else None,
+                                            hold_s=self.cfg["diagnostics_hold_s"])
         self.stats = self.reporter.stats  # counters for diagnostics
         self._last_good_values: dict[str, float] | None = None
         self._out_msgs = convert.OutputMessages(self.scene.has_leg, self.cfg["joint_prefix"])
@@ -241,6 +245,7 @@ class SimNode(Node):
             self.gate.timeout_s = self.cfg["lockstep_timeout_s"]
             self.gate.channels = self.cfg["lockstep_channels"]
             self._throttle.period_s = self.cfg["warn_throttle_s"]
+            self.reporter.hold_s = self.cfg["diagnostics_hold_s"]
             self.pacer.max_lag_s = self.cfg["max_lag_s"]
             self._publish_cr = self._publish_and_control_rates()
             if any(p.name == "real_time_factor" for p in parameters):
@@ -270,9 +275,12 @@ class SimNode(Node):
         ch = CHANNELS[index]
         if verdict != Verdict.ACCEPTED:
             if verdict == Verdict.REJECTED_NON_FINITE:
+                g = self.guard.channels[index]
+                applied = g.applied_v(self.stepper.t_s)
+                why = "the last good command" if applied == g.held_v else \
+                    f"the last good command {g.held_v:g} V ramped down by the command timeout"
                 self._throttle("warning", f"{ch}_{verdict}",
-                               f"{ch} command {raw!r} rejected (non-finite); holding "
-                               f"{self.guard.channels[index].held_v:g} V")
+                               f"{ch} command {raw!r} rejected (non-finite); applied: {applied:g} V ({why})")
             else:
                 self._throttle("warning", f"{ch}_{verdict}",
                                f"{ch} command {raw:g} V clamped to [0, {self.cfg['max_voltage_v']:g}] V")
@@ -543,7 +551,28 @@ class SimNode(Node):
 
     # ---------------------------------------------------------------- diagnostics
     def diagnostics_reports(self) -> list[convert.StatusReport]:
-        return self.reporter.reports(self.sim, self.sim_time_s(), self._epoch_ns)
+        self._check_command_publishers()
+        return self.reporter.reports(self.sim, self.sim_time_s(), self._epoch_ns,
+                                     self.get_clock().now().nanoseconds)
+
+    def _check_command_publishers(self) -> None:
+        """Who publishes on each command topic (any type), for diagnostics; a warning when that
+        changes to more than one publisher or to a publisher of another type."""
+        for ch, spec in zip(CHANNELS, self._cmd_topics):
+            name = self.resolve_topic_name(spec.name)
+            pubs = [(f"{i.node_namespace.rstrip('/')}/{i.node_name}", i.topic_type)
+                    for i in self.get_publishers_info_by_topic(name)]
+            if pubs == self.reporter.publishers.get(ch):
+                continue
+            self.reporter.publishers[ch] = pubs
+            good = [n for n, t in pubs if t == COMMAND_TYPE]
+            other = [f"{n} ({t})" for n, t in pubs if t != COMMAND_TYPE]
+            if len(good) > 1:
+                self._throttle("warning", f"{ch}_publishers", f"{len(good)} publishers on {name}: "
+                               f"{', '.join(sorted(good))}; the latest command wins (the voltage flips between them)")
+            if other:
+                self._throttle("warning", f"{ch}_other_type", f"publisher(s) on {name} of another type than "
+                               f"{COMMAND_TYPE} never match: {', '.join(sorted(other))}")
 
     def _publish_diagnostics(self) -> None:
         reports = self.diagnostics_reports()

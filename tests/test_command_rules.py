@@ -85,3 +85,15 @@ def test_command_guard_two_channels_independent():
     cg.submit(1, 2000.0, 0.05)
     (top, bottom), started = cg.values(0.12)
     assert started == ["top"] and bottom == 2000.0 and top < 1000.0
+
+
+def test_applied_v_is_value_without_side_effects():
+    from dcdea_ros.command_rules import ChannelGuard, InputRules
+
+    g = ChannelGuard("top", InputRules(3000.0, 0.5, 10000.0, 2000.0))
+    assert g.applied_v(0.0) == 0.0
+    g.submit(2500.0, 0.0)
+    for t in (0.1, 0.55, 0.9):
+        assert g.applied_v(t) == g.value(t)[0]
+    assert g.applied_v(0.9) == 0.0 and g.held_v == 2500.0  # ramped down: 0 V applied, 2500 V held
+    assert g.timeouts == 1  # counted by value() only

@@ -84,3 +84,48 @@ def test_events_timeouts_and_safe_state():
     rep.stats["step_errors"] += 1
     sim.safe_state = False
     assert _by_suffix(rep.reports(sim, 0.3))["simulator"].level == convert.ERROR
+
+
+def test_a_transient_warns_for_the_hold_window_then_recovers():
+    """A resync, a lockstep timeout, a solver event: WARN at the report that sees it and for
+    hold_s after it last happened, then OK with the counter kept (an aggregator recovers)."""
+    gate = LockstepGate(10)
+    rep, pacer, _, clocks = _reporter(gate)
+    sim = Simulator(load_scene("mass_dashpot"))
+    pacer.resyncs = 1
+    gate.timeouts = 1
+    rep.count_event(HealthEvent("pull_in", 0.25, "quasi-static stiffness <= 0", False))
+    r = _by_suffix(rep.reports(sim, 1.0))
+    assert [r[k].level for k in ("simulator", "solver events", "clock")] == [convert.WARN] * 3
+    clocks.wall += 9.0
+    r = _by_suffix(rep.reports(sim, 1.0))
+    assert r["simulator"].level == convert.WARN  # 9 s < hold_s = 10 s
+    clocks.wall += 1.5
+    r = _by_suffix(rep.reports(sim, 1.0))
+    assert [r[k].level for k in ("simulator", "solver events", "clock")] == [convert.OK] * 3
+    assert r["simulator"].values["resyncs"] == 1 and r["clock"].values["lockstep_timeouts"] == 1
+    pacer.resyncs = 2  # a new one: WARN again
+    assert _by_suffix(rep.reports(sim, 1.0))["simulator"].level == convert.WARN
+
+
+def test_two_publishers_and_a_publisher_of_another_type_are_named():
+    rep, _, guard, _ = _reporter()
+    sim = Simulator(load_scene("mass_dashpot"))
+    guard.submit(0, 1000.0, 0.0)
+    rep.publishers = {"top": [("/ctl_a", "std_msgs/msg/Float64"), ("/ctl_b", "std_msgs/msg/Float64")],
+                      "bottom": [("/ctl_a", "std_msgs/msg/Float64"), ("/talker", "std_msgs/msg/String")]}
+    r = _by_suffix(rep.reports(sim, 0.0))
+    top, bottom = r["top command"], r["bottom command"]
+    assert top.level == convert.WARN and "2 publishers (/ctl_a, /ctl_b)" in top.message
+    assert top.values["publishers"] == 2 and top.values["publisher_nodes"] == "/ctl_a, /ctl_b"
+    assert bottom.level == convert.WARN and "/talker (std_msgs/msg/String)" in bottom.message
+    rep.publishers = {"top": [("/ctl_a", "std_msgs/msg/Float64")], "bottom": []}
+    r = _by_suffix(rep.reports(sim, 0.0))
+    assert r["top command"].level == convert.OK and r["top command"].values["other_type_publishers"] == ""
+
+
+def test_stamp_lag_reports_the_time_the_stamps_fell_behind():
+    rep, _, _, _ = _reporter()
+    sim = Simulator(load_scene("mass_dashpot"))
+    clock = _by_suffix(rep.reports(sim, 2.0, epoch_ns=1_000_000_000, wall_ns=8_000_000_000))["clock"]
+    assert clock.values["stamp_lag_s"] == 5.0  # e.g. a 5 s SIGSTOP: stamps keep simulated time

@@ -29,8 +29,10 @@ def _set_params(graph, params):
 
 
 def test_bad_input_rules(launch, graph):
+    # the watchdog is off until its own section: the device runs in real time while this process
+    # waits, so under load the sections before it could otherwise outlast TIMEOUT_S
     sim = launch("dcdea_ros.sim_node", "-p", "scene:=bare", "-p", "publish_rate_hz:=1000.0",
-                 "-p", "max_voltage_v:=3000.0", "-p", f"command_timeout_s:={TIMEOUT_S}",
+                 "-p", "max_voltage_v:=3000.0", "-p", "command_timeout_s:=0.0",
                  "-p", f"timeout_ramp_v_per_s:={RAMP}", "-p", "diagnostics_rate_hz:=20.0")
     log = graph.state_log()
     diag = graph.diagnostics()
@@ -44,7 +46,7 @@ def test_bad_input_rules(launch, graph):
         v = diag_value(diag, f": {ch} command", key)
         return None if v is None else float(v)
 
-    # non-finite: rejected, last good value held (and keep refreshing to avoid the timeout)
+    # non-finite: rejected, last good value held
     graph.publish(top, 2000.0)
     top_applied(2000.0)
     graph.spin_until(lambda: diag_count("top", "received") is not None, 30, "diagnostics")
@@ -72,17 +74,21 @@ def test_bad_input_rules(launch, graph):
     graph.spin_until(lambda: diag_count("top", "clamped_over_limit") == 2
                      and diag_count("top", "clamped_negative") == 1, 30, "clamp counters")
 
-    # timeout: hold for TIMEOUT_S of simulated time, then a linear ramp to 0 V
-    graph.publish(top, 1500.0)
-    top_applied(1500.0)
-    t_first = next(r["t_s"] for r in log.rows if r["top_supply_voltage_v"] == 1500.0)
-    top_applied(0.0)
-    graph.spin_until(lambda: diag_count("top", "timeouts") == 1, 30, "the timeout in diagnostics")
+    # timeout: hold for TIMEOUT_S of simulated time, then a linear ramp to 0 V. On the bottom
+    # channel, which has had no command yet (no watchdog before its first command): enabling the
+    # watchdog cannot start a timeout there, whatever the time spent above (top's may start)
+    assert _set_params(graph, {"command_timeout_s": TIMEOUT_S}) == [True]
+    graph.publish(bottom, 1500.0)
+    graph.spin_until(lambda: log.last("bottom_supply_voltage_v") == 1500.0, 30, "bottom supply 1500 V")
+    t_first = next(r["t_s"] for r in log.rows if r["bottom_supply_voltage_v"] == 1500.0)
+    graph.spin_until(lambda: log.last("bottom_supply_voltage_v") == 0.0, 30, "bottom ramped to 0 V")
+    graph.spin_until(lambda: diag_count("bottom", "timeouts") == 1 and diag_count("bottom", "timed_out"), 30,
+                     "the timeout in diagnostics")
     for r in log.rows:
         if r["t_s"] >= t_first:
             expected = max(0.0, min(1500.0, 1500.0 - RAMP * (r["t_s"] - t_first - TIMEOUT_S)))
-            assert abs(r["top_supply_voltage_v"] - expected) <= RAMP * DT + 1e-9, (r["t_s"] - t_first, r)
-    assert any(0 < r["top_supply_voltage_v"] < 1500.0 for r in log.rows), "a ramp, not a step"
+            assert abs(r["bottom_supply_voltage_v"] - expected) <= RAMP * DT + 1e-9, (r["t_s"] - t_first, r)
+    assert any(0 < r["bottom_supply_voltage_v"] < 1500.0 for r in log.rows), "a ramp, not a step"
 
     # flood: 10 kHz for 1 s wall on the bottom channel (catch-up bursts every ms); the last value wins
     start, i = time.monotonic(), 0

@@ -127,13 +127,16 @@ def test_joint_states_are_well_formed(launch, graph):
 
 def test_two_namespaced_devices_do_not_cross_talk(launch, graph):
     common = ("-p", "scene:=bare", "-p", "command_timeout_s:=0.0")
-    launch(SIM, *common, "-r", "__ns:=/leg_left", name="left")
-    launch(SIM, *common, "-r", "__ns:=/leg_right", name="right")
+    procs = [launch(SIM, *common, "-r", "__ns:=/leg_left", name="left"),
+             launch(SIM, *common, "-r", "__ns:=/leg_right", name="right")]
     left, right = graph.state_log("leg_left"), graph.state_log("leg_right")
     ltop, lbottom = graph.command_publishers("leg_left")
     rtop, rbottom = graph.command_publishers("leg_right")
-    graph.wait_for_device(left, (ltop, lbottom))
-    graph.wait_for_device(right, (rtop, rbottom))
+    # conditions, each with a safety net only: both processes started (two start-ups at once on a
+    # loaded machine take long), then discovery of their topics
+    graph.spin_until(lambda: all("control," in p.output() for p in procs), 600, "both devices to start")
+    graph.wait_for_device(left, (ltop, lbottom), timeout_s=300)
+    graph.wait_for_device(right, (rtop, rbottom), timeout_s=300)
     l0, r0 = left.last("stroke_m"), right.last("stroke_m")
     graph.publish(ltop, 3000.0)
     graph.publish(rbottom, 2500.0)

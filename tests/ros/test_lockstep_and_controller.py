@@ -29,16 +29,26 @@ def test_controller_drives_antagonistic_square_waves_with_live_parameters(launch
     graph.wait_for_device(log)
     graph.spin_until(lambda: log.last("top_supply_voltage_v") == 3000.0, 60, "the controller's top phase")
     t0 = log.t()
-    graph.spin_for_sim_time(log, t0 + 2.1)
+
+    def on_runs(key):
+        """Durations [simulated s] of the complete runs at 3000 V of one channel since t0."""
+        rows = [r for r in log.rows if r["t_s"] >= t0]
+        edges = [(b["t_s"], b[key] == 3000.0) for a, b in zip(rows, rows[1:]) if a[key] != b[key]]
+        return [t1 - t0_ for (t0_, up), (t1, _) in zip(edges, edges[1:]) if up]
+
+    # a condition, not a time share: three complete on-runs of each channel
+    graph.spin_until(lambda: len(on_runs("top_supply_voltage_v")) >= 3
+                     and len(on_runs("bottom_supply_voltage_v")) >= 3, 120, "three cycles")
     rows = [r for r in log.rows if r["t_s"] >= t0]
     levels = {(r["top_supply_voltage_v"], r["bottom_supply_voltage_v"]) for r in rows}
     assert levels <= {(3000.0, 0.0), (0.0, 3000.0), (3000.0, 3000.0), (0.0, 0.0)}
     both = sum(1 for r in rows if r["top_supply_voltage_v"] and r["bottom_supply_voltage_v"])
     assert both < 0.05 * len(rows), "antagonistic: both on only while an edge crosses the two topics"
-    # duty ratio 0.5 each (the wall-timed controller vs the clock-locked simulator: loose bounds)
+    # duty ratio 0.5 of a 1 s cycle each: the median on-run (one stalled edge of the wall-timed
+    # controller moves one run, not the median)
     for key in ("top_supply_voltage_v", "bottom_supply_voltage_v"):
-        share = sum(1 for r in rows if r[key] == 3000.0) / len(rows)
-        assert 0.3 < share < 0.7, (key, share)
+        runs = sorted(on_runs(key))
+        assert 0.4 < runs[len(runs) // 2] < 0.6, (key, runs)
 
     assert _set(graph, "/dcdea_controller", {"amplitude_v": 1500.0}) == [True]
     assert _set(graph, "/dcdea_controller", {"duty_ratio_top": 1.5}) == [False]
