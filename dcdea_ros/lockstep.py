@@ -95,11 +95,12 @@ class LockstepGate:
         return self._stopped
 
     def wait(self, first: bool = False, on_idle: Callable[[], None] | None = None,
-             idle_s: float = 0.01) -> str:
+             idle_s: float = 0.01, pump: Callable[[float], object] | None = None) -> str:
         """Block until the handshake completes (HANDSHAKE), ``timeout_s`` passes (TIMEOUT, counted)
         or ``stop()`` (STOPPED). ``first`` and ``wait_for_controller``: no timeout. ``on_idle`` is
         called every ``idle_s`` while waiting (the t=0 repeat); otherwise the wait only wakes on a
-        command, the deadline or ``stop``."""
+        command, the deadline or ``stop``. ``pump(timeout_s)``: the waiting thread takes the
+        commands itself (``dcdea_ros.command_intake``) instead of sleeping on the condition."""
         deadline = math.inf if (first and self.wait_for_controller) else self._clock() + self.timeout_s
         with self._cond:
             while not self._stopped:
@@ -111,7 +112,15 @@ class LockstepGate:
                     self.timeouts += 1
                     return TIMEOUT
                 # finite: Condition.wait(inf) overflows
-                self._cond.wait(min(left, idle_s if on_idle is not None else 1.0))
+                step_s = min(left, idle_s if on_idle is not None else 1.0)
+                if pump is None:
+                    self._cond.wait(step_s)
+                else:
+                    self._cond.release()  # command_arrived, called from the pump, takes the lock
+                    try:
+                        pump(step_s)
+                    finally:
+                        self._cond.acquire()
                 if on_idle is not None and not self._stopped:
                     self._cond.release()  # the callback may publish: never hold the lock over DDS
                     try:

@@ -29,6 +29,7 @@ from sim_core.params import ConfigError, parameter_specs
 from sim_core.scene import load_scene
 from sim_core.simulator import Simulator
 
+from dcdea_ros.command_intake import CommandIntake
 from dcdea_ros.command_rules import CommandGuard, InputRules, Verdict
 from dcdea_ros.diagnostics import COMMAND_TYPE, DiagnosticsReporter
 from dcdea_ros.lockstep import HANDSHAKE, STOPPED, DeviceStepper, LockstepGate, ZeroRepeat
@@ -181,7 +182,10 @@ class SimNode(Node):
         self._clock_msg = convert.clock_message(0)
         self._zero_repeat = ZeroRepeat(self._matched_at_t0, self._publish_clock) if self._clock_pub else None
         self._cmd_topics = [topic(f"{ch}_voltage_cmd") for ch in CHANNELS]
+        # lockstep: the stepping thread takes the commands itself (dcdea_ros.command_intake), else the executor
+        self._intake = CommandIntake(self, self._on_command) if self.cfg["lockstep"] else None
         self._subs = [
+            self._intake.subscribe(Float64, t.name, qos_for(t)) if self._intake is not None else
             self.create_subscription(Float64, t.name, (lambda msg, info, i=i: self._on_command(i, msg, info)),
                                      qos_for(t))
             for i, t in enumerate(self._cmd_topics)
@@ -322,6 +326,8 @@ class SimNode(Node):
     def stop(self) -> None:
         self._stop.set()
         self.gate.stop()
+        if self._intake is not None:
+            self._intake.wake()
         with self._lock:
             self._lock.notify_all()
         if self._thread.is_alive():
@@ -440,7 +446,8 @@ class SimNode(Node):
         """Wait at a lockstep handshake (dcdea_ros.lockstep); False when the node stops."""
         first = self.stepper.k == 0
         repeat = self._zero_repeat if first else None
-        verdict = self.gate.wait(first, on_idle=repeat)
+        pump = self._intake.take if self._intake is not None else None
+        verdict = self.gate.wait(first, on_idle=repeat, pump=pump)
         if verdict == HANDSHAKE:
             return True
         if verdict == STOPPED or self._stop.is_set():
@@ -464,6 +471,8 @@ class SimNode(Node):
         k = self.stepper.k
         handshake = self.gate.is_handshake(k)
         if handshake:
+            if self._intake is not None:
+                self._intake.take(0.0)  # what arrived before this instant is not its answer
             self.gate.mark_tick()
         lean = self.cfg["lockstep"] and not self.cfg["lockstep_clock_every_step"]
         if self._clock_pub is not None and (handshake or not lean):

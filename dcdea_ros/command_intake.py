@@ -1,0 +1,98 @@
+"""Take command messages in the calling thread (a lockstep device's stepping thread), not the executor's.
+
+In lockstep every handshake waits for two command messages. Taken by rclpy's Python executor,
+each costs a wait-set rebuild over every entity of the node and a hand-over to the stepping
+thread (measured: ~250 us of CPU per message, more than the 10 model steps of a 100 Hz
+period). Here the command subscriptions sit in a callback group the executor never runs
+(``HeldCallbackGroup``: the public ``CallbackGroup`` interface), and the stepping thread waits on
+a wait set of just those subscriptions and takes their messages itself.
+
+The wait set and ``take_message`` are rclpy internals (the pattern of rclpy's own
+``wait_for_message``); this module is the one place that uses them (tested with rclpy of ROS 2
+Kilted).
+"""
+
+from __future__ import annotations
+
+from contextlib import ExitStack
+from typing import Any, Callable
+
+from rclpy.callback_groups import CallbackGroup
+from rclpy.guard_condition import GuardCondition
+
+__all__ = ["HeldCallbackGroup", "CommandIntake"]
+
+
+class HeldCallbackGroup(CallbackGroup):
+    """Entities the executor never takes from (their owner does)."""
+
+    def can_execute(self, entity) -> bool:
+        return False
+
+    def beginning_execution(self, entity) -> bool:
+        return False
+
+    def ending_execution(self, entity) -> None:
+        pass
+
+
+class CommandIntake:
+    """Subscriptions whose messages ``take(timeout_s)`` delivers to ``on_message(index, msg, info)``."""
+
+    def __init__(self, node, on_message: Callable[[int, Any, dict], None]) -> None:
+        from rclpy.impl.implementation_singleton import rclpy_implementation
+
+        self._rclpy = rclpy_implementation
+        self._node = node
+        self._on_message = on_message
+        self.group = HeldCallbackGroup()
+        self.subscriptions: list = []
+        self._wake = GuardCondition(None, None, node.context)  # stop() wakes a waiting take()
+        self._ws = None
+
+    def subscribe(self, msg_type, topic: str, qos):
+        sub = self._node.create_subscription(msg_type, topic, _never_called, qos, callback_group=self.group)
+        self.subscriptions.append(sub)
+        self._ws = None
+        return sub
+
+    def wake(self) -> None:
+        self._wake.trigger()
+
+    def take(self, timeout_s: float) -> int:
+        """Wait up to ``timeout_s`` (0: do not wait) for a message; deliver every one waiting; the count."""
+        n = 0
+        with ExitStack() as stack:
+            handles = [s.handle for s in self.subscriptions]
+            for h in handles:
+                stack.enter_context(h)
+            stack.enter_context(self._wake.handle)
+            context = self._node.context.handle
+            stack.enter_context(context)
+            if self._ws is None:
+                self._ws = self._rclpy.WaitSet(len(handles), 1, 0, 0, 0, 0, context)
+            ws = self._ws
+            ws.clear_entities()
+            for h in handles:
+                ws.add_subscription(h)
+            ws.add_guard_condition(self._wake.handle)
+            ws.wait(int(max(0.0, timeout_s) * 1e9))
+            ready = ws.get_ready_entities("subscription")
+            for i, (sub, h) in enumerate(zip(self.subscriptions, handles)):
+                if h.pointer not in ready:
+                    continue
+                while True:
+                    taken = h.take_message(sub.msg_type, sub.raw)
+                    if taken is None:
+                        break
+                    n += 1
+                    self._on_message(i, taken[0], taken[1])
+        return n
+
+    def close(self) -> None:
+        self._ws = None
+        self._wake.destroy()
+
+
+def _never_called(_msg) -> None:  # the executor never runs a HeldCallbackGroup
+    raise AssertionError("a held subscription's callback ran")
