@@ -129,7 +129,8 @@ def run_bench(args) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     log = open(out_dir / "sim_node.log", "w")
     cmd = [sys.executable, "-m", "dcdea_ros.sim_node", "--ros-args", "-p", f"scene:={args.scene}",
-           "-p", f"control_rate_hz:={float(args.control_rate_hz)}", "-p", f"publish_rate_hz:={float(args.publish_rate_hz)}",
+           "-p", f"control_rate_hz:={float(args.control_rate_hz)}",
+           "-p", f"publish_rate_hz:={float(args.publish_rate_hz)}",
            "-p", "command_timeout_s:=0.0", "-p", f"realtime_priority:={int(args.realtime_priority)}",
            "-p", "diagnostics_rate_hz:=1.0"]
     proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
@@ -150,7 +151,8 @@ def run_bench(args) -> dict:
             values.update({kv.key: kv.value for kv in st.values})
         diags.append((time.monotonic(), values))
 
-    node.create_subscription(Float64MultiArray, topic("state").name, on_state, to_qos_profile(QosSpec("reliable", 20000)))
+    node.create_subscription(Float64MultiArray, topic("state").name, on_state,
+                             to_qos_profile(QosSpec("reliable", 20000)))
     node.create_subscription(DiagnosticArray, topic("diagnostics").name, on_diag, qos_for(topic("diagnostics")))
     pub = node.create_publisher(Float64, topic("top_voltage_cmd").name, qos_for(topic("top_voltage_cmd")))
     try:
@@ -237,7 +239,8 @@ def run_bench(args) -> dict:
         "achieved_publish_rate_hz": round(len(recv_run) / span, 2),
         "lateness_p50_ms": float(d1["lateness_p50_ms"]), "lateness_p99_ms": float(d1["lateness_p99_ms"]),
         "lateness_max_ms": float(d1["lateness_max_ms"]),
-        "period_error_p50_ms": float(d1["period_error_p50_ms"]), "period_error_p99_ms": float(d1["period_error_p99_ms"]),
+        "period_error_p50_ms": float(d1["period_error_p50_ms"]),
+        "period_error_p99_ms": float(d1["period_error_p99_ms"]),
         "period_error_max_ms": float(d1["period_error_max_ms"]),
         "overruns": int(d1["overruns"]) - int(d0["overruns"]),
         "overrun_steps": int(d1["overrun_steps"]) - int(d0["overrun_steps"]),
@@ -247,9 +250,11 @@ def run_bench(args) -> dict:
         **{f"cpu_share_thread_{name}": round((threads1[name] - threads0.get(name, 0.0)) / span, 4)
            for name in sorted(threads1) if threads1[name] - threads0.get(name, 0.0) > 1e-3 * span},
         "commands_sent": len(sends), "latency_samples": len(lat_state),
-        "latency_to_state_p50_ms": round(_pct(lat_state, 50), 3), "latency_to_state_p99_ms": round(_pct(lat_state, 99), 3),
+        "latency_to_state_p50_ms": round(_pct(lat_state, 50), 3),
+        "latency_to_state_p99_ms": round(_pct(lat_state, 99), 3),
         "latency_to_state_max_ms": round(max(lat_state), 3) if lat_state else float("nan"),
-        "latency_end_to_end_p50_ms": round(_pct(lat_e2e, 50), 3), "latency_end_to_end_p99_ms": round(_pct(lat_e2e, 99), 3),
+        "latency_end_to_end_p50_ms": round(_pct(lat_e2e, 50), 3),
+        "latency_end_to_end_p99_ms": round(_pct(lat_e2e, 99), 3),
         "latency_end_to_end_max_ms": round(max(lat_e2e), 3) if lat_e2e else float("nan"),
         "baseline_sleep_loop_lateness_p50_ms": round(base["p50_ms"], 3),
         "baseline_sleep_loop_lateness_p99_ms": round(base["p99_ms"], 3),

@@ -193,7 +193,7 @@ def test_any_controller_program_can_be_attached(tmp_path):
     assert run["stroke_m"][-1] > run["stroke_m"][0]  # the top membrane pulls the rod up
 
 
-def test_the_pytest_fixture(dcdea_device):
+def test_the_pytest_fixture(dcdea_device):  # noqa: F811 - the fixture imported above
     dev = dcdea_device(SCENE, controller_rate_hz=100.0)
     run = dev.drive((0.0, 3000.0)).run(0.2)  # bottom membrane on: the rod goes down
     assert run["t_s"][0] == 0.0 and run["t_s"][-1] == pytest.approx(0.2)
