@@ -10,6 +10,7 @@ import time
 
 import pytest
 
+from msg_defs.interface import absolute_name
 from ros_harness import diag_status, diag_value
 
 pytestmark = pytest.mark.ros
@@ -82,8 +83,8 @@ def test_bad_input_rules(launch, graph):
     graph.spin_until(lambda: log.last("bottom_supply_voltage_v") == 1500.0, 30, "bottom supply 1500 V")
     t_first = next(r["t_s"] for r in log.rows if r["bottom_supply_voltage_v"] == 1500.0)
     graph.spin_until(lambda: log.last("bottom_supply_voltage_v") == 0.0, 30, "bottom ramped to 0 V")
-    graph.spin_until(lambda: diag_count("bottom", "timeouts") == 1 and diag_count("bottom", "timed_out"), 30,
-                     "the timeout in diagnostics")
+    graph.spin_until(lambda: diag_count("bottom", "timeouts") == 1
+                     and diag_value(diag, ": bottom command", "timed_out") == "True", 30, "the timeout in diagnostics")
     for r in log.rows:
         if r["t_s"] >= t_first:
             expected = max(0.0, min(1500.0, 1500.0 - RAMP * (r["t_s"] - t_first - TIMEOUT_S)))
@@ -99,7 +100,8 @@ def test_bad_input_rules(launch, graph):
         time.sleep(0.001)
     graph.publish(bottom, 1234.0)
     graph.spin_until(lambda: log.last("bottom_supply_voltage_v") == 1234.0, 30, "the last flood value applied")
-    graph.spin_until(lambda: (diag_count("bottom", "floods") or 0) >= 1, 30, f"the flood in diagnostics ({i} sent; {diag_status(diag, ': bottom command')})")
+    graph.spin_until(lambda: (diag_count("bottom", "floods") or 0) >= 1, 30,
+                     f"the flood in diagnostics ({i} sent; {diag_status(diag, ': bottom command')})")
     assert i > 9000, f"the flood only reached {i} messages"
 
     # the device kept running and never published a non-finite value
@@ -131,3 +133,46 @@ def test_a_bad_command_is_reported_on_its_own_channel_only(launch, graph):
     graph.spin_until(lambda: any(flagged("top", a) for a in history), 30, "top's bad-command report")
     assert diag_value(diag, ": top command", "clamped_negative") == "1"
     assert not any(flagged("bottom", a) for a in history), "the clamp on top was reported on bottom too"
+
+
+def test_two_publishers_and_a_wrong_type_are_reported(launch, graph):
+    """Two nodes publishing one command topic: WARN naming both; a String publisher on the other:
+    named (it never matches); a non-finite command after the watchdog ramped to 0 V says 0 V is
+    applied, not the last good value."""
+    import rclpy
+    from std_msgs.msg import Float64, String
+
+    from msg_defs.interface import topic
+    from msg_defs.qos import qos_for
+    sim = launch("dcdea_ros.sim_node", "-p", "scene:=bare", "-p", "diagnostics_rate_hz:=20.0",
+                 "-p", "command_timeout_s:=0.2", "-p", "warn_throttle_s:=0.0")
+    log = graph.state_log()
+    diag = graph.diagnostics()
+    top, bottom = graph.command_publishers()
+    second = rclpy.create_node("second_controller", context=graph.context)
+    try:
+        spec = topic("top_voltage_cmd")
+        second.create_publisher(Float64, absolute_name("/", spec.name), qos_for(spec))
+        graph.node.create_publisher(String, absolute_name("/", topic("bottom_voltage_cmd").name), 10)
+        graph.wait_for_device(log, (top, bottom))
+
+        def status(ch):
+            return diag_status(diag, f": {ch} command") or (None, "", {})
+
+        graph.spin_until(lambda: "2 publishers" in status("top")[1], 60, "two publishers reported")
+        level, message, values = status("top")
+        assert level == 1 and "/dcdea_test_observer" in message and "/second_controller" in message
+        assert values["publishers"] == "2"
+        graph.spin_until(lambda: "std_msgs/msg/String" in status("bottom")[2].get("other_type_publishers", ""),
+                         60, "the String publisher reported")
+        assert status("bottom")[0] == 1
+        graph.publish(top, 2500.0)
+        graph.spin_until(lambda: log.last("top_supply_voltage_v") == 2500.0, 30, "top at 2500 V")
+        graph.spin_until(lambda: log.last("top_supply_voltage_v") == 0.0, 30, "the watchdog ramp to 0 V")
+        graph.publish(top, math.nan)
+        graph.spin_until(lambda: "rejected (non-finite); applied: 0 V" in sim.output(), 30,
+                         f"the warning saying what is applied:\n{sim.output()[-2000:]}")
+        assert "last good command 2500 V ramped down" in sim.output()
+    finally:
+        second.destroy_node()
+    assert sim.stop(signal.SIGINT) == 0, sim.output()
