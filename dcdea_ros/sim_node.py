@@ -97,8 +97,6 @@ SIM_PARAMS: tuple[NodeParam, ...] = (
 )
 
 _LIVE = {p.name for p in SIM_PARAMS if not p.read_only}
-#: writer history of the outputs in lockstep (reliable keep-last; the interface's depth is 1000)
-LOCKSTEP_OUTPUT_DEPTH = 20000
 
 
 class _Throttle:
@@ -175,7 +173,7 @@ class SimNode(Node):
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray
         types = {"rod_state": JointState, "state": Float64MultiArray, "joint_states": JointState}
-        self._pubs = {key: self.create_publisher(types.get(key, Float64), topic(key).name, self._output_qos(key))
+        self._pubs = {key: self.create_publisher(types.get(key, Float64), topic(key).name, qos_for(topic(key)))
                       for key in self._output_keys()}
         self._diag_pub = self.create_publisher(DiagnosticArray, topic("diagnostics").name,
                                                qos_for(topic("diagnostics")))
@@ -237,15 +235,6 @@ class SimNode(Node):
                 raise ConfigError(f"publish_topics: {k!r} is not an output topic of scene {self.scene.name!r} "
                                   f"(one of {', '.join(available)})")
         return keys
-
-    def _output_qos(self, key: str):
-        """The interface's QoS; in lockstep a deeper writer history (LOCKSTEP_OUTPUT_DEPTH): a lockstep
-        device publishes in bursts as fast as its controller answers, and a recorder that falls behind
-        loses nothing until it is that many samples behind (what it loses, it counts)."""
-        qos = qos_for(topic(key))
-        if self.cfg["lockstep"]:
-            qos.depth = max(qos.depth, LOCKSTEP_OUTPUT_DEPTH)
-        return qos
 
     def _publish_and_control_rates(self) -> tuple[float, float]:
         """(publish rate capped at the control rate, control rate): the decimation of ``_step``."""

@@ -135,7 +135,7 @@ def test_a_bad_command_is_reported_on_its_own_channel_only(launch, graph):
     assert not any(flagged("bottom", a) for a in history), "the clamp on top was reported on bottom too"
 
 
-def test_two_publishers_and_a_wrong_type_are_reported(launch, graph):
+def test_two_publishers_and_a_wrong_type_are_reported(launch, graph, domain_id):
     """Two nodes publishing one command topic: WARN naming both; a String publisher on the other:
     named (it never matches); a non-finite command after the watchdog ramped to 0 V says 0 V is
     applied, not the last good value."""
@@ -150,10 +150,13 @@ def test_two_publishers_and_a_wrong_type_are_reported(launch, graph):
     diag = graph.diagnostics()
     top, bottom = graph.command_publishers()
     second = rclpy.create_node("second_controller", context=graph.context)
+    other = rclpy.Context()  # one participant holds one type per topic: the String talker is another
+    rclpy.init(context=other, domain_id=domain_id)
+    talker = rclpy.create_node("talker", context=other)
     try:
         spec = topic("top_voltage_cmd")
         second.create_publisher(Float64, absolute_name("/", spec.name), qos_for(spec))
-        graph.node.create_publisher(String, absolute_name("/", topic("bottom_voltage_cmd").name), 10)
+        talker.create_publisher(String, absolute_name("/", topic("bottom_voltage_cmd").name), 10)
         graph.wait_for_device(log, (top, bottom))
 
         def status(ch):
@@ -163,8 +166,8 @@ def test_two_publishers_and_a_wrong_type_are_reported(launch, graph):
         level, message, values = status("top")
         assert level == 1 and "/dcdea_test_observer" in message and "/second_controller" in message
         assert values["publishers"] == "2"
-        graph.spin_until(lambda: "std_msgs/msg/String" in status("bottom")[2].get("other_type_publishers", ""),
-                         60, "the String publisher reported")
+        graph.spin_until(lambda: "/talker (std_msgs/msg/String)" in status("bottom")[2].get(
+            "other_type_publishers", ""), 60, "the String publisher reported")
         assert status("bottom")[0] == 1
         graph.publish(top, 2500.0)
         graph.spin_until(lambda: log.last("top_supply_voltage_v") == 2500.0, 30, "top at 2500 V")
@@ -175,4 +178,6 @@ def test_two_publishers_and_a_wrong_type_are_reported(launch, graph):
         assert "last good command 2500 V ramped down" in sim.output()
     finally:
         second.destroy_node()
+        talker.destroy_node()
+        rclpy.try_shutdown(context=other)
     assert sim.stop(signal.SIGINT) == 0, sim.output()
