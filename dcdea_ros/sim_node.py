@@ -569,7 +569,7 @@ class SimNode(Node):
         changes to more than one publisher or to a publisher of another type."""
         for ch, spec in zip(CHANNELS, self._cmd_topics):
             name = self.resolve_topic_name(spec.name)
-            pubs = [(f"{i.node_namespace.rstrip('/')}/{i.node_name}", i.topic_type)
+            pubs = [(_node_name(i.node_namespace, i.node_name), i.topic_type)
                     for i in self.get_publishers_info_by_topic(name)]
             if pubs == self.reporter.publishers.get(ch):
                 continue
@@ -587,6 +587,13 @@ class SimNode(Node):
         reports = self.diagnostics_reports()
         stamp = self._stamp_ns(self.stepper.k) if self.cfg["publish_clock"] else self.get_clock().now().nanoseconds
         self._diag_pub.publish(convert.diagnostic_array(stamp, reports))
+
+
+def _node_name(namespace: str, name: str) -> str:
+    """A publisher's node, by its full name ("a node not yet discovered" until its name arrives)."""
+    if name == "_NODE_NAME_UNKNOWN_":
+        return "(a node not yet discovered)"
+    return f"{namespace.rstrip('/')}/{name}"
 
 
 def _start(node: SimNode) -> None:

@@ -162,7 +162,9 @@ def test_two_publishers_and_a_wrong_type_are_reported(launch, graph, domain_id):
         def status(ch):
             return diag_status(diag, f": {ch} command") or (None, "", {})
 
-        graph.spin_until(lambda: "2 publishers" in status("top")[1], 60, "two publishers reported")
+        # the publishers' node names follow their discovery (unknown at first): wait for both
+        graph.spin_until(lambda: "2 publishers" in status("top")[1] and "/second_controller" in status("top")[1]
+                         and "/dcdea_test_observer" in status("top")[1], 60, "two publishers reported by name")
         level, message, values = status("top")
         assert level == 1 and "/dcdea_test_observer" in message and "/second_controller" in message
         assert values["publishers"] == "2"
