@@ -250,7 +250,7 @@ class DeviceRun(dict):
     wall_s: float  # wall time from the first handshake (the first state after t=0) to the end of the run
     bag_missing: int
     stats: dict
-    cpu_s: dict  # CPU seconds of each process over the run (DDS: "driver", "sim_node", "recorder", ...)
+    cpu_s: dict  # CPU seconds of each process from the first handshake on ("driver", "sim_node", "recorder", ...)
 
 
 class VirtualDevice:
@@ -447,6 +447,7 @@ class VirtualDevice:
         end_ns = int(round(duration_s * 1e9))
         seen: dict[int, tuple[float, ...]] = {}
         started: list[float] = []  # wall time of the first handshake (the first state after t=0)
+        cpu_at_start: dict[str, float] = {}
 
         with ros_context(self.domain_id, "dcdea_testing_driver") as node:
             cmd_pubs: list[Any] = []
@@ -461,6 +462,7 @@ class VirtualDevice:
                 t_ns = int(round(msg.data[0] * 1e9))
                 if t_ns > 0 and not started:
                     started.append(time.perf_counter())
+                    cpu_at_start.update(_cpu_seconds(self._procs))  # after every start-up
                 seen[t_ns] = tuple(msg.data)
                 if t_ns >= end_ns:
                     done.set()
@@ -533,12 +535,11 @@ class VirtualDevice:
                             "the recorder to match the controller's commands", self._procs)
                 subscribe_state()
             wall_start = time.perf_counter()
-            cpu0 = _cpu_seconds(self._procs)
             _spin_until(node, done.is_set, max(60.0, duration_s * 600.0), f"simulated time {duration_s:g} s",
                         self._procs)
             self.last_wall_s = time.perf_counter() - (started[0] if started else wall_start)
             cpu1 = _cpu_seconds(self._procs)
-            self.last_cpu_s = {k: round(cpu1[k] - cpu0.get(k, 0.0), 3) for k in cpu1}
+            self.last_cpu_s = {k: round(cpu1[k] - cpu_at_start.get(k, 0.0), 3) for k in cpu1}
             sim.stop(signal.SIGINT)
             if self._driver is None:
                 self._procs[-1].stop(signal.SIGINT)
