@@ -25,8 +25,11 @@ def prefix(tmp_path_factory):
     shutil.copytree(REPO, src, ignore=shutil.ignore_patterns(".git", "out", "build", "*.egg-info", "__pycache__",
                                                              ".pytest_cache", ".hypothesis", "install", "log"))
     prefix = tmp_path_factory.mktemp("prefix")
-    # an ordinary non-editable install (isolated build with setuptools + wheel from the index)
-    r = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--prefix", str(prefix), str(src)],
+    # an ordinary non-editable install (isolated build with setuptools + wheel from the index);
+    # --ignore-installed: without it pip first uninstalls the copy in the running venv, which the
+    # tests that start the installed programs (tests/test_signals.py) need
+    r = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--ignore-installed", "--prefix",
+                        str(prefix), str(src)],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr
     return prefix
@@ -53,10 +56,18 @@ def test_ament_index_marker_and_share_files(prefix):
 
 
 def test_lib_executables_are_executable_shims_for_every_console_script(prefix):
-    for exe in executables():
+    for exe, (script, _target) in executables().items():
         shim = prefix / "lib" / "dcdea_ros" / exe
         assert shim.is_file() and shim.stat().st_mode & stat.S_IXUSR, exe
-        assert (prefix / "bin" / exe).is_file(), exe
+        assert (prefix / "bin" / script).is_file(), script
+        assert f"bin/{script}\"" in shim.read_text(), (exe, script)
+
+
+def test_console_scripts_on_path_cannot_collide():
+    """In a colcon workspace every package's bin/ is on PATH: ours all start with dcdea."""
+    scripts = [script for script, _target in executables().values()]
+    assert all(s == "dcdea" or s.startswith("dcdea_") for s in scripts), scripts
+    assert len(set(scripts)) == len(scripts)
 
 
 def test_lib_executable_runs_from_the_install_and_finds_installed_config(prefix, tmp_path):
@@ -73,3 +84,24 @@ def test_lib_executable_runs_from_the_install_and_finds_installed_config(prefix,
     module, config, share = r.stdout.split()
     assert module.startswith(str(prefix)) and Path(share) == prefix / "share" / "dcdea_ros"
     assert Path(config) == prefix / "share" / "dcdea_ros" / "config"
+
+
+def test_config_dir_prefers_the_sourced_workspace_over_a_stray_copy_under_sys_prefix(tmp_path, monkeypatch):
+    """A colcon workspace user with an old pip install in the interpreter's prefix gets the
+    workspace's scenes ($AMENT_PREFIX_PATH order), not the stray share/dcdea_ros/config."""
+    from sim_core import scene
+
+    def config(root):
+        (root / "share" / "dcdea_ros" / "config" / "scenes").mkdir(parents=True)
+        return root / "share" / "dcdea_ros" / "config"
+
+    stray, underlay, overlay = config(tmp_path / "sys_prefix"), config(tmp_path / "underlay"), config(tmp_path / "ws")
+    monkeypatch.setattr(scene, "__file__", str(tmp_path / "site" / "sim_core" / "scene.py"))  # not a source tree
+    monkeypatch.setattr(sys, "prefix", str(tmp_path / "sys_prefix"))
+    monkeypatch.delenv("DCDEA_CONFIG_DIR", raising=False)
+    monkeypatch.setenv("AMENT_PREFIX_PATH", os.pathsep.join([str(tmp_path / "ws"), str(tmp_path / "underlay")]))
+    assert scene.config_dir() == overlay
+    monkeypatch.setenv("AMENT_PREFIX_PATH", str(tmp_path / "nothing_here"))
+    assert scene.config_dir() == stray  # a pip install without a workspace
+    monkeypatch.setenv("DCDEA_CONFIG_DIR", str(underlay))
+    assert scene.config_dir() == underlay
