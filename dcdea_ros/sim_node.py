@@ -30,8 +30,9 @@ from sim_core.params import ConfigError, parameter_specs
 from sim_core.scene import load_scene
 from sim_core.simulator import Simulator
 
+from dcdea_ros.command_intake import CommandIntake
 from dcdea_ros.command_rules import CommandGuard, InputRules, Verdict
-from dcdea_ros.diagnostics import DiagnosticsReporter
+from dcdea_ros.diagnostics import COMMAND_TYPE, DiagnosticsReporter
 from dcdea_ros.lockstep import HANDSHAKE, STOPPED, DeviceStepper, LockstepGate, ZeroRepeat
 from dcdea_ros.pacing import Pacer, name_os_thread
 from dcdea_ros.shutdown import run_node
@@ -55,6 +56,9 @@ SIM_PARAMS: tuple[NodeParam, ...] = (
               "empty = every output topic", read_only=True),
     NodeParam("diagnostics_rate_hz", 1.0, "Hz", "diagnostics publish rate (wall clock); events publish at once",
               0.1, 100.0),
+    NodeParam("diagnostics_hold_s", 10.0, "s", "a transient (resync, lockstep timeout, solver event, step error, "
+              "non-finite output) keeps its diagnostics entry WARN/ERROR this long (wall) after it last happened, "
+              "then OK (its counter stays)", 0.0, 86400.0),
     NodeParam("max_voltage_v", 4000.0, "V", "commands above are clamped to it (below 0: clamped to 0)",
               0.0, 20000.0),
     NodeParam("command_timeout_s", 0.5, "s", "simulated time without a command before the held value ramps "
@@ -162,7 +166,8 @@ class SimNode(Node):
         self.pacer = Pacer(self._dt_s, self.cfg["real_time_factor"], self.cfg["max_lag_s"])
         self._epoch_ns = 0
         self.reporter = DiagnosticsReporter(self.get_fully_qualified_name(), self.scene.name, self.cfg, self.pacer,
-                                            self.guard, self._dt_s, self.gate if self.cfg["lockstep"] else None)
+                                            self.guard, self._dt_s, self.gate if self.cfg["lockstep"] else None,
+                                            hold_s=self.cfg["diagnostics_hold_s"])
         self.stats = self.reporter.stats  # counters for diagnostics
         self._last_good_values: dict[str, float] | None = None
         self._out_msgs = convert.OutputMessages(self.scene.has_leg, self.cfg["joint_prefix"],
@@ -182,7 +187,10 @@ class SimNode(Node):
         self._clock_msg = convert.clock_message(0)
         self._zero_repeat = ZeroRepeat(self._matched_at_t0, self._publish_clock) if self._clock_pub else None
         self._cmd_topics = [topic(f"{ch}_voltage_cmd") for ch in CHANNELS]
+        # lockstep: the stepping thread takes the commands itself (dcdea_ros.command_intake), else the executor
+        self._intake = CommandIntake(self, self._on_command) if self.cfg["lockstep"] else None
         self._subs = [
+            self._intake.subscribe(Float64, t.name, qos_for(t)) if self._intake is not None else
             self.create_subscription(Float64, t.name, (lambda msg, info, i=i: self._on_command(i, msg, info)),
                                      qos_for(t))
             for i, t in enumerate(self._cmd_topics)
@@ -246,6 +254,7 @@ class SimNode(Node):
             self.gate.timeout_s = self.cfg["lockstep_timeout_s"]
             self.gate.channels = self.cfg["lockstep_channels"]
             self._throttle.period_s = self.cfg["warn_throttle_s"]
+            self.reporter.hold_s = self.cfg["diagnostics_hold_s"]
             self.pacer.max_lag_s = self.cfg["max_lag_s"]
             self._publish_cr = self._publish_and_control_rates()
             if any(p.name == "real_time_factor" for p in parameters):
@@ -275,9 +284,12 @@ class SimNode(Node):
         ch = CHANNELS[index]
         if verdict != Verdict.ACCEPTED:
             if verdict == Verdict.REJECTED_NON_FINITE:
+                g = self.guard.channels[index]
+                applied = g.applied_v(self.stepper.t_s)
+                why = "the last good command" if applied == g.held_v else \
+                    f"the last good command {g.held_v:g} V ramped down by the command timeout"
                 self._throttle("warning", f"{ch}_{verdict}",
-                               f"{ch} command {raw!r} rejected (non-finite); holding "
-                               f"{self.guard.channels[index].held_v:g} V")
+                               f"{ch} command {raw!r} rejected (non-finite); applied: {applied:g} V ({why})")
             else:
                 self._throttle("warning", f"{ch}_{verdict}",
                                f"{ch} command {raw:g} V clamped to [0, {self.cfg['max_voltage_v']:g}] V")
@@ -319,6 +331,8 @@ class SimNode(Node):
     def stop(self) -> None:
         self._stop.set()
         self.gate.stop()
+        if self._intake is not None:
+            self._intake.wake()
         with self._lock:
             self._lock.notify_all()
         if self._thread.is_alive():
@@ -437,7 +451,8 @@ class SimNode(Node):
         """Wait at a lockstep handshake (dcdea_ros.lockstep); False when the node stops."""
         first = self.stepper.k == 0
         repeat = self._zero_repeat if first else None
-        verdict = self.gate.wait(first, on_idle=repeat)
+        pump = self._intake.take if self._intake is not None else None
+        verdict = self.gate.wait(first, on_idle=repeat, pump=pump)
         if verdict == HANDSHAKE:
             return True
         if verdict == STOPPED or self._stop.is_set():
@@ -461,6 +476,8 @@ class SimNode(Node):
         k = self.stepper.k
         handshake = self.gate.is_handshake(k)
         if handshake:
+            if self._intake is not None:
+                self._intake.take(0.0)  # what arrived before this instant is not its answer
             self.gate.mark_tick()
         lean = self.cfg["lockstep"] and not self.cfg["lockstep_clock_every_step"]
         if self._clock_pub is not None and (handshake or not lean):
@@ -548,12 +565,40 @@ class SimNode(Node):
 
     # ---------------------------------------------------------------- diagnostics
     def diagnostics_reports(self) -> list[convert.StatusReport]:
-        return self.reporter.reports(self.sim, self.sim_time_s(), self._epoch_ns)
+        self._check_command_publishers()
+        return self.reporter.reports(self.sim, self.sim_time_s(), self._epoch_ns,
+                                     self.get_clock().now().nanoseconds)
+
+    def _check_command_publishers(self) -> None:
+        """Who publishes on each command topic (any type), for diagnostics; a warning when that
+        changes to more than one publisher or to a publisher of another type."""
+        for ch, spec in zip(CHANNELS, self._cmd_topics):
+            name = self.resolve_topic_name(spec.name)
+            pubs = [(_node_name(i.node_namespace, i.node_name), i.topic_type)
+                    for i in self.get_publishers_info_by_topic(name)]
+            if pubs == self.reporter.publishers.get(ch):
+                continue
+            self.reporter.publishers[ch] = pubs
+            good = [n for n, t in pubs if t == COMMAND_TYPE]
+            other = [f"{n} ({t})" for n, t in pubs if t != COMMAND_TYPE]
+            if len(good) > 1:
+                self._throttle("warning", f"{ch}_publishers", f"{len(good)} publishers on {name}: "
+                               f"{', '.join(sorted(good))}; the latest command wins (the voltage flips between them)")
+            if other:
+                self._throttle("warning", f"{ch}_other_type", f"publisher(s) on {name} of another type than "
+                               f"{COMMAND_TYPE} never match: {', '.join(sorted(other))}")
 
     def _publish_diagnostics(self) -> None:
         reports = self.diagnostics_reports()
         stamp = self._stamp_ns(self.stepper.k) if self.cfg["publish_clock"] else self.get_clock().now().nanoseconds
         self._diag_pub.publish(convert.diagnostic_array(stamp, reports))
+
+
+def _node_name(namespace: str, name: str) -> str:
+    """A publisher's node, by its full name ("a node not yet discovered" until its name arrives)."""
+    if name == "_NODE_NAME_UNKNOWN_":
+        return "(a node not yet discovered)"
+    return f"{namespace.rstrip('/')}/{name}"
 
 
 def _start(node: SimNode) -> None:

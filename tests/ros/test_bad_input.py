@@ -10,6 +10,7 @@ import time
 
 import pytest
 
+from msg_defs.interface import absolute_name
 from ros_harness import diag_status, diag_value
 
 pytestmark = pytest.mark.ros
@@ -29,8 +30,10 @@ def _set_params(graph, params):
 
 
 def test_bad_input_rules(launch, graph):
+    # the watchdog is off until its own section: the device runs in real time while this process
+    # waits, so under load the sections before it could otherwise outlast TIMEOUT_S
     sim = launch("dcdea_ros.sim_node", "-p", "scene:=bare", "-p", "publish_rate_hz:=1000.0",
-                 "-p", "max_voltage_v:=3000.0", "-p", f"command_timeout_s:={TIMEOUT_S}",
+                 "-p", "max_voltage_v:=3000.0", "-p", "command_timeout_s:=0.0",
                  "-p", f"timeout_ramp_v_per_s:={RAMP}", "-p", "diagnostics_rate_hz:=20.0")
     log = graph.state_log()
     diag = graph.diagnostics()
@@ -44,7 +47,7 @@ def test_bad_input_rules(launch, graph):
         v = diag_value(diag, f": {ch} command", key)
         return None if v is None else float(v)
 
-    # non-finite: rejected, last good value held (and keep refreshing to avoid the timeout)
+    # non-finite: rejected, last good value held
     graph.publish(top, 2000.0)
     top_applied(2000.0)
     graph.spin_until(lambda: diag_count("top", "received") is not None, 30, "diagnostics")
@@ -72,17 +75,21 @@ def test_bad_input_rules(launch, graph):
     graph.spin_until(lambda: diag_count("top", "clamped_over_limit") == 2
                      and diag_count("top", "clamped_negative") == 1, 30, "clamp counters")
 
-    # timeout: hold for TIMEOUT_S of simulated time, then a linear ramp to 0 V
-    graph.publish(top, 1500.0)
-    top_applied(1500.0)
-    t_first = next(r["t_s"] for r in log.rows if r["top_supply_voltage_v"] == 1500.0)
-    top_applied(0.0)
-    graph.spin_until(lambda: diag_count("top", "timeouts") == 1, 30, "the timeout in diagnostics")
+    # timeout: hold for TIMEOUT_S of simulated time, then a linear ramp to 0 V. On the bottom
+    # channel, which has had no command yet (no watchdog before its first command): enabling the
+    # watchdog cannot start a timeout there, whatever the time spent above (top's may start)
+    assert _set_params(graph, {"command_timeout_s": TIMEOUT_S}) == [True]
+    graph.publish(bottom, 1500.0)
+    graph.spin_until(lambda: log.last("bottom_supply_voltage_v") == 1500.0, 30, "bottom supply 1500 V")
+    t_first = next(r["t_s"] for r in log.rows if r["bottom_supply_voltage_v"] == 1500.0)
+    graph.spin_until(lambda: log.last("bottom_supply_voltage_v") == 0.0, 30, "bottom ramped to 0 V")
+    graph.spin_until(lambda: diag_count("bottom", "timeouts") == 1
+                     and diag_value(diag, ": bottom command", "timed_out") == "True", 30, "the timeout in diagnostics")
     for r in log.rows:
         if r["t_s"] >= t_first:
             expected = max(0.0, min(1500.0, 1500.0 - RAMP * (r["t_s"] - t_first - TIMEOUT_S)))
-            assert abs(r["top_supply_voltage_v"] - expected) <= RAMP * DT + 1e-9, (r["t_s"] - t_first, r)
-    assert any(0 < r["top_supply_voltage_v"] < 1500.0 for r in log.rows), "a ramp, not a step"
+            assert abs(r["bottom_supply_voltage_v"] - expected) <= RAMP * DT + 1e-9, (r["t_s"] - t_first, r)
+    assert any(0 < r["bottom_supply_voltage_v"] < 1500.0 for r in log.rows), "a ramp, not a step"
 
     # flood: 10 kHz for 1 s wall on the bottom channel (catch-up bursts every ms); the last value wins
     start, i = time.monotonic(), 0
@@ -93,7 +100,8 @@ def test_bad_input_rules(launch, graph):
         time.sleep(0.001)
     graph.publish(bottom, 1234.0)
     graph.spin_until(lambda: log.last("bottom_supply_voltage_v") == 1234.0, 30, "the last flood value applied")
-    graph.spin_until(lambda: (diag_count("bottom", "floods") or 0) >= 1, 30, f"the flood in diagnostics ({i} sent; {diag_status(diag, ': bottom command')})")
+    graph.spin_until(lambda: (diag_count("bottom", "floods") or 0) >= 1, 30,
+                     f"the flood in diagnostics ({i} sent; {diag_status(diag, ': bottom command')})")
     assert i > 9000, f"the flood only reached {i} messages"
 
     # the device kept running and never published a non-finite value
@@ -125,3 +133,53 @@ def test_a_bad_command_is_reported_on_its_own_channel_only(launch, graph):
     graph.spin_until(lambda: any(flagged("top", a) for a in history), 30, "top's bad-command report")
     assert diag_value(diag, ": top command", "clamped_negative") == "1"
     assert not any(flagged("bottom", a) for a in history), "the clamp on top was reported on bottom too"
+
+
+def test_two_publishers_and_a_wrong_type_are_reported(launch, graph, domain_id):
+    """Two nodes publishing one command topic: WARN naming both; a String publisher on the other:
+    named (it never matches); a non-finite command after the watchdog ramped to 0 V says 0 V is
+    applied, not the last good value."""
+    import rclpy
+    from std_msgs.msg import Float64, String
+
+    from msg_defs.interface import topic
+    from msg_defs.qos import qos_for
+    sim = launch("dcdea_ros.sim_node", "-p", "scene:=bare", "-p", "diagnostics_rate_hz:=20.0",
+                 "-p", "command_timeout_s:=0.2", "-p", "warn_throttle_s:=0.0")
+    log = graph.state_log()
+    diag = graph.diagnostics()
+    top, bottom = graph.command_publishers()
+    second = rclpy.create_node("second_controller", context=graph.context)
+    other = rclpy.Context()  # one participant holds one type per topic: the String talker is another
+    rclpy.init(context=other, domain_id=domain_id)
+    talker = rclpy.create_node("talker", context=other)
+    try:
+        spec = topic("top_voltage_cmd")
+        second.create_publisher(Float64, absolute_name("/", spec.name), qos_for(spec))
+        talker.create_publisher(String, absolute_name("/", topic("bottom_voltage_cmd").name), 10)
+        graph.wait_for_device(log, (top, bottom))
+
+        def status(ch):
+            return diag_status(diag, f": {ch} command") or (None, "", {})
+
+        # the publishers' node names follow their discovery (unknown at first): wait for both
+        graph.spin_until(lambda: "2 publishers" in status("top")[1] and "/second_controller" in status("top")[1]
+                         and "/dcdea_test_observer" in status("top")[1], 60, "two publishers reported by name")
+        level, message, values = status("top")
+        assert level == 1 and "/dcdea_test_observer" in message and "/second_controller" in message
+        assert values["publishers"] == "2"
+        graph.spin_until(lambda: "/talker (std_msgs/msg/String)" in status("bottom")[2].get(
+            "other_type_publishers", ""), 60, "the String publisher reported")
+        assert status("bottom")[0] == 1
+        graph.publish(top, 2500.0)
+        graph.spin_until(lambda: log.last("top_supply_voltage_v") == 2500.0, 30, "top at 2500 V")
+        graph.spin_until(lambda: log.last("top_supply_voltage_v") == 0.0, 30, "the watchdog ramp to 0 V")
+        graph.publish(top, math.nan)
+        graph.spin_until(lambda: "rejected (non-finite); applied: 0 V" in sim.output(), 30,
+                         f"the warning saying what is applied:\n{sim.output()[-2000:]}")
+        assert "last good command 2500 V ramped down" in sim.output()
+    finally:
+        second.destroy_node()
+        talker.destroy_node()
+        rclpy.try_shutdown(context=other)
+    assert sim.stop(signal.SIGINT) == 0, sim.output()

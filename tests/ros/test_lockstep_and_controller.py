@@ -29,16 +29,26 @@ def test_controller_drives_antagonistic_square_waves_with_live_parameters(launch
     graph.wait_for_device(log)
     graph.spin_until(lambda: log.last("top_supply_voltage_v") == 3000.0, 60, "the controller's top phase")
     t0 = log.t()
-    graph.spin_for_sim_time(log, t0 + 2.1)
+
+    def on_runs(key):
+        """Durations [simulated s] of the complete runs at 3000 V of one channel since t0."""
+        rows = [r for r in log.rows if r["t_s"] >= t0]
+        edges = [(b["t_s"], b[key] == 3000.0) for a, b in zip(rows, rows[1:]) if a[key] != b[key]]
+        return [t1 - t0_ for (t0_, up), (t1, _) in zip(edges, edges[1:]) if up]
+
+    # a condition, not a time share: three complete on-runs of each channel
+    graph.spin_until(lambda: len(on_runs("top_supply_voltage_v")) >= 3
+                     and len(on_runs("bottom_supply_voltage_v")) >= 3, 120, "three cycles")
     rows = [r for r in log.rows if r["t_s"] >= t0]
     levels = {(r["top_supply_voltage_v"], r["bottom_supply_voltage_v"]) for r in rows}
     assert levels <= {(3000.0, 0.0), (0.0, 3000.0), (3000.0, 3000.0), (0.0, 0.0)}
     both = sum(1 for r in rows if r["top_supply_voltage_v"] and r["bottom_supply_voltage_v"])
     assert both < 0.05 * len(rows), "antagonistic: both on only while an edge crosses the two topics"
-    # duty ratio 0.5 each (the wall-timed controller vs the clock-locked simulator: loose bounds)
+    # duty ratio 0.5 of a 1 s cycle each: the median on-run (one stalled edge of the wall-timed
+    # controller moves one run, not the median)
     for key in ("top_supply_voltage_v", "bottom_supply_voltage_v"):
-        share = sum(1 for r in rows if r[key] == 3000.0) / len(rows)
-        assert 0.3 < share < 0.7, (key, share)
+        runs = sorted(on_runs(key))
+        assert 0.4 < runs[len(runs) // 2] < 0.6, (key, runs)
 
     assert _set(graph, "/dcdea_controller", {"amplitude_v": 1500.0}) == [True]
     assert _set(graph, "/dcdea_controller", {"duty_ratio_top": 1.5}) == [False]
@@ -106,3 +116,37 @@ def test_lockstep_waits_for_subscribers_before_t0(launch, graph):
     assert log.rows[0]["t_s"] == 0.0
     assert clocks[0].clock.sec == 0 and clocks[0].clock.nanosec == 0
     assert sim.stop() == 0, sim.output()
+
+
+def test_controller_publishes_at_edges_with_a_keep_alive(launch, graph):
+    """Default (publish_rate_hz 0), wall clock: a 1 Hz square pair gives the commands at each edge
+    and a keep-alive every keep_alive_s, far inside the device's 0.5 s watchdog, instead of a
+    1 kHz stream (the count is bounded above; load only makes it smaller)."""
+    import time as _time
+
+    from std_msgs.msg import Float64
+
+    from msg_defs.interface import absolute_name, topic
+    from msg_defs.qos import qos_for
+    got = {"top": [], "bottom": []}
+    for ch in got:
+        spec = topic(f"{ch}_voltage_cmd")
+        graph.node.create_subscription(Float64, absolute_name("/", spec.name),
+                                       lambda m, ch=ch: got[ch].append((_time.monotonic(), m.data)), qos_for(spec))
+    ctl = launch("dcdea_ros.controller_node", "-p", "preset:=energetic_1hz", "-p", "keep_alive_s:=0.1")
+
+    def changes(ch):
+        return [t for (t, v), (_, w) in zip(got[ch], got[ch][1:]) if v != w]
+
+    graph.spin_until(lambda: len(changes("top")) >= 4, 60, "four edges of the top command")
+    top = got["top"]
+    ch = changes("top")
+    window = ch[-1] - ch[0]
+    n = sum(1 for t, _ in top if ch[0] <= t <= ch[-1])
+    assert n <= window / 0.1 * 1.3 + 6, (n, window)  # keep-alives and edges, not 1 kHz
+    assert {v for _, v in top} == {0.0, 3000.0} and {v for _, v in got["bottom"]} == {0.0, 3000.0}
+    gaps = [b - a for (a, _), (b, _) in zip(top, top[1:])]
+    assert max(gaps) < 0.5, max(gaps)  # inside the device's command_timeout_s
+    # the edges come every half period (1 Hz, duty 0.5): loose bounds, the wall clock of a busy box
+    assert all(0.3 < b - a < 0.7 for a, b in zip(ch, ch[1:])), ch
+    assert ctl.stop(signal.SIGINT) == 0, ctl.output()
