@@ -40,8 +40,8 @@ class NodeProcess:
         self.log_path = log_dir / f"{name}.log"
         self._log = open(self.log_path, "w+")
         # -X faulthandler: a node that hangs is sent SIGABRT by stop(), which dumps every thread's stack
-        self.proc = subprocess.Popen([sys.executable, "-X", "faulthandler", "-m", module, "--ros-args", *ros_args], env=env,
-                                     stdout=self._log, stderr=subprocess.STDOUT, cwd=log_dir)
+        argv = [sys.executable, "-X", "faulthandler", "-m", module, "--ros-args", *ros_args]
+        self.proc = subprocess.Popen(argv, env=env, stdout=self._log, stderr=subprocess.STDOUT, cwd=log_dir)
 
     def output(self) -> str:
         self._log.flush()
