@@ -425,6 +425,13 @@ class BagWriter:
             return True
         return False
 
+    def flush_due_in(self) -> float:
+        """Seconds (on the writer's clock) until :meth:`maybe_flush` flushes for the chunk interval;
+        ``inf`` when not open.  A loop that blocks waiting for data caps its wait with it."""
+        if self._writer is None:
+            return math.inf
+        return self._last_flush + self.chunk_interval_s - self._clock()
+
     def flush(self) -> None:
         """Write the pending chunk, flush (and fsync) the file, rewrite metadata.yaml."""
         self._check()

@@ -15,7 +15,10 @@ carries its index, so the bag tells exactly which ones are missing.  Prints and 
   publishing window, messages per second per core of recorder CPU (messages written / CPU
   seconds from the first sample to the recorder's exit, drain and close included);
 * samples lost (published - in the bag, from the indices) and the recorder's own count of
-  missed samples (bag custom data ``dcdea_ros.samples_missed_total``): the two should agree.
+  missed samples (bag custom data ``dcdea_ros.samples_missed_total``): the two should agree;
+* microseconds of recorder CPU per message, and messages per wake-up (the recorder's count of
+  waits that returned with data, from its last line): at low rates (``--rate-hz 100``) the
+  per-wake-up cost dominates.
 
 Quote it with the load average (printed): the recorder shares the machine with the publishers.
 """
@@ -207,6 +210,8 @@ def run_case(devices: int, rate_hz: float, duration_s: float, storage: str, work
     in_bag = summary["messages"]
     meta = _custom_data(bag)
     missed_counted = int(meta.get("dcdea_ros.samples_missed_total", "-1"))
+    wakeups = next((int(line.rsplit(";", 1)[1].split()[0]) for line in _lines(rec_log)
+                    if line.startswith("recorder: wrote") and line.endswith(" wake-ups")), -1)
     if done:
         per_topic = int(done[0].split()[1])
         pub_wall = max(float(d.split()[2]) for d in done)
@@ -223,6 +228,8 @@ def run_case(devices: int, rate_hz: float, duration_s: float, storage: str, work
         "lost": published - in_bag, "missed_counted": missed_counted,
         "recorder_cores": (cpu1 - cpu0) / (wall1 - wall0),
         "msg_per_s_per_core": in_bag / max(cpu_end - cpu0, 1e-9),
+        "us_cpu_per_msg": 1e6 * (cpu_end - cpu0) / max(in_bag, 1),
+        "wakeups": wakeups, "msg_per_wakeup": in_bag / wakeups if wakeups > 0 else float("nan"),
         "bag_mb": summary["bytes"] / 1e6,
     }
     return row
@@ -262,11 +269,12 @@ def main(argv: list[str] | None = None) -> int:
             r = rows[-1]
             print(f"{n} device(s), {r['topics']} topics at {r['rate_hz']:g} Hz: offered {r['offered_msg_per_s']:.0f} "
                   f"msg/s, recorder {r['recorder_cores']:.2f} cores, {r['msg_per_s_per_core']:.0f} msg/s per core, "
-                  f"lost {r['lost']} (counted {r['missed_counted']})", flush=True)
+                  f"lost {r['lost']} (counted {r['missed_counted']}), {r['us_cpu_per_msg']:.1f} us CPU/msg, "
+                  f"{r['msg_per_wakeup']:.1f} msg per wake-up", flush=True)
     load = os.getloadavg()
     print(f"\nload average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
-    cols = ["devices", "topics", "offered_msg_per_s", "in_bag", "lost", "missed_counted", "recorder_cores",
-            "msg_per_s_per_core", "bag_mb"]
+    cols = ["devices", "topics", "rate_hz", "offered_msg_per_s", "in_bag", "lost", "missed_counted", "recorder_cores",
+            "msg_per_s_per_core", "us_cpu_per_msg", "msg_per_wakeup", "bag_mb"]
     print(" | ".join(cols))
     for r in rows:
         print(" | ".join(f"{r[c]:.3g}" if isinstance(r[c], float) else str(r[c]) for c in cols))

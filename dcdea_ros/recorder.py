@@ -21,9 +21,12 @@ Parameters (all read at start):
 
 A topic gets its channel in the bag with its first message: topics that never publish leave no
 empty channel.  Each message's CDR bytes are made canonical without decoding
-(:mod:`dcdea_ros.cdr`).  The recording subscriptions are outside the executor: the spin loop
-takes every topic's queued samples every POLL_PERIOD_S (5 ms) in one burst per topic
-(:meth:`Recorder.poll`), so the per-sample cost is a take, a trim and a record write.
+(:mod:`dcdea_ros.cdr`).  The recording subscriptions are outside the executor: the loop blocks
+in a wait set of just those subscriptions (and the node's own, e.g. the ``/clock`` of
+``use_sim_time``) until one has data, then takes the ready topics' queued samples in one burst
+per topic (:meth:`Recorder.wait_and_take`), so a wake-up costs a wait and a take per ready
+topic, and a sample a take, a trim and a record write.  The executor (parameter services, the
+discovery timer) is spun without blocking every HOUSEKEEPING_S (50 ms).
 
 Samples missed per topic are counted from the publishers' sequence numbers (see
 :class:`_Topic`), printed on close (``recorder: missed K of N samples on <topic>``) and written
@@ -52,8 +55,11 @@ import rclpy.executors
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.callback_groups import CallbackGroup
 from rclpy.exceptions import InvalidParameterValueException, ParameterException
+from rclpy.executors import ConditionReachedException, ExternalShutdownException, ShutdownException, TimeoutException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.subscription import Subscription
 
 from dcdea_ros.bag_io import DEFAULT_CHUNK_INTERVAL_S, STORAGES, BagWriteError, BagWriter, rclpy_message_class
 from dcdea_ros.ros_params import accept_integers_for_doubles, warn_unmatched_params_file_keys
@@ -78,11 +84,16 @@ _PARAM_KINDS = {"topics": "list of strings", "namespaces": "list of strings", "d
 MISSED_KEY = "dcdea_ros.samples_missed"
 MISSED_TOTAL_KEY = "dcdea_ros.samples_missed_total"
 DRAIN_MAX_S = 2.0
-#: The spin loop takes the recorded topics' samples this often [s] (the DDS queues, 1000 deep,
-#: hold a second at 1 kHz).
-POLL_PERIOD_S = 0.005
-#: Most samples taken from one topic per pass, and passes per poll: a flooded topic cannot
-#: starve the others, the flush or the signal check.
+#: The longest the loop blocks waiting for data [s]: the stop flag (a Python signal handler runs
+#: only once the wait returns) and the graph are looked at least this often.
+MAX_WAIT_S = 0.05
+#: The executor (parameter services, the discovery timer, anything else of the node) is spun
+#: this often, without blocking [s]; it never takes the recorded samples.
+HOUSEKEEPING_S = 0.05
+#: Most executor callbacks run per housekeeping.
+HOUSEKEEPING_MAX_CALLBACKS = 16
+#: Most samples taken from one topic per wake-up or pass, and passes per poll: a flooded topic
+#: cannot starve the others, the flush or the signal check.
 DRAIN_BATCH = 500
 MAX_PASSES = 8
 
@@ -142,8 +153,10 @@ class _Topic:
 
 class _Polled(CallbackGroup):
     """The recording subscriptions' group: the executor never waits on them nor takes from
-    them (:meth:`can_execute` is False); :meth:`Recorder.poll` takes their samples in bursts.
-    Waking the executor per sample cost ~0.1 ms of Python each (1 core at 15 k msg/s)."""
+    them (:meth:`can_execute` is False); :meth:`Recorder.wait_and_take` and
+    :meth:`Recorder.poll` take their samples in bursts.  Waking the executor per sample cost
+    ~0.1 ms of Python each (1 core at 15 k msg/s), and one ``spin_once`` (a wait set of every
+    entity of the node and a timeout timer built per call) several times a sample's cost."""
 
     def can_execute(self, entity: Any) -> bool:
         return False
@@ -220,6 +233,13 @@ class Recorder(Node):
         self._polled = _Polled()
         self.matched: set[str] = set()  # topics whose subscription has matched a publisher
         self._subs: dict[str, Any] = {}
+        # the wait set of the recording subscriptions and the node's own (see wait_and_take)
+        self._waitset: Any = None
+        self._ws_handles: list[Any] = []
+        self._ws_entities: dict[int, tuple[_Topic | None, Any]] = {}
+        self._ws_dirty = True  # the subscriptions changed since the wait set was built
+        self._ws_own = 0  # how many of the node's own subscriptions it holds
+        self.wakeups = 0  # waits that returned with data
         self.writer = BagWriter(output, storage=storage,
                                 chunk_interval_s=float(self.get_parameter("chunk_interval_s").value),
                                 fsync=bool(self.get_parameter("fsync").value))
@@ -275,6 +295,7 @@ class Recorder(Node):
 
         topic.sub = self._subs[name] = self.create_subscription(msg_cls, name, callback, RECORD_QOS, raw=True,
                                                                 callback_group=self._polled)
+        self._ws_dirty = True
         self.get_logger().debug(f"recording {name} [{type_name}]")
 
     def _subscribe_pending(self) -> None:
@@ -305,9 +326,9 @@ class Recorder(Node):
     def poll(self) -> int:
         """Take every sample queued on every recorded topic and write it; returns how many.
 
-        The recording subscriptions are outside the executor (see :class:`_Polled`): the spin
-        loop calls this every POLL_PERIOD_S, so one pass takes each topic's whole burst (up to
-        DRAIN_BATCH per topic, then another pass) instead of one executor wake-up per sample."""
+        The recording subscriptions are outside the executor (see :class:`_Polled`); the loop
+        takes the ready ones with :meth:`wait_and_take` and, at the end, everything left with
+        this: each topic's whole burst (up to DRAIN_BATCH per topic, then another pass)."""
         total = 0
         for _ in range(MAX_PASSES):
             backlog = False
@@ -321,7 +342,7 @@ class Recorder(Node):
                 break
         return total
 
-    def _drain(self, topic: "_Topic") -> int:
+    def _drain(self, topic: "_Topic", now_ns: int | None = None) -> int:
         sub = topic.sub
         if sub is None:
             return 0
@@ -337,14 +358,111 @@ class Recorder(Node):
         except Exception:  # noqa: BLE001 - destroyed (shutdown, failure): keep what was taken
             pass
         if batch:
-            self._on_messages(topic, batch)
+            self._on_messages(topic, batch, now_ns)
         return len(batch)
 
-    def _on_messages(self, topic: "_Topic", batch: list[tuple[bytes, dict]]) -> None:
+    # -- the wait set --
+    def _wait_entities(self) -> Any:
+        """The wait set, rebuilt when the subscriptions changed: the node's own subscriptions
+        first (their callbacks then run before the recorded samples of the same wake-up are
+        stamped: a ``/clock`` sample sets the time), then the recording ones."""
+        if self._waitset is None or self._ws_dirty:
+            self._ws_dirty = False
+            own = self._own_subscriptions()
+            recording = [t for t in self.stats.values() if t.sub is not None]
+            self._ws_own = len(own)
+            entities: list[tuple[_Topic | None, Any]] = [(None, s) for s in own]
+            entities += [(t, t.sub) for t in recording]
+            self._ws_handles = [sub.handle for _, sub in entities]
+            self._ws_entities = {sub.handle.pointer: (topic, sub) for topic, sub in entities}
+            if self._waitset is not None:
+                self._waitset.destroy_when_not_in_use()
+            self._waitset = _rclpy.WaitSet(len(entities), 0, 0, 0, 0, 0, self.context.handle)
+        return self._waitset
+
+    def _own_subscriptions(self) -> list[Any]:
+        return [s for s in self.subscriptions if not isinstance(s.callback_group, _Polled)]
+
+    def wait_and_take(self, timeout_s: float) -> int:
+        """Block until a subscription of the node has data (at most ``timeout_s``); run the
+        node's own ready subscriptions' callbacks, then take and write every ready recorded
+        topic's queued samples (up to DRAIN_BATCH each).  Returns the samples recorded."""
+        if self.failed is not None:
+            return 0
+        ws = self._wait_entities()
+        ws.clear_entities()
+        for handle in self._ws_handles:
+            ws.add_subscription(handle)
+        ws.wait(max(0, int(timeout_s * 1e9)))
+        ready = ws.get_ready_entities("subscription")
+        if not ready:
+            return 0
+        self.wakeups += 1
+        total = 0
+        now_ns = None
+        for pointer in ready:  # in wait-set order: the node's own subscriptions first
+            topic, sub = self._ws_entities.get(pointer, (None, None))
+            if topic is None:
+                if sub is not None:
+                    self._run_own(sub)
+                continue
+            if self.failed is not None:
+                break
+            if now_ns is None:
+                now_ns = self.get_clock().now().nanoseconds
+            total += self._drain(topic, now_ns)
+        return total
+
+    @staticmethod
+    def _run_own(sub: Any) -> None:
+        """Take one of the node's own subscriptions' samples and run its callback, as the
+        executor would (the TimeSource's ``/clock`` one with ``use_sim_time``)."""
+        message_only = getattr(sub, "_callback_type", Subscription.CallbackType.MessageOnly) \
+            is Subscription.CallbackType.MessageOnly
+        for _ in range(DRAIN_BATCH):
+            try:
+                with sub.handle:
+                    got = sub.handle.take_message(sub.msg_type, sub.raw)
+            except Exception:  # noqa: BLE001 - destroyed meanwhile
+                return
+            if got is None:
+                return
+            if message_only:
+                sub.callback(got[0])
+            else:
+                sub.callback(*got)
+
+    def housekeep(self, executor: rclpy.executors.Executor) -> int:
+        """Run what of the executor's work is ready now, without blocking (parameter services,
+        the discovery timer); returns the callbacks run."""
+        if len(self._own_subscriptions()) != self._ws_own:  # e.g. use_sim_time set at run time
+            self._ws_dirty = True
+        ran = 0
+        for _ in range(HOUSEKEEPING_MAX_CALLBACKS):
+            try:
+                handler, _entity, _node = executor.wait_for_ready_callbacks(timeout_sec=0)
+            except (TimeoutException, ShutdownException, ExternalShutdownException, ConditionReachedException):
+                break
+            handler()
+            ran += 1
+            exception = handler.exception()
+            if exception is not None:
+                raise exception
+        return ran
+
+    def next_wake_in(self) -> float:
+        """Seconds until :meth:`tick` has something to do (a match check, a chunk flush)."""
+        due = self.writer.flush_due_in() if self.failed is None else MAX_WAIT_S
+        if len(self.matched) < len(self._subs):
+            due = min(due, self._next_match_check - time.monotonic())
+        return max(0.0, due)
+
+    def _on_messages(self, topic: "_Topic", batch: list[tuple[bytes, dict]], now_ns: int | None = None) -> None:
         """Count and write one topic's ``[(raw CDR, message info)]``."""
         if self.failed is not None:
             return
-        now_ns = self.get_clock().now().nanoseconds
+        if now_ns is None:
+            now_ns = self.get_clock().now().nanoseconds
         try:
             errors = self.writer.write_batch(topic.name, topic.account(batch, now_ns),
                                              msgtype=topic.type_name, qos=topic.qos)
@@ -367,22 +485,29 @@ class Recorder(Node):
             for sub in self._subs.values():
                 self.destroy_subscription(sub)
             self._subs.clear()
+            self._ws_dirty = True
 
     def tick(self) -> None:
         """Report newly matched topics (every MATCH_CHECK_S); flush when the chunk interval has
         elapsed (from the spin loop)."""
         now = time.monotonic()
-        if now >= self._next_match_check:
+        if now >= self._next_match_check and len(self.matched) < len(self._subs):
             self._next_match_check = now + MATCH_CHECK_S
             for name, sub in self._subs.items():
                 if name not in self.matched and sub.get_publisher_count() > 0:
                     self.matched.add(name)
                     print(f"recorder: matched {name}", flush=True)  # tools (dcdea_ros.testing) wait on it
-        if self.failed is None and self.writer.is_open:
+        if self.failed is None and self.writer.is_open and self.writer.flush_due_in() <= 0:
             try:
                 self.writer.maybe_flush()
             except BagWriteError as err:
                 self._on_failure(err)
+
+    def destroy_node(self) -> None:
+        if self._waitset is not None:
+            self._waitset.destroy_when_not_in_use()
+            self._waitset = None
+        super().destroy_node()
 
     def missed(self) -> dict[str, int]:
         """Samples missed per recorded topic (from the publishers' sequence numbers)."""
@@ -417,20 +542,25 @@ def main(argv: list[str] | None = None) -> int:
         warn_unmatched_params_file_keys(node, argv)
         executor = rclpy.executors.SingleThreadedExecutor()
         executor.add_node(node)
+        next_housekeeping = 0.0
         while not stop_requested() and node.failed is None:
-            executor.spin_once(timeout_sec=POLL_PERIOD_S)  # timers, services, /clock for sim time
-            node.poll()
+            now = time.monotonic()
+            if now >= next_housekeeping:  # parameter services, the discovery timer
+                node.housekeep(executor)
+                next_housekeeping = now + HOUSEKEEPING_S
+            wait = min(MAX_WAIT_S, next_housekeeping - now, node.next_wake_in())
+            node.wait_and_take(wait)  # blocks until a recorded topic (or /clock) has data
             node.tick()
         if node.failed is None:
-            # Take what the middleware already holds: spin until 0.1 s pass with nothing new
-            # (at most DRAIN_MAX_S, in case publishers keep going).
+            # Take what the middleware already holds: wait until 0.1 s pass with nothing new
+            # (at most DRAIN_MAX_S, in case publishers keep going), then take every topic once more.
             start = idle_since = time.monotonic()
             seen = node.received
             while time.monotonic() - idle_since < 0.1 and time.monotonic() - start < DRAIN_MAX_S:
-                executor.spin_once(timeout_sec=POLL_PERIOD_S)
-                node.poll()
+                node.wait_and_take(0.02)
                 if node.received != seen:
                     idle_since, seen = time.monotonic(), node.received
+            node.poll()
         counts = node.close()
         if node.failed is not None:
             print(f"recorder: error: {node.failed}", file=sys.stderr, flush=True)
@@ -439,7 +569,7 @@ def main(argv: list[str] | None = None) -> int:
         node.get_logger().info(f"closed {node.writer.path}: {total} messages on {len(counts)} topics")
         missed = node.missed()
         print(f"recorder: wrote {total} messages on {len(counts)} topics to {node.writer.path}; "
-              f"missed {sum(missed.values())} samples", flush=True)
+              f"missed {sum(missed.values())} samples; {node.wakeups} wake-ups", flush=True)
         for name, n in sorted(missed.items()):
             if n:
                 print(f"recorder: missed {n} of {n + node.stats[name].received} samples on {name}", flush=True)

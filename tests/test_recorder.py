@@ -358,3 +358,35 @@ def test_an_integer_chunk_interval_is_taken_as_seconds(tmp_path, domain):
     rec = recorder(domain, tmp_path / "bag", "chunk_interval_s:=2")
     rec.wait_for_line("chunk interval 2 s", 60)
     assert rec.stop(signal.SIGINT) == 0, rec.output
+
+
+def test_sparse_samples_are_recorded_and_the_parameter_services_answer_while_it_waits(tmp_path, domain):
+    """The loop blocks in a wait set of the recording subscriptions and spins the executor only
+    between waits: a sample published alone (acknowledged before the next) is recorded, and the
+    node's parameter services (executor work) still answer while it waits for data."""
+    from rcl_interfaces.srv import GetParameters
+    from rclpy.duration import Duration
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Float64
+
+    from dcdea_ros.testing import _spin_until
+
+    bag, topic, n = tmp_path / "bag", "/q/dcdea/stroke", 30
+    with ros_context(domain) as node:
+        pub = node.create_publisher(Float64, topic, QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        rec = recorder(domain, bag, "namespaces:=['/q']", "chunk_interval_s:=0.5")
+        rec.wait_for_line(f"recorder: matched {topic}", 60)
+        client = node.create_client(GetParameters, "/dcdea_recorder/get_parameters")
+        assert client.wait_for_service(timeout_sec=30), "the recorder's parameter service"
+        for i in range(n):
+            pub.publish(Float64(data=float(i)))
+            assert pub.wait_for_all_acked(Duration(seconds=10)), "recorder did not acknowledge"
+            if i % 10 == 0:
+                future = client.call_async(GetParameters.Request(names=["storage", "chunk_interval_s"]))
+                _spin_until(node, future.done, 10, "the recorder's answer to get_parameters")
+                values = future.result().values
+                assert [values[0].string_value, values[1].double_value] == ["mcap", 0.5]
+        rec.send_signal(signal.SIGINT)
+        assert rec.wait(30) == 0, rec.output
+    assert bag_io.read_series(bag)[topic]["data"].tolist() == [float(i) for i in range(n)]
+    assert "missed 0 samples" in rec.output
