@@ -87,6 +87,11 @@ DRAIN_MAX_S = 2.0
 #: The longest the loop blocks waiting for data [s]: the stop flag (a Python signal handler runs
 #: only once the wait returns) and the graph are looked at least this often.
 MAX_WAIT_S = 0.05
+#: After a wake-up with data the loop sleeps this long from it before it waits again [s], so that
+#: what arrives meanwhile is taken in one go: a wake-up costs ~0.1 ms of CPU on a small VM, and a
+#: lockstep handshake delivers its half-dozen samples in several bursts (the device's outputs, then
+#: each command), one wake-up each.  The log times (receive times) get this granularity.
+GATHER_S = 0.005
 #: The executor (parameter services, the discovery timer, anything else of the node) is spun
 #: this often, without blocking [s]; it never takes the recorded samples.
 HOUSEKEEPING_S = 0.05
@@ -240,6 +245,7 @@ class Recorder(Node):
         self._ws_dirty = True  # the subscriptions changed since the wait set was built
         self._ws_own = 0  # how many of the node's own subscriptions it holds
         self.wakeups = 0  # waits that returned with data
+        self.last_wakeup = 0.0  # time.monotonic() of the last one
         self.writer = BagWriter(output, storage=storage,
                                 chunk_interval_s=float(self.get_parameter("chunk_interval_s").value),
                                 fsync=bool(self.get_parameter("fsync").value))
@@ -398,6 +404,7 @@ class Recorder(Node):
         if not ready:
             return 0
         self.wakeups += 1
+        self.last_wakeup = time.monotonic()
         total = 0
         now_ns = None
         for pointer in ready:  # in wait-set order: the node's own subscriptions first
@@ -549,8 +556,13 @@ def main(argv: list[str] | None = None) -> int:
                 node.housekeep(executor)
                 next_housekeeping = now + HOUSEKEEPING_S
             wait = min(MAX_WAIT_S, next_housekeeping - now, node.next_wake_in())
+            wakeups = node.wakeups
             node.wait_and_take(wait)  # blocks until a recorded topic (or /clock) has data
             node.tick()
+            if node.wakeups != wakeups:
+                rest = node.last_wakeup + GATHER_S - time.monotonic()
+                if rest > 0 and not stop_requested():
+                    time.sleep(rest)  # let the next samples gather (see GATHER_S)
         if node.failed is None:
             # Take what the middleware already holds: wait until 0.1 s pass with nothing new
             # (at most DRAIN_MAX_S, in case publishers keep going), then take every topic once more.
