@@ -26,7 +26,7 @@ in a wait set of just those subscriptions (and the node's own, e.g. the ``/clock
 ``use_sim_time``) until one has data, then takes the ready topics' queued samples in one burst
 per topic (:meth:`Recorder.wait_and_take`), so a wake-up costs a wait and a take per ready
 topic, and a sample a take, a trim and a record write.  The executor (parameter services, the
-discovery timer) is spun without blocking every HOUSEKEEPING_S (50 ms).
+discovery timer) is spun without blocking every HOUSEKEEPING_S (0.1 s).
 
 Samples missed per topic are counted from the publishers' sequence numbers (see
 :class:`_Topic`), printed on close (``recorder: missed K of N samples on <topic>``) and written
@@ -86,7 +86,7 @@ MISSED_TOTAL_KEY = "dcdea_ros.samples_missed_total"
 DRAIN_MAX_S = 2.0
 #: The longest the loop blocks waiting for data [s]: the stop flag (a Python signal handler runs
 #: only once the wait returns) and the graph are looked at least this often.
-MAX_WAIT_S = 0.05
+MAX_WAIT_S = 0.1
 #: After a wake-up with data the loop sleeps this long from it before it waits again [s], so that
 #: what arrives meanwhile is taken in one go: a wake-up costs ~0.1 ms of CPU on a small VM, and a
 #: lockstep handshake delivers its half-dozen samples in several bursts (the device's outputs, then
@@ -94,7 +94,7 @@ MAX_WAIT_S = 0.05
 GATHER_S = 0.005
 #: The executor (parameter services, the discovery timer, anything else of the node) is spun
 #: this often, without blocking [s]; it never takes the recorded samples.
-HOUSEKEEPING_S = 0.05
+HOUSEKEEPING_S = 0.1
 #: Most executor callbacks run per housekeeping.
 HOUSEKEEPING_MAX_CALLBACKS = 16
 #: Most samples taken from one topic per wake-up or pass, and passes per poll: a flooded topic
