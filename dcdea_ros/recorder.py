@@ -25,8 +25,11 @@ empty channel.  Each message's CDR bytes are made canonical without decoding
 in a wait set of just those subscriptions (and the node's own, e.g. the ``/clock`` of
 ``use_sim_time``) until one has data, then takes the ready topics' queued samples in one burst
 per topic (:meth:`Recorder.wait_and_take`), so a wake-up costs a wait and a take per ready
-topic, and a sample a take, a trim and a record write.  The executor (parameter services, the
-discovery timer) is spun without blocking every HOUSEKEEPING_S (0.1 s).
+topic, and a sample a take, a trim and a record write.  After a wake-up with data it sleeps
+GATHER_S (5 ms) before waiting again, so that samples arriving in bursts (a lockstep
+handshake's outputs, then each command) are taken in one wake-up: receive times, and so log
+times, have that granularity.  The executor (parameter services, the discovery timer) is spun
+without blocking every HOUSEKEEPING_S (0.1 s).
 
 Samples missed per topic are counted from the publishers' sequence numbers (see
 :class:`_Topic`), printed on close (``recorder: missed K of N samples on <topic>``) and written
