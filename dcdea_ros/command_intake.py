@@ -7,6 +7,9 @@ period). Here the command subscriptions sit in a callback group the executor nev
 (``HeldCallbackGroup``: the public ``CallbackGroup`` interface), and the stepping thread waits on
 a wait set of just those subscriptions and takes their messages itself.
 
+controller_node takes ``/clock`` the same way, on a thread of its own (its answer is its whole
+per-handshake cost).
+
 The wait set and ``take_message`` are rclpy internals (the pattern of rclpy's own
 ``wait_for_message``); this module is the one place that uses them (tested with rclpy of ROS 2
 Kilted).

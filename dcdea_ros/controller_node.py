@@ -19,11 +19,22 @@ the simulator's *next* handshake with this tick's values (one period of lag). Ot
 it runs on the steady wall clock with t = 0 at start. Every waveform parameter is live; setting
 ``preset`` loads that preset's values into them. A change of ``frequency_hz`` or ``preset``
 restarts the cycle at the next tick (no partial period, no glitch).
+
+On ``/clock`` the answer is the controller's whole per-handshake cost, so it bypasses rclpy's
+executor (whose every spin rebuilds a wait set over all of the node's entities: hundreds of us
+of CPU per message): a thread of its own (``dcdea_clock``) waits on a wait set of just the
+``/clock`` subscription (``dcdea_ros.command_intake``, as sim_node takes its commands), feeds
+the node's time source (the node clock still follows ``/clock``; rclpy's own ``/clock``
+subscription is dropped, so each stamp is delivered once) and publishes the answer from there.
+The executor keeps the parameters and services; one lock orders a parameter change against an
+answer.
 """
 
 from __future__ import annotations
 
 import math
+import threading
+import traceback
 from typing import Any
 
 import rclpy
@@ -38,6 +49,8 @@ from msg_defs.qos import qos_for
 from sim_core.params import ConfigError
 from sim_core.waveforms import PRESETS, Waveform
 
+from dcdea_ros.command_intake import CommandIntake
+from dcdea_ros.pacing import name_os_thread
 from dcdea_ros.ros_params import NodeParam, choices_validator, declare_node_params, unknown_overrides
 from dcdea_ros.shutdown import run_node
 
@@ -45,6 +58,8 @@ __all__ = ["CONTROLLER_PARAMS", "ControllerNode", "EdgeSchedule", "SINE_RATE_HZ"
 
 #: publish rate of a waveform without edges (sines) when ``publish_rate_hz`` is 0
 SINE_RATE_HZ = 1000.0
+#: the /clock thread's longest wait: how often it re-checks the context (stop() wakes it at once)
+CLOCK_POLL_S = 0.1
 
 NODE_NAME = "dcdea_controller"
 WAVEFORM_FIELDS = ("waveform", "amplitude_v", "amplitude_bottom_v", "frequency_hz", "duty_ratio_top",
@@ -132,6 +147,13 @@ class ControllerNode(Node):
         self.add_post_set_parameters_callback(self._on_params_set)
         self._pubs = [self.create_publisher(Float64, topic(f"{ch}_voltage_cmd").name,
                                             qos_for(topic(f"{ch}_voltage_cmd"))) for ch in CHANNELS]
+        self._msgs = [Float64(), Float64()]  # refilled per publish (rclpy serialises at publish)
+        # orders a parameter change (executor thread) against an answer (the /clock thread);
+        # re-entrant: a preset's set_parameters re-enters the callbacks on the same thread
+        self._lock = threading.RLock()
+        self._clock_intake: CommandIntake | None = None
+        self._clock_thread: threading.Thread | None = None
+        self._clock_stop = threading.Event()
         self._anchor_tick = 0  # tick at which the current waveform's cycle started
         self._last_tick: int | None = None
         self._last_stamp_ns: int | None = None  # the /clock stamp last answered
@@ -144,8 +166,9 @@ class ControllerNode(Node):
         self._timer = None
         self._period_ns = self._period()
         if self._sim_time:
-            self._clock_sub = self.create_subscription(ClockMsg, topic("clock").name, self._on_clock,
-                                                       qos_for(topic("clock")))
+            self._drop_time_source_subscription()
+            self._clock_intake = CommandIntake(self, self._on_clock_taken)
+            self._clock_sub = self._clock_intake.subscribe(ClockMsg, topic("clock").name, qos_for(topic("clock")))
             self._timer = None
         else:
             self._steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -157,6 +180,56 @@ class ControllerNode(Node):
                                                   f"at each edge + keep-alive every {self.cfg['keep_alive_s']:g} s")
         self.get_logger().info(
             f"{self.waveform} {how}, time base {'/clock (sim time)' if self._sim_time else 'steady wall clock'}")
+        if self._clock_intake is not None:
+            self._clock_thread = threading.Thread(target=self._clock_loop, name="dcdea_clock", daemon=True)
+            self._clock_thread.start()
+
+    # ------------------------------------------------------------ the /clock thread
+    def _drop_time_source_subscription(self) -> None:
+        """rclpy's TimeSource has its own /clock subscription, run by the executor: drop it; the
+        /clock thread feeds the time source instead (rclpy internals; where they differ, the
+        subscription stays and each stamp is simply taken twice)."""
+        ts = getattr(self, "_time_source", None)
+        sub = getattr(ts, "_clock_sub", None)
+        if sub is not None and hasattr(ts, "clock_callback"):
+            self.destroy_subscription(sub)
+            ts._clock_sub = None
+            self._fed_time_source = ts
+        else:
+            self._fed_time_source = None
+
+    def _clock_loop(self) -> None:
+        name_os_thread("dcdea_clock")
+        try:
+            while not self._clock_stop.is_set() and self.context.ok():
+                self._clock_intake.take(CLOCK_POLL_S)
+        except Exception:  # noqa: BLE001 - a take racing shutdown, or a bug: never a silent death
+            if not self._clock_stop.is_set() and self.context.ok():
+                self.get_logger().fatal("/clock thread failed:\n" + traceback.format_exc())
+
+    def _on_clock_taken(self, _index: int, msg: ClockMsg, _info: dict) -> None:
+        ts = self._fed_time_source
+        if ts is not None and ts.ros_time_is_active and ts._clock_sub is None:
+            ts.clock_callback(msg)  # what rclpy's own subscription did: the node clock follows /clock
+        with self._lock:
+            self._on_clock(msg)
+
+    def _stop_clock_thread(self) -> None:
+        if self._clock_intake is None:
+            return
+        self._clock_stop.set()
+        try:
+            self._clock_intake.wake()
+        except Exception:  # noqa: BLE001 - the context is already gone: the thread sees it within CLOCK_POLL_S
+            pass
+        if self._clock_thread is not None and self._clock_thread.is_alive():
+            self._clock_thread.join(timeout=5.0)
+        self._clock_intake.close()
+        self._clock_intake = None
+
+    def destroy_node(self):
+        self._stop_clock_thread()
+        return super().destroy_node()
 
     def _period(self) -> int:
         rate = self.cfg["publish_rate_hz"]
@@ -227,6 +300,10 @@ class ControllerNode(Node):
         return SetParametersResult(successful=True)
 
     def _on_params_set(self, parameters) -> None:
+        with self._lock:
+            self._apply_params(parameters)
+
+    def _apply_params(self, parameters) -> None:
         names = {p.name for p in parameters}
         for p in parameters:
             if p.name in self.cfg:
@@ -277,8 +354,7 @@ class ControllerNode(Node):
             matched = self._matched()
             if self._last_values is not None and any(n > m for n, m in zip(matched, self._matched_at_answer)):
                 self._matched_at_answer = matched
-                self._pubs[0].publish(Float64(data=self._last_values[0]))
-                self._pubs[1].publish(Float64(data=self._last_values[1]))
+                self._publish_pair(*self._last_values)
                 self.repeated += 1
             return
         if self._last_tick is not None and tick <= self._last_tick:
@@ -300,10 +376,14 @@ class ControllerNode(Node):
         else:
             top, bottom = values if values is not None else self.value_at_tick(tick)
         self._matched_at_answer = self._matched()  # before publishing: a reader matching later re-gets it
-        self._pubs[0].publish(Float64(data=top))
-        self._pubs[1].publish(Float64(data=bottom))
+        self._publish_pair(top, bottom)
         self._last_values = (top, bottom)
         self.published += 1
+
+    def _publish_pair(self, top: float, bottom: float) -> None:
+        for pub, msg, v in zip(self._pubs, self._msgs, (top, bottom)):
+            msg.data = float(v)
+            pub.publish(msg)
 
     @property
     def finished(self) -> bool:

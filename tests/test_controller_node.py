@@ -129,3 +129,60 @@ def test_controller_in_edge_mode_publishes_a_few_times_a_second(controller):
     assert node._timer.timer_period_ns <= 100_000_000  # the next instant: within keep_alive_s
     fixed = controller(Parameter("preset", value="leg_energy_recovery"), Parameter("publish_rate_hz", value=500.0))
     assert fixed._timer.timer_period_ns == 2_000_000
+
+
+def test_on_clock_the_clock_thread_answers_without_an_executor():
+    """use_sim_time: /clock is taken by the node's own thread (dcdea_clock), not by an executor:
+    with nothing spinning the controller, a /clock stamp is answered on both command topics, the
+    node clock follows /clock (the time source is fed), the node holds one /clock subscription
+    (rclpy's own is dropped), and destroy_node ends the thread."""
+    import threading
+
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import Float64
+
+    from dcdea_ros.controller_node import ControllerNode
+    from dcdea_ros.testing import claim_domain_id, wait_until
+    from msg_defs.interface import topic
+    from msg_defs.qos import qos_for
+
+    with claim_domain_id() as claim:
+        ctx = rclpy.Context()
+        rclpy.init(context=ctx, domain_id=claim.domain_id)
+        peer = None
+        try:
+            node = ControllerNode(context=ctx, parameter_overrides=[
+                Parameter("use_sim_time", value=True), Parameter("publish_rate_hz", value=100.0),
+                Parameter("preset", value="leg_energy_recovery")])
+            thread = node._clock_thread
+            assert thread in threading.enumerate() and thread.name == "dcdea_clock"
+            assert len([s for s in node.subscriptions if s.topic_name == "/clock"]) == 1
+            peer = rclpy.create_node("peer", context=ctx)
+            got: dict[str, list[float]] = {p.topic_name: [] for p in node._pubs}
+            subs = [peer.create_subscription(Float64, p.topic_name, (lambda m, n=p.topic_name: got[n].append(m.data)),
+                                             qos_for(topic(f"{ch}_voltage_cmd")))
+                    for p, ch in zip(node._pubs, ("top", "bottom"))]
+            clock_pub = peer.create_publisher(Clock, "/clock", qos_for(topic("clock")))
+            executor = rclpy.executors.SingleThreadedExecutor(context=ctx)
+            executor.add_node(peer)  # the peer only: the controller is spun by no one
+            wait_until(lambda: clock_pub.get_subscription_count() == 1
+                       and all(p.get_subscription_count() == 1 for p in node._pubs), 30, "discovery")
+            msg = Clock()
+            msg.clock.sec, msg.clock.nanosec = 0, 250_000_000  # tick 25 of 100 Hz: top on, bottom off
+            clock_pub.publish(msg)
+
+            def answered():
+                executor.spin_once(timeout_sec=0.05)
+                return all(got.values())
+
+            wait_until(answered, 30, "the answer to /clock(0.25 s)")
+            assert [got[p.topic_name] for p in node._pubs] == [[3000.0], [0.0]]
+            assert node.published == 1
+            assert node.get_clock().now().nanoseconds == 250_000_000
+            del subs
+            node.destroy_node()
+            assert not thread.is_alive()
+        finally:
+            if peer is not None:
+                peer.destroy_node()
+            rclpy.try_shutdown(context=ctx)
