@@ -63,8 +63,15 @@ class CommandIntake:
         self._wake.trigger()
 
     def take(self, timeout_s: float) -> int:
-        """Wait up to ``timeout_s`` (0: do not wait) for a message; deliver every one waiting; the count."""
-        n = 0
+        """Wait up to ``timeout_s`` (0: do not wait) for a message; deliver every one waiting; the count.
+
+        Messages already waiting are taken without a wait: a failed ``take_message`` costs ~1 us,
+        a wait set's ``wait`` that finds nothing ready costs ~30 us of CPU and ~100 us of wall time
+        even with a zero timeout (Fast DDS on the 2-core VM), so the wait set is used only to block.
+        """
+        n = self._drain()
+        if n or timeout_s <= 0:
+            return n
         with ExitStack() as stack:
             handles = [s.handle for s in self.subscriptions]
             for h in handles:
@@ -79,11 +86,15 @@ class CommandIntake:
             for h in handles:
                 ws.add_subscription(h)
             ws.add_guard_condition(self._wake.handle)
-            ws.wait(int(max(0.0, timeout_s) * 1e9))
-            ready = ws.get_ready_entities("subscription")
-            for i, (sub, h) in enumerate(zip(self.subscriptions, handles)):
-                if h.pointer not in ready:
-                    continue
+            ws.wait(int(timeout_s * 1e9))
+        return self._drain()
+
+    def _drain(self) -> int:
+        """Deliver every message waiting on any subscription (non-blocking takes); the count."""
+        n = 0
+        for i, sub in enumerate(self.subscriptions):
+            h = sub.handle
+            with h:
                 while True:
                     taken = h.take_message(sub.msg_type, sub.raw)
                     if taken is None:
