@@ -84,8 +84,14 @@ class Waveform:
                          self.phase_top, self.phase_bottom, bottom], dtype=float)
 
     def value(self, t_s: float) -> tuple[float, float]:
+        # the packed array is built once per (frozen) waveform: a Python driver evaluates value()
+        # at every control step; ``packed`` itself still returns a fresh array for callers to own
+        wp = self.__dict__.get("_packed_once")
+        if wp is None:
+            wp = self.packed
+            object.__setattr__(self, "_packed_once", wp)
         out = np.empty(2)
-        wave_value(self.packed, float(t_s), out)
+        wave_value(wp, float(t_s), out)
         return float(out[0]), float(out[1])
 
     def edges(self, t0: float, t1: float) -> list[float]:
