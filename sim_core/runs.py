@@ -190,18 +190,7 @@ def reference(scene: Scene, t_eval: np.ndarray, drive: Waveform | None = None, m
     else:
         breaks = list(np.arange(0.0, t_end, 1.0 / (200.0 * drive.frequency_hz))[1:])
     bounds = [0.0] + [b for b in breaks if 0.0 < b < t_end] + [t_end]
-    n = scene.n_states
-    if atol is None:
-        scale = np.ones(n)
-        scale[scene.F[model.F_I_D]] = 1e-3
-        if scene.F[model.F_I_V] >= 0:
-            scale[scene.F[model.F_I_V]] = 1e-2
-        for k in (model.F_I_Q_TOP, model.F_I_Q_BOTTOM):
-            if scene.F[k] >= 0:
-                scale[scene.F[k]] = 3e-6
-        atol_v = rtol * scale
-    else:
-        atol_v = atol
+    atol_v = default_atol(scene, rtol) if atol is None else atol
     x = (scene.x0 if x0 is None else np.asarray(x0, dtype=float)).copy()
     Y = np.full((len(t_eval), model.N_OUT), np.nan)
     nfev = 0
