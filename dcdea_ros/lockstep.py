@@ -195,7 +195,7 @@ class DeviceStepper:
             m = left if until == math.inf else max(1, min(left, math.floor((until - t_s) / self.dt_s - 1e-6)))
             self.u_applied = (0.0, 0.0) if self.sim.safe_state else (float(u[0]), float(u[1]))
             try:
-                events.extend(self.sim.step(u, self.dt_s, m) if m > 1 else self.sim.step(u, self.dt_s))
+                events.extend(self.sim.step(u, self.dt_s, m))
             except Exception as exc:  # noqa: BLE001 - the caller decides (the node: keep running, loudly)
                 if on_error is None:
                     raise

@@ -34,7 +34,7 @@ import numba as nb
 import numpy as np
 
 from . import health, model
-from .integrators import _lu_apply, _lu_factor_inplace, _workspace, jacobian_fd_ws
+from .integrators import _lu_apply, _lu_factor_inplace, _workspace, jacobian_fd_ws, tableau_arrays
 from .waveforms import wave_value
 
 __all__ = ["AdaptiveMethod", "ADAPTIVE_METHODS", "adaptive_arrays", "integrate", "H_MIN_REL"]
@@ -135,15 +135,9 @@ ADAPTIVE_METHODS = {
 def adaptive_arrays(method: AdaptiveMethod):
     """(kind, A[s,s], w[s], E[s], C[s,s], gamma, fsal, q) for the compiled loop; q = the
     exponent order p_hat + 1 of the step-size rule."""
-    s = len(method.weights)
-    A = np.zeros((s, s))
-    C = np.zeros((s, s))
-    for i, row in enumerate(method.A):
-        A[i, : len(row)] = row
-    for i, row in enumerate(method.C):
-        C[i, : len(row)] = row
-    return (method.kind, A, np.array(method.weights, dtype=float), np.array(method.E, dtype=float), C,
-            float(method.gamma), bool(method.fsal), float(min(method.order, method.error_order) + 1))
+    kind, A, w, C, gamma = tableau_arrays(method)  # the same packing as the fixed-step methods
+    return (kind, A, w, np.array(method.E, dtype=float), C, gamma, bool(method.fsal),
+            float(min(method.order, method.error_order) + 1))
 
 
 _jit = nb.njit(cache=True, error_model="numpy")
