@@ -34,7 +34,7 @@ import numba as nb
 import numpy as np
 
 from . import health, model
-from .integrators import _lu_apply, _lu_factor_inplace, _workspace, jacobian_fd_ws, tableau_arrays
+from .integrators import _lu_apply, _lu_factor_inplace, _workspace, tableau_arrays
 from .waveforms import wave_value
 
 __all__ = ["AdaptiveMethod", "ADAPTIVE_METHODS", "adaptive_arrays", "integrate", "H_MIN_REL"]
@@ -281,8 +281,7 @@ def integrate(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, bounds, U, t_out, Y
                 h = remaining
                 land = True
             if kind == 2 and not have_j:
-                jacobian_fd_ws(x, u, P, F, f_x, J, xp, fp)
-                stats[2] += n
+                stats[2] += model.jacobian(x, u, P, F, f_x, J, xp, fp)
                 stats[3] += 1
                 have_j = True
             stats[2] += _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, xs, J, LU, piv,
@@ -358,7 +357,7 @@ def fixed_steps(kind, A, w, E, C, gamma, fsal, qexp, x0, u, P, F, h, n_steps, er
     for _ in range(n_steps):
         model.rhs(x, u, P, F, f_x)
         if kind == 2:
-            jacobian_fd_ws(x, u, P, F, f_x, J, ws[3], ws[4])
+            model.jacobian(x, u, P, F, f_x, J, ws[3], ws[4])
         _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err_out, ws[0], ws[1], J, ws[5], ws[6],
                   ws[3], ws[4])
         for q in range(n):
@@ -476,7 +475,7 @@ def cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, wp, n_cycles, s
                 h = remaining
                 land = True
             if kind == 2 and not have_j:
-                jacobian_fd_ws(x, u, P, F, f_x, J, xp, fp)
+                model.jacobian(x, u, P, F, f_x, J, xp, fp)
                 have_j = True
             _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, xs, J, LU, piv, xp, fp)
             acc = 0.0

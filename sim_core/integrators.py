@@ -189,7 +189,7 @@ def step_ws(kind, A, w, C, gamma, x, u, P, F, h, x_new, J, refresh, K, xs, f0, x
     else:
         model.rhs(x, u, P, F, f0)
         if refresh:
-            jacobian_fd_ws(x, u, P, F, f0, J, xp, fp)
+            model.jacobian(x, u, P, F, f0, J, xp, fp)
         if refresh or lu_key[2] == 0.0 or lu_key[0] != h or lu_key[1] != gamma:
             for r in range(n):
                 for q in range(n):

@@ -67,11 +67,15 @@ P_NAMES = (
     "m_rod", "M", "c", "g",
     "r_eff",
     "l1", "l2", "h_ankle", "m_body", "lever", "q0", "b_knee",
+    # derived (filled by sim_core.scene from the entries above; code that edits lam_p, al1 or al2 in a
+    # packed P refills them with scene.fill_derived): lam_p^-alpha_p, the prestretch part of eq (9)'s
+    # lambda3^alpha_p = lam_p^-alpha_p / lambda1^alpha_p, so the rhs takes no log of the constant lam_p
+    "lam_p_neg_al1", "lam_p_neg_al2",
 )
 N_P = len(P_NAMES)
 (P_A, P_B, P_L, P_LAM_P, P_H0, P_MU1, P_MU2, P_AL1, P_AL2, P_MU3, P_AL3, P_ETA1, P_ETA2, P_EPS,
  P_E_BREAK, P_RS, P_C0, P_GAMMA, P_EB, P_M_ROD, P_M, P_C, P_G, P_R_EFF, P_L1, P_L2, P_H_ANKLE,
- P_M_BODY, P_LEVER, P_Q0, P_B_KNEE) = range(N_P)
+ P_M_BODY, P_LEVER, P_Q0, P_B_KNEE, P_LAM_P_NEG_AL1, P_LAM_P_NEG_AL2) = range(N_P)
 
 F_NAMES = (
     "electrical",  # ElectricalKind

@@ -26,7 +26,8 @@ from . import loads
 from .layout import (  # noqa: F401  (model.P_*, model.F_* stay the public names of the packed layout)
     F_CAPACITANCE, F_ELECTRICAL, F_GRAVITY, F_I_D, F_I_Q_BOTTOM, F_I_Q_TOP, F_I_V, F_I_XI_BOTTOM, F_I_XI_TOP,
     F_INERTIA, F_LOAD, F_MATERIAL, F_NAMES, MODEL_JIT, N_F, N_P, P_A, P_AL1, P_AL2, P_AL3, P_B, P_B_KNEE, P_C, P_C0,
-    P_E_BREAK, P_EB, P_EPS, P_ETA1, P_ETA2, P_G, P_GAMMA, P_H0, P_H_ANKLE, P_L, P_L1, P_L2, P_LAM_P, P_LEVER, P_M,
+    P_E_BREAK, P_EB, P_EPS, P_ETA1, P_ETA2, P_G, P_GAMMA, P_H0, P_H_ANKLE, P_L, P_L1, P_L2, P_LAM_P, P_LAM_P_NEG_AL1,
+    P_LAM_P_NEG_AL2, P_LEVER, P_M,
     P_M_BODY, P_M_ROD, P_MU1, P_MU2, P_MU3, P_NAMES, P_Q0, P_R_EFF, P_RS, CapacitanceKind, ElectricalKind,
     InertiaKind, MaterialKind,
 )
@@ -34,7 +35,7 @@ from .layout import (  # noqa: F401  (model.P_*, model.F_* stay the public names
 __all__ = [
     "P_NAMES", "F_NAMES", "N_P", "N_F", "OUT_NAMES", "N_OUT", "MEMBRANE_FIELDS", "N_MB", "Membrane", "EPS0",
     "rhs", "outputs", "membrane", "membrane_health", "membrane_forces_v", "static_force", "stiffness",
-    "quasi_static_velocity",
+    "quasi_static_velocity", "jacobian",
 ]
 
 EPS0 = 8.8541878128e-12
@@ -86,17 +87,20 @@ N_MB = len(MEMBRANE_FIELDS)
 Membrane = namedtuple("Membrane", MEMBRANE_FIELDS)
 
 _jit = nb.njit(**MODEL_JIT)
+_jit_inline = nb.njit(inline="always", **MODEL_JIT)
 
 
-@_jit
-def _ogden_stress(lam1, lam2, P):
-    """Hyperelastic radial stress [Pa], first two terms of eq (9) (lambda3 = 1/(lam1 lam2)).
+@_jit_inline
+def _ogden_stress(lam1, P):
+    """Hyperelastic radial stress [Pa], first two terms of eq (9) with lambda2 = lam_p, lambda3 =
+    1/(lam1 lam_p).
 
-    Written with one log and four exp: lam^alpha = exp(alpha log lam) (the hot path)."""
+    One log and two exp (the hot path): lam1^alpha = exp(alpha log lam1) and lambda3^alpha =
+    lam_p^-alpha / lam1^alpha, lam_p^-alpha packed once (P_LAM_P_NEG_AL1/2, scene.fill_derived)."""
     l1 = math.log(lam1)
-    l3 = -(l1 + math.log(lam2))
-    return (P[P_MU1] * (math.exp(P[P_AL1] * l1) - math.exp(P[P_AL1] * l3))
-            + P[P_MU2] * (math.exp(P[P_AL2] * l1) - math.exp(P[P_AL2] * l3)))
+    p1 = math.exp(P[P_AL1] * l1)
+    p2 = math.exp(P[P_AL2] * l1)
+    return P[P_MU1] * (p1 - P[P_LAM_P_NEG_AL1] / p1) + P[P_MU2] * (p2 - P[P_LAM_P_NEG_AL2] / p2)
 
 
 @_jit
@@ -109,7 +113,7 @@ def _ogden_energy_density(lam1, lam2, P):
     return w
 
 
-@_jit
+@_jit_inline
 def _pow_pair(lam_e, al):
     """(lam_e^al, lam_e^-al), with a multiply for the paper's alpha3 = 2."""
     if al == 2.0:
@@ -119,7 +123,7 @@ def _pow_pair(lam_e, al):
     return p, 1.0 / p
 
 
-@_jit
+@_jit_inline
 def _maxwell_stress(lam_e, P):
     """Maxwell spring radial stress [Pa], eq (9) 4th term with lambda2^e = 1."""
     p, inv = _pow_pair(lam_e, P[P_AL3])
@@ -132,7 +136,7 @@ def _maxwell_energy_density(lam_e, P):
     return P[P_MU3] / P[P_AL3] * (p + 1.0 + inv - 3.0)
 
 
-@_jit
+@_jit_inline
 def _xi_rate(xi, lam_e, P):
     """Dashpot stretch rate, eq (10) with lambda2^e = 1 (eq 11 dropped, see MODEL.md)."""
     p, inv = _pow_pair(lam_e, P[P_AL3])
@@ -140,7 +144,7 @@ def _xi_rate(xi, lam_e, P):
     return xi / (3.0 * P[P_ETA1]) * (mu3 * (p - inv) - 0.5 * mu3 * (1.0 - inv))
 
 
-@_jit
+@_jit_inline
 def _kinematics(s, d, P):
     """Eqs (1)-(5), slant-length form. Returns lam1, dlam1_dd, sin_theta, cos_theta, H."""
     w = P[P_B] - P[P_A]
@@ -152,7 +156,7 @@ def _kinematics(s, d, P):
     return lam1, dlam, z / ell, w / ell, H
 
 
-@_jit
+@_jit_inline
 def _capacitance(lam1, cos_t, H, P, F):
     if F[F_CAPACITANCE] == CapacitanceKind.CONSTANT:
         return P[P_C0]
@@ -160,7 +164,7 @@ def _capacitance(lam1, cos_t, H, P, F):
     return P[P_EPS] * area / H
 
 
-@_jit
+@_jit_inline
 def membrane(k, x, u, P, F, v):
     """Membrane k (0 top, 1 bottom) at state x, velocity v: a ``Membrane`` (MEMBRANE_FIELDS):
     force_up, lam1, dlam, sin_t, cos_t, H, phi (across the membrane), E, sigma (total), sigma_visc,
@@ -172,7 +176,7 @@ def membrane(k, x, u, P, F, v):
     iq = F[F_I_Q_TOP + k]
     phi = u[k] if iq < 0 else x[iq] / C
     E = phi / H
-    sigma = _ogden_stress(lam1, P[P_LAM_P], P) - P[P_EPS] * E * E
+    sigma = _ogden_stress(lam1, P) - P[P_EPS] * E * E
     lam_e = 1.0
     ixi = F[F_I_XI_TOP + k]
     if ixi >= 0:
@@ -199,7 +203,7 @@ def membrane_health(k, x, u, P, F, v):
     iq = F[F_I_Q_TOP + k]
     phi = u[k] if iq < 0 else x[iq] / _capacitance(lam1, cos_t, H, P, F)
     E = phi / H
-    sigma = _ogden_stress(lam1, P[P_LAM_P], P) - P[P_EPS] * E * E
+    sigma = _ogden_stress(lam1, P) - P[P_EPS] * E * E
     ixi = F[F_I_XI_TOP + k]
     if ixi >= 0:
         sigma += _maxwell_stress(lam1 / x[ixi], P)
@@ -221,7 +225,7 @@ def membrane_forces_v(x, u, P, F, out_m, v):
     return net
 
 
-@_jit
+@_jit_inline
 def _load(d, v, P, F):
     """The rod and its load (sim_core.loads) at stroke d, velocity v: LoadTerms with mass_kg and
     force_n the totals (effective mass, force up [N])."""
@@ -237,33 +241,56 @@ def static_force(x, u, P, F, v):
     return fm + fl
 
 
-@_jit
-def quasi_static_velocity(x, u, P, F):
-    """Overdamped rod: the force is affine in v, F(v) = F0 - B v; the balance gives v = F0 / B."""
-    f0 = static_force(x, u, P, F, 0.0)
-    f1 = static_force(x, u, P, F, 1.0)
-    B = f0 - f1
+@_jit_inline
+def _force_per_velocity(k, m, P, F):
+    """d(force_up)/dv of membrane k (Membrane m): its eta2 dashpot's share of eq (6)'s damping,
+    from eq (9)'s last term sigma_visc = eta2 lam1_dot / lam1 = eta2 dlam v / lam1 [N s/m]."""
+    if F[F_MATERIAL] == MaterialKind.ELASTIC:
+        return 0.0
+    g = 2.0 * math.pi * P[P_R_EFF] * m.H * m.sin_t * P[P_ETA2] * m.dlam / m.lam1
+    return -g if k == 0 else g
+
+
+@_jit_inline
+def _balance_velocity(m0, m1, d, P, F):
+    """Overdamped rod from the membranes at v = 0: the net force is affine in v, F(v) = F0 - B v
+    (membranes' eta2 and the load's damping), and the balance gives v = F0 / B (0 when B <= 0)."""
+    l0 = _load(d, 0.0, P, F).force_n
+    l1 = _load(d, 1.0, P, F).force_n
+    f0 = m0.force_up + m1.force_up + l0
+    B = -(_force_per_velocity(0, m0, P, F) + _force_per_velocity(1, m1, P, F) + (l1 - l0))
     if B <= 0.0:
         return 0.0
     return f0 / B
 
 
 @_jit
+def quasi_static_velocity(x, u, P, F):
+    """Overdamped rod: the force is affine in v, F(v) = F0 - B v; the balance gives v = F0 / B."""
+    m0 = membrane(0, x, u, P, F, 0.0)
+    m1 = membrane(1, x, u, P, F, 0.0)
+    return _balance_velocity(m0, m1, x[F[F_I_D]], P, F)
+
+
+@_jit
 def rhs(x, u, P, F, dx):
-    """Vector field dx = f(x, u): eqs (6), (10), (12)-(14). Writes into dx, returns nothing."""
+    """Vector field dx = f(x, u): eqs (6), (10), (12)-(14). Writes into dx, returns nothing.
+
+    Quasi-static inertia: the membranes are evaluated once, at v = 0 (what the charge and
+    Maxwell rates read does not depend on v; the balance velocity is ``_balance_velocity``)."""
     d = x[F[F_I_D]]
     if F[F_INERTIA] == InertiaKind.DYNAMIC:
         v = x[F[F_I_V]]
-    else:
-        v = quasi_static_velocity(x, u, P, F)
-    m0 = membrane(0, x, u, P, F, v)
-    m1 = membrane(1, x, u, P, F, v)
-    dx[F[F_I_D]] = v
-    if F[F_INERTIA] == InertiaKind.DYNAMIC:
-        fm = m0.force_up + m1.force_up
+        m0 = membrane(0, x, u, P, F, v)
+        m1 = membrane(1, x, u, P, F, v)
         ld = _load(d, v, P, F)
         # eq (6) (+ the leg's configuration-dependent inertia term)
-        dx[F[F_I_V]] = (fm + ld.force_n - ld.half_dm_dd * v * v) / ld.mass_kg
+        dx[F[F_I_V]] = (m0.force_up + m1.force_up + ld.force_n - ld.half_dm_dd * v * v) / ld.mass_kg
+    else:
+        m0 = membrane(0, x, u, P, F, 0.0)
+        m1 = membrane(1, x, u, P, F, 0.0)
+        v = _balance_velocity(m0, m1, d, P, F)
+    dx[F[F_I_D]] = v
     for k in range(2):
         mk = m0 if k == 0 else m1
         ixi = F[F_I_XI_TOP + k]
@@ -273,6 +300,70 @@ def rhs(x, u, P, F, dx):
         if iq >= 0:
             i_supply = (u[k] - mk.phi) / P[P_RS]  # series resistor: i = (Phi_in - Q/C)/R_s
             dx[iq] = i_supply - mk.i_leak  # eq (12): Q_dot = i - i_leak
+
+
+@nb.njit(inline="always", **MODEL_JIT)
+def _fd_column(x, u, P, F, f0, J, xp, fp, j):
+    """Column j of the Jacobian by a forward difference (xp == x on entry and on return)."""
+    h = max(1e-7 * abs(x[j]), 1e-11)
+    xp[j] = x[j] + h
+    rhs(xp, u, P, F, fp)
+    for i in range(x.shape[0]):
+        J[i, j] = (fp[i] - f0[i]) / h
+    xp[j] = x[j]
+
+
+@_jit
+def jacobian(x, u, P, F, f0, J, xp, fp):
+    """J = df/dx of ``rhs`` at x (f0 = rhs(x)) into J[n, n]; xp, fp: work [n].
+
+    The columns of d and v (read by every component) are forward differences (the step of
+    integrators.jacobian_fd_ws). Those of a membrane's own states, xi_k and q_k, are exact: they
+    reach only that membrane's rates and, through its force, dv/dt -- eqs (9), (10), (12), (15)
+    differentiated at the membranes of the base point (two membrane evaluations instead of four
+    rhs calls). Quasi-static inertia (v = F0/B depends on every state): all columns by differences.
+    Returns the number of rhs calls made."""
+    n = x.shape[0]
+    for j in range(n):
+        xp[j] = x[j]
+    iv = F[F_I_V]
+    if F[F_INERTIA] != InertiaKind.DYNAMIC:
+        for j in range(n):
+            _fd_column(x, u, P, F, f0, J, xp, fp, j)
+        return n
+    _fd_column(x, u, P, F, f0, J, xp, fp, F[F_I_D])
+    _fd_column(x, u, P, F, f0, J, xp, fp, iv)
+    v = x[iv]
+    mass = _load(x[F[F_I_D]], v, P, F).mass_kg
+    for k in range(2):
+        ixi = F[F_I_XI_TOP + k]
+        iq = F[F_I_Q_TOP + k]
+        if ixi < 0 and iq < 0:
+            continue
+        m = membrane(k, x, u, P, F, v)
+        dforce = 2.0 * math.pi * P[P_R_EFF] * m.H * m.sin_t  # d(force)/d(sigma), eq (7)
+        if k == 0:
+            dforce = -dforce
+        if ixi >= 0:  # lam_e = lam1 / xi
+            for i in range(n):
+                J[i, ixi] = 0.0
+            p, inv = _pow_pair(m.lam_e, P[P_AL3])
+            mu3 = P[P_MU3]
+            al3 = P[P_AL3]
+            xi = x[ixi]
+            J[iv, ixi] = dforce * (-mu3 * al3 * (p + inv) / xi) / mass
+            J[ixi, ixi] = (mu3 * (p - 0.5 * inv - 0.5) - mu3 * al3 * (p + 0.5 * inv)) / (3.0 * P[P_ETA1])
+        if iq >= 0:  # phi = q / C, E = phi / H
+            for i in range(n):
+                J[i, iq] = 0.0
+            dE = 1.0 / (m.C * m.H)
+            J[iv, iq] = dforce * (-2.0 * P[P_EPS] * m.E * dE) / mass
+            di_leak = 0.0
+            if F[F_ELECTRICAL] == ElectricalKind.RC_LEAK:
+                area = math.pi * (P[P_B] * P[P_B] - P[P_A] * P[P_A]) / m.cos_t
+                di_leak = P[P_GAMMA] * area * math.exp(m.E / P[P_EB]) * (1.0 + m.E / P[P_EB]) * dE
+            J[iq, iq] = -1.0 / (m.C * P[P_RS]) - di_leak
+    return 2
 
 
 @_jit

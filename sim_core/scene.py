@@ -28,7 +28,7 @@ from .params import parameter_specs
 from .waveforms import Waveform, apply_drive_overrides, drive_from_dict, drive_specs
 
 __all__ = ["Scene", "load_scene", "list_scenes", "build_scene", "config_dir", "initial_state", "override_specs",
-           "split_overrides"]
+           "split_overrides", "fill_derived"]
 
 _SCENE_KEYS = {"name", "description", "fidelity", "parameters", "drive", "duration_s", "dropped", "observables"}
 
@@ -83,6 +83,17 @@ class Scene:
         return self.state_labels.index(label)
 
 
+_N_BASE = layout.P_LAM_P_NEG_AL1  # the entries from the parameters; the derived ones follow
+
+
+def fill_derived(P: np.ndarray) -> np.ndarray:
+    """Fill the derived entries of packed parameters P (one row, or rows ``P[j]``) from the
+    others, in place: lam_p^-alpha1, lam_p^-alpha2 (sim_core.layout). Returns P."""
+    P[..., layout.P_LAM_P_NEG_AL1] = P[..., layout.P_LAM_P] ** -P[..., layout.P_AL1]
+    P[..., layout.P_LAM_P_NEG_AL2] = P[..., layout.P_LAM_P] ** -P[..., layout.P_AL2]
+    return P
+
+
 def _pack(params: ModelParams) -> tuple[np.ndarray, np.ndarray, tuple]:
     g, m, e, ld, leg, fid = (params.geometry, params.material, params.electrical, params.load, params.leg,
                              params.fidelity)
@@ -102,8 +113,9 @@ def _pack(params: ModelParams) -> tuple[np.ndarray, np.ndarray, tuple]:
         "m_body": leg.body_mass_kg + leg.thigh_mass_kg + leg.shank_mass_kg, "lever": leg.lever_arm_m,
         "q0": leg.knee_flexion_at_rest_rad, "b_knee": leg.knee_damping_n_m_s,
     }
-    for k, name in enumerate(model.P_NAMES):
+    for k, name in enumerate(model.P_NAMES[:_N_BASE]):
         P[k] = vals[name]
+    fill_derived(P)
     labels = ["d_m"]
     F = np.full(model.N_F, -1, dtype=np.int64)
     F[model.F_ELECTRICAL] = layout.code(ElectricalKind, fid.electrical)
