@@ -34,7 +34,7 @@ import numba as nb
 import numpy as np
 
 from . import health, model
-from .integrators import _lu_apply, _lu_factor_inplace, _workspace, tableau_arrays
+from .integrators import _workspace, tableau_arrays
 from .waveforms import wave_value
 
 __all__ = ["AdaptiveMethod", "ADAPTIVE_METHODS", "adaptive_arrays", "integrate", "H_MIN_REL"]
@@ -169,17 +169,19 @@ def _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, 
             x_new[q] = acc
             err[q] = e
         return calls
-    # Rosenbrock (KPP form): G = I/(h gamma) - J factorised once per attempt
+    # Rosenbrock (KPP form): G = I/(h gamma) - J inverted once per attempt (LU holds G^-1; each
+    # stage is then one matrix-vector product instead of a triangular solve with its divisions)
     for r in range(n):
         for q in range(n):
             LU[r, q] = -J[r, q]
         LU[r, r] += 1.0 / (h * gamma)
-    _lu_factor_inplace(LU, piv)
+    _invert_inplace(LU, piv)
+    inv_h = 1.0 / h
     for i in range(s):
         new_f = True
         if i == 0:
             for q in range(n):
-                K[0, q] = f_x[q]
+                xp[q] = f_x[q]
             new_f = False
         else:
             same = True  # a stage at the previous stage's point reuses its f (RODAS3's stage 2)
@@ -193,19 +195,23 @@ def _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, 
                 xs[q] = acc
             if same:
                 for q in range(n):
-                    K[i, q] = fp[q]
+                    xp[q] = fp[q]
                 new_f = False
         if new_f:
-            model.rhs(xs, u, P, F, K[i])
+            model.rhs(xs, u, P, F, xp)
             calls += 1
         for q in range(n):
-            fp[q] = K[i, q]  # the field at this stage point (for a following stage at the same point)
+            fp[q] = xp[q]  # the field at this stage point (for a following stage at the same point)
         for j in range(i):
-            cij = C[i, j] / h
+            cij = C[i, j] * inv_h
             if cij != 0.0:
                 for q in range(n):
-                    K[i, q] += cij * K[j, q]
-        _lu_apply(LU, piv, K[i])
+                    xp[q] += cij * K[j, q]
+        for r in range(n):  # K[i] = G^-1 (f + sum_j c_ij / h K[j])
+            acc = 0.0
+            for q in range(n):
+                acc += LU[r, q] * xp[q]
+            K[i, r] = acc
     for q in range(n):
         acc = x[q]
         e = 0.0
@@ -215,6 +221,44 @@ def _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, 
         x_new[q] = acc
         err[q] = e
     return calls
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def _invert_inplace(M, piv):
+    """M <- M^-1 by Gauss-Jordan elimination with partial pivoting, in place (the row swaps are
+    undone as column swaps of the inverse at the end); piv: int work [n]."""
+    n = M.shape[0]
+    for col in range(n):
+        p = col
+        big = abs(M[col, col])
+        for r in range(col + 1, n):
+            if abs(M[r, col]) > big:
+                big = abs(M[r, col])
+                p = r
+        piv[col] = p
+        if p != col:
+            for j in range(n):
+                tmp = M[col, j]
+                M[col, j] = M[p, j]
+                M[p, j] = tmp
+        d = 1.0 / M[col, col]
+        M[col, col] = 1.0
+        for j in range(n):
+            M[col, j] *= d
+        for r in range(n):
+            if r != col:
+                f = M[r, col]
+                if f != 0.0:
+                    M[r, col] = 0.0
+                    for j in range(n):
+                        M[r, j] -= f * M[col, j]
+    for col in range(n - 1, -1, -1):  # row swaps of the input are column swaps of the inverse
+        p = piv[col]
+        if p != col:
+            for r in range(n):
+                tmp = M[r, col]
+                M[r, col] = M[r, p]
+                M[r, p] = tmp
 
 
 @nb.njit(cache=True, error_model="numpy", inline="always")

@@ -317,11 +317,13 @@ def _fd_column(x, u, P, F, f0, J, xp, fp, j):
 def jacobian(x, u, P, F, f0, J, xp, fp):
     """J = df/dx of ``rhs`` at x (f0 = rhs(x)) into J[n, n]; xp, fp: work [n].
 
-    The columns of d and v (read by every component) are forward differences (the step of
-    integrators.jacobian_fd_ws). Those of a membrane's own states, xi_k and q_k, are exact: they
-    reach only that membrane's rates and, through its force, dv/dt -- eqs (9), (10), (12), (15)
-    differentiated at the membranes of the base point (two membrane evaluations instead of four
-    rhs calls). Quasi-static inertia (v = F0/B depends on every state): all columns by differences.
+    The column of d (read by every component) is a forward difference (the step of
+    integrators.jacobian_fd_ws). The others are exact: v enters dd/dt = v and, affinely (the
+    eta2 dashpots, the load's damping) plus the leg's -half_dm_dd v^2, dv/dt; a membrane's own
+    states, xi_k and q_k, reach only that membrane's rates and, through its force, dv/dt -- eqs
+    (6), (9), (10), (12), (15) differentiated at the membranes of the base point (two membrane
+    and two load evaluations instead of five rhs calls). Quasi-static inertia (v = F0/B depends
+    on every state): all columns by differences.
     Returns the number of rhs calls made."""
     n = x.shape[0]
     for j in range(n):
@@ -331,16 +333,28 @@ def jacobian(x, u, P, F, f0, J, xp, fp):
         for j in range(n):
             _fd_column(x, u, P, F, f0, J, xp, fp, j)
         return n
-    _fd_column(x, u, P, F, f0, J, xp, fp, F[F_I_D])
-    _fd_column(x, u, P, F, f0, J, xp, fp, iv)
+    i_d = F[F_I_D]
+    _fd_column(x, u, P, F, f0, J, xp, fp, i_d)
     v = x[iv]
-    mass = _load(x[F[F_I_D]], v, P, F).mass_kg
+    d = x[i_d]
+    ld = _load(d, v, P, F)
+    mass = ld.mass_kg
+    # the v column: dd/dt = v; dv/dt through the eta2 dashpots, the load's damping (affine in v)
+    # and the leg's -half_dm_dd v^2; the membranes' charge and Maxwell rates do not read v
+    for i in range(n):
+        J[i, iv] = 0.0
+    J[i_d, iv] = 1.0
+    dload = _load(d, v + 1.0, P, F).force_n - ld.force_n
+    m0 = membrane(0, x, u, P, F, v)
+    m1 = membrane(1, x, u, P, F, v)
+    J[iv, iv] = (_force_per_velocity(0, m0, P, F) + _force_per_velocity(1, m1, P, F) + dload
+                 - 2.0 * ld.half_dm_dd * v) / mass
     for k in range(2):
         ixi = F[F_I_XI_TOP + k]
         iq = F[F_I_Q_TOP + k]
         if ixi < 0 and iq < 0:
             continue
-        m = membrane(k, x, u, P, F, v)
+        m = m0 if k == 0 else m1
         dforce = 2.0 * math.pi * P[P_R_EFF] * m.H * m.sin_t  # d(force)/d(sigma), eq (7)
         if k == 0:
             dforce = -dforce
@@ -363,7 +377,7 @@ def jacobian(x, u, P, F, f0, J, xp, fp):
                 area = math.pi * (P[P_B] * P[P_B] - P[P_A] * P[P_A]) / m.cos_t
                 di_leak = P[P_GAMMA] * area * math.exp(m.E / P[P_EB]) * (1.0 + m.E / P[P_EB]) * dE
             J[iq, iq] = -1.0 / (m.C * P[P_RS]) - di_leak
-    return 2
+    return 1
 
 
 @_jit

@@ -7,6 +7,7 @@ the same outputs at the requested times.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -109,6 +110,12 @@ def segments(drive: Waveform, t_end: float, hold_dt_s: float | None = None, t0: 
     return np.array(bounds, dtype=float), np.array(U, dtype=float).reshape(-1, 2)
 
 
+@functools.lru_cache(maxsize=None)
+def _adaptive_tableau(solver: str):
+    """adaptive.adaptive_arrays of a registered method, packed once (read-only for the kernels)."""
+    return adaptive.adaptive_arrays(adaptive.ADAPTIVE_METHODS[solver])
+
+
 def _simulate_adaptive(scene, solver, sample_dt, duration, drive, x0, rtol, atol, t0=0.0):
     if scene.algebraic:
         raise ValueError(f"solver: {solver!r} is adaptive; the algebraic scene {scene.name!r} has no ODE "
@@ -117,7 +124,7 @@ def _simulate_adaptive(scene, solver, sample_dt, duration, drive, x0, rtol, atol
         raise ValueError(f"rtol: {rtol!r} must be a positive number")
     atol_v = default_atol(scene, rtol) if atol is None else np.broadcast_to(np.asarray(atol, dtype=float),
                                                                             (scene.n_states,)).copy()
-    if not np.all(np.isfinite(atol_v) & (atol_v > 0)):
+    if atol is not None and not np.all(np.isfinite(atol_v) & (atol_v > 0)):
         raise ValueError(f"atol: {atol!r} must be positive numbers (one, or one per state)")
     n_out = int(round(duration / sample_dt))
     t_out = t0 + np.arange(n_out + 1) * sample_dt
@@ -130,12 +137,13 @@ def _simulate_adaptive(scene, solver, sample_dt, duration, drive, x0, rtol, atol
     ev = np.empty(health.N_EVENTS)
     stats = np.zeros(6)
     x_final = np.empty(scene.n_states)
-    tab = adaptive.adaptive_arrays(adaptive.ADAPTIVE_METHODS[solver])
+    tab = _adaptive_tableau(solver)
     x_start = scene.x0 if x0 is None else np.asarray(x0, dtype=float)
     n = adaptive.integrate(*tab, np.ascontiguousarray(x_start, dtype=float), scene.P, scene.F, bounds, U, t_out, Y,
                            rtol, atol_v, min(1e-4, duration), ev, stats, x_final)
     events = [(health.EVENT_NAMES[k], float(ev[k])) for k in range(health.N_EVENTS) if not math.isnan(ev[k])]
-    run = Run(scene.name, solver, t_out[:n].copy(), {name: Y[:n, k].copy() for k, name in enumerate(model.OUT_NAMES)},
+    # one transposing copy; each output is a row of it (the per-output copies were a third of a short run's cost)
+    run = Run(scene.name, solver, t_out[:n].copy(), dict(zip(model.OUT_NAMES, np.ascontiguousarray(Y[:n].T))),
               events, x_final, _series_resistance(scene))
     run.stats = {"accepted": int(stats[0]), "rejected": int(stats[1]), "nfev": int(stats[2]),
                  "njev": int(stats[3]), "h_min": float(stats[4]), "h_max": float(stats[5])}

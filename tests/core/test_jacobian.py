@@ -53,7 +53,7 @@ def test_jacobian_matches_forward_differences(name, overrides):
         j_fd, j_an, xp, fp = np.empty((n, n)), np.full((n, n), np.nan), np.empty(n), np.empty(n)
         integrators.jacobian_fd_ws(x, u, scene.P, scene.F, f0, j_fd, xp, fp)
         calls = model.jacobian(x, u, scene.P, scene.F, f0, j_an, xp, fp)
-        assert calls == (2 if scene.F[model.F_I_V] >= 0 else n)
+        assert calls == (1 if scene.F[model.F_I_V] >= 0 else n)
         assert np.all(np.isfinite(j_an))
         # in state scales, so that entries of d, v, q and xi are comparable
         a, b = j_an * s[None, :] / s[:, None], j_fd * s[None, :] / s[:, None]
