@@ -140,15 +140,35 @@ def adaptive_arrays(method: AdaptiveMethod):
             float(min(method.order, method.error_order) + 1))
 
 
+def stage_times(method: AdaptiveMethod):
+    """(alpha[s], gamma_i[s]): the time of each stage, t + alpha_i h, and, for Rosenbrock methods,
+    the weight of h df/dt in its equation (KPP's ros_Alpha, ros_Gamma), derived from the
+    tableau: with Gamma = (diag(1/gamma) - C)^-1 (the untransformed gamma_ij), alpha_i = the row
+    sums of A Gamma and gamma_i those of Gamma (explicit: alpha_i = sum_j a_ij, no df/dt)."""
+    kind, A, w, C, gamma = tableau_arrays(method)
+    s = len(w)
+    if kind == 0:
+        return A.sum(axis=1), np.zeros(s)
+    G = np.linalg.inv(np.diag(np.full(s, 1.0 / gamma)) - C)
+    return (A @ G).sum(axis=1), G.sum(axis=1)
+
+
 _jit = nb.njit(cache=True, error_model="numpy")
 
 
 @nb.njit(cache=True, error_model="numpy", inline="always")
-def _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, xs, J, LU, piv, xp, fp):
-    """One attempted step from x (f_x = f(x, u)); x_new, err filled. Returns rhs calls."""
+def _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, xs, J, LU, piv, xp, fp,
+              wp, t, alpha, gam_i, f_t, u_st):
+    """One attempted step from x (f_x = f(x, u)); x_new, err filled. Returns rhs calls.
+
+    Time-dependent input when wp[0] >= 0 (a packed waveform, ``stage_times``' alpha, gam_i):
+    stage i sees the input at t + alpha_i h (into u_st) and, for Rosenbrock methods, the term
+    h gamma_i df/dt (f_t: df/dt at (t, x)); wp[0] < 0: the input u held over the step."""
     n = x.shape[0]
     s = w.shape[0]
     calls = 0
+    timed = wp[0] >= 0.0
+    ui = u
     if kind == 0:
         for q in range(n):
             K[0, q] = f_x[q]
@@ -158,7 +178,10 @@ def _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, 
                 for j in range(i):
                     acc += h * A[i, j] * K[j, q]
                 xs[q] = acc
-            model.rhs(xs, u, P, F, K[i])
+            if timed:
+                wave_value(wp, t + alpha[i] * h, u_st)
+                ui = u_st
+            model.rhs(xs, ui, P, F, K[i])
             calls += 1
         for q in range(n):
             acc = x[q]
@@ -184,7 +207,7 @@ def _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, 
                 xp[q] = f_x[q]
             new_f = False
         else:
-            same = True  # a stage at the previous stage's point reuses its f (RODAS3's stage 2)
+            same = alpha[i] == alpha[i - 1]  # a stage at the previous stage's point reuses its f (RODAS3's 2nd)
             for j in range(i):
                 if A[i, j] != A[i - 1, j]:
                     same = False
@@ -198,7 +221,10 @@ def _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, 
                     xp[q] = fp[q]
                 new_f = False
         if new_f:
-            model.rhs(xs, u, P, F, xp)
+            if timed:
+                wave_value(wp, t + alpha[i] * h, u_st)
+                ui = u_st
+            model.rhs(xs, ui, P, F, xp)
             calls += 1
         for q in range(n):
             fp[q] = xp[q]  # the field at this stage point (for a following stage at the same point)
@@ -207,7 +233,10 @@ def _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, 
             if cij != 0.0:
                 for q in range(n):
                     xp[q] += cij * K[j, q]
-        for r in range(n):  # K[i] = G^-1 (f + sum_j c_ij / h K[j])
+        if timed and gam_i[i] != 0.0:
+            for q in range(n):
+                xp[q] += h * gam_i[i] * f_t[q]
+        for r in range(n):  # K[i] = G^-1 (f + sum_j c_ij / h K[j] + h gamma_i df/dt)
             acc = 0.0
             for q in range(n):
                 acc += LU[r, q] * xp[q]
@@ -303,6 +332,10 @@ def integrate(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, bounds, U, t_out, Y
     f_new = np.empty(n)
     err = np.empty(n)
     xo = np.empty(n)
+    held = np.full(1, -1.0)  # the input is held over each segment (no stage times)
+    alpha = np.zeros(s)
+    f_t = np.zeros(n)
+    u_st = np.empty(2)
     j_out = 0
     n_out = t_out.shape[0]
     h = h_first
@@ -329,7 +362,7 @@ def integrate(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, bounds, U, t_out, Y
                 stats[3] += 1
                 have_j = True
             stats[2] += _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, xs, J, LU, piv,
-                                  xp, fp)
+                                  xp, fp, held, t, alpha, alpha, f_t, u_st)
             acc = 0.0
             for q in range(n):
                 sc = atol[q] + rtol * max(abs(x[q]), abs(x_new[q]))
@@ -398,12 +431,16 @@ def fixed_steps(kind, A, w, E, C, gamma, fsal, qexp, x0, u, P, F, h, n_steps, er
     x = x0.copy()
     x_new = np.empty(n)
     f_x = np.empty(n)
+    held = np.full(1, -1.0)
+    alpha = np.zeros(w.shape[0])
+    f_t = np.zeros(n)
+    u_st = np.empty(2)
     for _ in range(n_steps):
         model.rhs(x, u, P, F, f_x)
         if kind == 2:
             model.jacobian(x, u, P, F, f_x, J, ws[3], ws[4])
         _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err_out, ws[0], ws[1], J, ws[5], ws[6],
-                  ws[3], ws[4])
+                  ws[3], ws[4], held, 0.0, alpha, alpha, f_t, u_st)
         for q in range(n):
             x[q] = x_new[q]
     return x
@@ -443,17 +480,20 @@ def _next_break(wp, t, t_max):
 
 
 @_jit
-def cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, wp, n_cycles, steps_per_cycle, rtol, atol, res):
-    """kernels.BATCH_NAMES metrics of the last of n_cycles under wp, integrated adaptively
-    (restarted at every held-input segment: a square's edges; a sine held at its value at each
-    grid point, the fixed batch's zero-order hold, so both integrate the same input: a coarser
-    1/(200 f) hold put current spikes of +30 % into the sine rows' peak current) and sampled
-    by Hermite interpolation on the same grid of steps_per_cycle points per cycle as the
-    fixed-step batch (trapezoids there; an input switch at a grid point closes the interval on its
-    left limit). In the sampled last cycle a step spans at most SAMPLE_STRIDE grid intervals (a
-    cubic Hermite sample of a long Rosenbrock step misses the fast velocity transients that
-    W_out = int c v^2 sums). res[10] = 0 on a fatal event
-    (then NaN metrics)."""
+def cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, wp, n_cycles, steps_per_cycle, rtol, atol, res,
+                  alpha, gam_i):
+    """kernels.BATCH_NAMES metrics of the last of n_cycles under wp, integrated adaptively and
+    sampled by Hermite interpolation on the same grid of steps_per_cycle points per cycle as the
+    fixed-step batch (trapezoids there). A square drive is integrated segment by segment between
+    its switching edges (an input switch at a grid point closes the interval on its left limit).
+    A sine drive is a smooth input: each stage sees it at its own time (``stage_times`` alpha,
+    gam_i: t + alpha_i h, and h gamma_i df/dt for the Rosenbrock methods, df/dt by a forward
+    difference in time), steps land on the half-wave's kinks (every half period), and the
+    step is free between them -- not held at every grid point (the fixed batch's zero-order hold;
+    a 1/(f spc) hold makes the step no longer than the grid, a coarser one puts current spikes
+    into the peak current). In the sampled last cycle a step spans at most SAMPLE_STRIDE grid
+    intervals (a cubic Hermite sample of a long Rosenbrock step misses the fast velocity
+    transients that W_out = int c v^2 sums). res[10] = 0 on a fatal event (then NaN metrics)."""
     n = x0.shape[0]
     s = w.shape[0]
     f = wp[2]
@@ -485,10 +525,16 @@ def cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, wp, n_cycles, s
     f_new = np.empty(n)
     err = np.empty(n)
     xo = np.empty(n)
-    y = np.empty(model.N_OUT)
-    y_left = np.empty(model.N_OUT)
+    y = np.zeros(model.N_OUT)  # cycle_observables fills the entries read below
+    y_left = np.zeros(model.N_OUT)
     u = np.empty(2)
     u_prev = np.zeros(2)
+    u_seg_prev = np.zeros(2)  # the previous segment's level (a square's edge: the left limit)
+    u_st = np.empty(2)
+    f_t = np.zeros(n)
+    held = np.full(1, -1.0)
+    sine = int(wp[0]) == 1 or int(wp[0]) == 2
+    dt_ft = 1e-6 / f  # the forward difference of the input in time
     j_grid = first
     prev_pw = 0.0
     prev_prec = 0.0
@@ -499,10 +545,12 @@ def cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, wp, n_cycles, s
     seg_start = True
     t_first = first * hg
     while t < t_end:
-        t1 = _next_break(wp, t, t_end)
-        sine = int(wp[0]) == 1 or int(wp[0]) == 2
-        if sine:  # held at its grid value as in the fixed batch (a coarser hold makes current spikes)
-            t1 = min(t1, (math.floor(t / hg + 1e-9) + 1.0) * hg)
+        if sine:  # a smooth input: only the half-wave's kinks (every half period) are segment ends
+            t1 = t_end
+            if int(wp[0]) == 1:
+                t1 = min(t_end, (math.floor(2.0 * f * t + 1e-9) + 1.0) / (2.0 * f))
+        else:
+            t1 = _next_break(wp, t, t_end)
         if t >= t_first - 1e-9 * hg:  # the sampled cycle: land every SAMPLE_STRIDE grid points (Hermite between)
             t1 = min(t1, (math.floor(t / (SAMPLE_STRIDE * hg) + 1e-9) + 1.0) * SAMPLE_STRIDE * hg)
         elif t1 > t_first:
@@ -520,8 +568,18 @@ def cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, wp, n_cycles, s
                 land = True
             if kind == 2 and not have_j:
                 model.jacobian(x, u, P, F, f_x, J, xp, fp)
+                if sine:  # df/dt at (t, x): the input's rate through the vector field
+                    wave_value(wp, t + dt_ft, u_st)
+                    model.rhs(x, u_st, P, F, f_t)
+                    for q in range(n):
+                        f_t[q] = (f_t[q] - f_x[q]) / dt_ft
                 have_j = True
-            _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, xs, J, LU, piv, xp, fp)
+            if sine:
+                _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, xs, J, LU, piv, xp, fp,
+                          wp, t, alpha, gam_i, f_t, u_st)
+            else:
+                _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, xs, J, LU, piv, xp, fp,
+                          held, t, alpha, gam_i, f_t, u_st)
             acc = 0.0
             for q in range(n):
                 sc = atol[q] + rtol * max(abs(x[q]), abs(x_new[q]))
@@ -536,7 +594,11 @@ def cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, wp, n_cycles, s
                     return
                 continue
             t_new = t1 if land else t + h
-            if fsal and kind == 0:
+            u_prev[0] = u[0]  # the input over the step start (the left limit of a square's edge)
+            u_prev[1] = u[1]
+            if sine:
+                wave_value(wp, t_new, u)  # the input at the step end: f(x+) is the next step's f(x)
+            if fsal and kind == 0 and not sine:
                 for q in range(n):
                     f_new[q] = K[s - 1, q]
             else:
@@ -556,19 +618,26 @@ def cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, wp, n_cycles, s
                     break
                 theta = min(max((tg - t) / h, 0.0), 1.0)
                 _hermite(x, f_x, x_new, f_new, h, theta, xo)
-                model.outputs(xo, u, P, F, y)
-                p_top = u[0] * y[model.O_CURRENT_TOP_A]
-                p_bot = u[1] * y[model.O_CURRENT_BOTTOM_A]
+                ug = u
+                if sine:
+                    wave_value(wp, tg, u_st)
+                    ug = u_st
+                else:
+                    ug = u_prev  # the square's level over this step
+                model.cycle_observables(xo, ug, P, F, y)
+                p_top = ug[0] * y[model.O_CURRENT_TOP_A]
+                p_bot = ug[1] * y[model.O_CURRENT_BOTTOM_A]
                 pw = max(p_top, 0.0) + max(p_bot, 0.0)
                 prec = p_top + p_bot
                 pl = y[model.O_P_LOAD_W]
-                passive = u[0] == 0.0 and u[1] == 0.0
+                passive = ug[0] == 0.0 and ug[1] == 0.0
                 if j_grid > first:
                     pw_end, prec_end = pw, prec
-                    if seg_start and theta == 0.0 and (u[0] != u_prev[0] or u[1] != u_prev[1]):
-                        model.outputs(xo, u_prev, P, F, y_left)  # the interval ends on its left limit
-                        lt = u_prev[0] * y_left[model.O_CURRENT_TOP_A]
-                        lb = u_prev[1] * y_left[model.O_CURRENT_BOTTOM_A]
+                    if (not sine and seg_start and theta == 0.0
+                            and (ug[0] != u_seg_prev[0] or ug[1] != u_seg_prev[1])):
+                        model.cycle_observables(xo, u_seg_prev, P, F, y_left)  # the interval ends on its left limit
+                        lt = u_seg_prev[0] * y_left[model.O_CURRENT_TOP_A]
+                        lb = u_seg_prev[1] * y_left[model.O_CURRENT_BOTTOM_A]
                         pw_end = max(lt, 0.0) + max(lb, 0.0)
                         prec_end = lt + lb
                     res[0] += 0.5 * hg * (pl + prev_pl)
@@ -597,8 +666,8 @@ def cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, wp, n_cycles, s
             h *= min(5.0, max(0.2, 0.9 * max(en, 1e-10) ** (-1.0 / qexp)))
             if land:
                 break
-        u_prev[0] = u[0]
-        u_prev[1] = u[1]
+        u_seg_prev[0] = u_prev[0]
+        u_seg_prev[1] = u_prev[1]
     res[4] = res[5] - res[6]
     res[7] = es_max - es_min
     res[8] = ek_max - ek_min
@@ -606,8 +675,10 @@ def cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, wp, n_cycles, s
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
-def run_batch(kind, A, w, E, C, gamma, fsal, qexp, X0, PP, F, WP, n_cycles, steps_per_cycle, rtol, ATOL, RES):
-    """RES[j] = last-cycle metrics (kernels.BATCH_NAMES) of scenario j, adaptive."""
+def run_batch(kind, A, w, E, C, gamma, fsal, qexp, X0, PP, F, WP, n_cycles, steps_per_cycle, rtol, ATOL, RES,
+              alpha, gam_i):
+    """RES[j] = last-cycle metrics (kernels.BATCH_NAMES) of scenario j, adaptive (alpha, gam_i:
+    ``stage_times`` of the method)."""
     for j in nb.prange(PP.shape[0]):
         cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, X0[j], PP[j], F, WP[j], n_cycles, steps_per_cycle, rtol,
-                      ATOL, RES[j])
+                      ATOL, RES[j], alpha, gam_i)

@@ -188,8 +188,8 @@ def _cycle_metrics(kind, A, w, C, gamma, x0, P, F, wp, n_cycles, steps_per_cycle
     x = x0.copy()
     xn = np.empty_like(x)
     u = np.empty(2)
-    y = np.empty(model.N_OUT)
-    y_left = np.empty(model.N_OUT)
+    y = np.zeros(model.N_OUT)  # cycle_observables fills the entries read below, the rest stay 0
+    y_left = np.zeros(model.N_OUT)
     u_held = np.zeros(2)
     hist = np.zeros(health.HIST_SIZE)
     flags = np.zeros(health.N_EVENTS, dtype=np.int64)
@@ -212,7 +212,7 @@ def _cycle_metrics(kind, A, w, C, gamma, x0, P, F, wp, n_cycles, steps_per_cycle
         t = n * h
         wave_value(wp, t, u)
         if n >= first:
-            model.outputs(x, u, P, F, y)
+            model.cycle_observables(x, u, P, F, y)
             if not _all_finite(y):
                 for k in range(res.shape[0]):
                     res[k] = np.nan
@@ -229,7 +229,7 @@ def _cycle_metrics(kind, A, w, C, gamma, x0, P, F, wp, n_cycles, steps_per_cycle
                 if u[0] != u_held[0] or u[1] != u_held[1]:
                     # the input switched at t: the interval ends on its left limit (same state,
                     # previous input), else E_in counts h * Phi^2 / (2 R_s) per edge never drawn
-                    model.outputs(x, u_held, P, F, y_left)
+                    model.cycle_observables(x, u_held, P, F, y_left)
                     lt = u_held[0] * y_left[model.O_CURRENT_TOP_A]
                     lb = u_held[1] * y_left[model.O_CURRENT_BOTTOM_A]
                     pw_end = max(lt, 0.0) + max(lb, 0.0)

@@ -35,7 +35,7 @@ from .layout import (  # noqa: F401  (model.P_*, model.F_* stay the public names
 __all__ = [
     "P_NAMES", "F_NAMES", "N_P", "N_F", "OUT_NAMES", "N_OUT", "MEMBRANE_FIELDS", "N_MB", "Membrane", "EPS0",
     "rhs", "outputs", "membrane", "membrane_health", "membrane_forces_v", "static_force", "stiffness",
-    "quasi_static_velocity", "jacobian",
+    "quasi_static_velocity", "jacobian", "cycle_observables",
 ]
 
 EPS0 = 8.8541878128e-12
@@ -103,14 +103,18 @@ def _ogden_stress(lam1, P):
     return P[P_MU1] * (p1 - P[P_LAM_P_NEG_AL1] / p1) + P[P_MU2] * (p2 - P[P_LAM_P_NEG_AL2] / p2)
 
 
-@_jit
-def _ogden_energy_density(lam1, lam2, P):
-    """Strain energy density [J/m^3], eq (23) with the Ogden exponents alpha_p (not 2 and 4)."""
-    l3 = 1.0 / (lam1 * lam2)
-    w = 0.0
-    for mu, al in ((P[P_MU1], P[P_AL1]), (P[P_MU2], P[P_AL2])):
-        w += mu / al * (lam1 ** al + lam2 ** al + l3 ** al - 3.0)
-    return w
+@_jit_inline
+def _ogden_energy_density(lam1, P):
+    """Strain energy density [J/m^3], eq (23) with the Ogden exponents alpha_p (not 2 and 4),
+    lambda2 = lam_p, lambda3 = 1/(lam1 lam_p): the powers as in ``_ogden_stress``."""
+    l1 = math.log(lam1)
+    p1 = math.exp(P[P_AL1] * l1)
+    p2 = math.exp(P[P_AL2] * l1)
+    r = 1.0 / (p1 * p2)
+    n1 = P[P_LAM_P_NEG_AL1]
+    n2 = P[P_LAM_P_NEG_AL2]
+    return (P[P_MU1] / P[P_AL1] * (p1 + 1.0 / n1 + n1 * p2 * r - 3.0)
+            + P[P_MU2] / P[P_AL2] * (p2 + 1.0 / n2 + n2 * p1 * r - 3.0))
 
 
 @_jit_inline
@@ -423,7 +427,7 @@ def outputs(x, u, P, F, y):
         E = out_m[k, MB_E]
         C = out_m[k, MB_C]
         i_leak = out_m[k, MB_I_LEAK]
-        es += vol * _ogden_energy_density(lam1, P[P_LAM_P], P)  # eq (22)
+        es += vol * _ogden_energy_density(lam1, P)  # eq (22)
         lam_dot_rel = dlam * v / lam1
         if F[F_I_XI_TOP + k] >= 0:
             ixi = F[F_I_XI_TOP + k]
@@ -474,3 +478,25 @@ def outputs(x, u, P, F, y):
     y[O_KNEE_VELOCITY_RAD_PER_S] = lo.joint_rad_per_s
     y[O_KNEE_TORQUE_NM] = lo.joint_torque_nm
     y[O_STIFFNESS_N_PER_M] = stiffness(x, u, P, F)
+
+
+@_jit
+def cycle_observables(x, u, P, F, y):
+    """The outputs the batch energetics read (kernels.BATCH_NAMES), into their OUT_NAMES slots
+    of y[N_OUT] (the others are left as they are): stroke, velocity, the two supply currents,
+    p_load_w, strain and kinetic energy. The same formulas as ``outputs``, without the power
+    flows and the stiffness that the batch does not sum (a third of the cost of ``outputs``)."""
+    d = x[F[F_I_D]]
+    v = x[F[F_I_V]] if F[F_INERTIA] == InertiaKind.DYNAMIC else quasi_static_velocity(x, u, P, F)
+    vol = math.pi * (P[P_B] ** 2 - P[P_A] ** 2) * P[P_H0] / P[P_LAM_P] ** 2  # eq (24)
+    es = 0.0
+    for k in range(2):
+        m = membrane(k, x, u, P, F, v)
+        es += vol * _ogden_energy_density(m.lam1, P)  # eq (22)
+        y[O_CURRENT_TOP_A + k] = (u[k] - m.phi) / P[P_RS] if F[F_I_Q_TOP + k] >= 0 else m.i_leak
+    ld = _load(d, v, P, F)
+    y[O_STROKE_M] = d
+    y[O_VELOCITY_M_PER_S] = v
+    y[O_P_LOAD_W] = ld.power_w
+    y[O_STRAIN_ENERGY_J] = es
+    y[O_KINETIC_ENERGY_J] = 0.5 * ld.mass_kg * v * v if F[F_INERTIA] == InertiaKind.DYNAMIC else 0.0

@@ -254,8 +254,10 @@ def run_batch(scene: Scene, P_rows: np.ndarray, waves: list[Waveform], solver: s
             raise ValueError(f"rtol: {rtol!r} must be a positive number")
         atol_v = default_atol(scene, r) if atol is None else np.broadcast_to(np.asarray(atol, dtype=float),
                                                                              (scene.n_states,)).copy()
-        tab = adaptive.adaptive_arrays(adaptive.ADAPTIVE_METHODS[solver])
-        adaptive.run_batch(*tab, X0, P_rows, scene.F, WP, int(n_cycles), int(steps_per_cycle), r, atol_v, RES)
+        tab = _adaptive_tableau(solver)
+        alpha, gam_i = adaptive.stage_times(adaptive.ADAPTIVE_METHODS[solver])
+        adaptive.run_batch(*tab, X0, P_rows, scene.F, WP, int(n_cycles), int(steps_per_cycle), r, atol_v, RES, alpha,
+                           gam_i)
         return RES
     kind, A, w, C, gamma = tableau_arrays(METHODS[solver])
     kernels.run_batch(kind, A, w, C, gamma, X0, P_rows, scene.F, WP, int(n_cycles), int(steps_per_cycle),

@@ -168,3 +168,19 @@ def test_batch_switches_with_one_argument(name):
             assert got[ist] == 1.0
             assert abs(got[iw] - fine[iw]) <= 0.01 * abs(fine[iw]), (f, wave.kind, got[iw], fine[iw])
             assert abs(got[isd] - fine[isd]) <= 0.01 * fine[isd]
+
+
+def test_stage_times_are_the_published_ones():
+    """stage_times derives each stage's time and df/dt weight from the transformed tableau; for
+    RODAS3 and RODAS4 they are the published ros_Alpha / ros_Gamma (KPP, Hairer & Wanner)."""
+    from sim_core.adaptive import stage_times
+
+    alpha, gam = stage_times(ADAPTIVE_METHODS["rodas3"])
+    np.testing.assert_allclose(alpha, [0.0, 0.0, 1.0, 1.0], atol=1e-14)
+    np.testing.assert_allclose(gam, [0.5, 1.5, 0.0, 0.0], atol=1e-14)
+    alpha, gam = stage_times(ADAPTIVE_METHODS["rodas4"])
+    np.testing.assert_allclose(alpha, [0.0, 0.386, 0.21, 0.63, 1.0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(gam, [0.25, -0.1043, 0.1035, -0.0362, 0.0, 0.0], atol=1e-12)
+    alpha, gam = stage_times(ADAPTIVE_METHODS["dp54"])
+    np.testing.assert_allclose(alpha, [0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1, 1], atol=1e-14)
+    assert not gam.any()
