@@ -90,7 +90,7 @@ _jit = nb.njit(**MODEL_JIT)
 _jit_inline = nb.njit(inline="always", **MODEL_JIT)
 
 
-@_jit_inline
+@_jit
 def _ogden_stress(lam1, P):
     """Hyperelastic radial stress [Pa], first two terms of eq (9) with lambda2 = lam_p, lambda3 =
     1/(lam1 lam_p).
@@ -117,7 +117,7 @@ def _ogden_energy_density(lam1, P):
             + P[P_MU2] / P[P_AL2] * (p2 + 1.0 / n2 + n2 * p1 * r - 3.0))
 
 
-@_jit_inline
+@_jit
 def _pow_pair(lam_e, al):
     """(lam_e^al, lam_e^-al), with a multiply for the paper's alpha3 = 2."""
     if al == 2.0:
@@ -127,7 +127,7 @@ def _pow_pair(lam_e, al):
     return p, 1.0 / p
 
 
-@_jit_inline
+@_jit
 def _maxwell_stress(lam_e, P):
     """Maxwell spring radial stress [Pa], eq (9) 4th term with lambda2^e = 1."""
     p, inv = _pow_pair(lam_e, P[P_AL3])
@@ -140,7 +140,7 @@ def _maxwell_energy_density(lam_e, P):
     return P[P_MU3] / P[P_AL3] * (p + 1.0 + inv - 3.0)
 
 
-@_jit_inline
+@_jit
 def _xi_rate(xi, lam_e, P):
     """Dashpot stretch rate, eq (10) with lambda2^e = 1 (eq 11 dropped, see MODEL.md)."""
     p, inv = _pow_pair(lam_e, P[P_AL3])
@@ -148,7 +148,7 @@ def _xi_rate(xi, lam_e, P):
     return xi / (3.0 * P[P_ETA1]) * (mu3 * (p - inv) - 0.5 * mu3 * (1.0 - inv))
 
 
-@_jit_inline
+@_jit
 def _kinematics(s, d, P):
     """Eqs (1)-(5), slant-length form. Returns lam1, dlam1_dd, sin_theta, cos_theta, H."""
     w = P[P_B] - P[P_A]
@@ -160,7 +160,7 @@ def _kinematics(s, d, P):
     return lam1, dlam, z / ell, w / ell, H
 
 
-@_jit_inline
+@_jit
 def _capacitance(lam1, cos_t, H, P, F):
     if F[F_CAPACITANCE] == CapacitanceKind.CONSTANT:
         return P[P_C0]
