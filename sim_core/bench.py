@@ -70,14 +70,17 @@ SCENES_QUICK = ("bare", "mass_dashpot", "leg_energy_recovery")
 # (full scene, label, overrides or a scene name) -- what each reduced scene drops
 REDUCTIONS = (
     ("bare", "quasi_static scene", "quasi_static"),
+    ("bare", "inertia=quasi_static", {"fidelity.inertia": "quasi_static"}),
     ("bare", "electrical=ideal", {"fidelity.electrical": "ideal"}),
     ("bare", "electrical=rc", {"fidelity.electrical": "rc"}),
     ("bare", "material=elastic", {"fidelity.material": "elastic"}),
     ("bare", "material=viscous", {"fidelity.material": "viscous"}),
     ("bare", "capacitance=deforming (adds physics)", {"fidelity.capacitance": "deforming"}),
+    ("mass_dashpot", "inertia=quasi_static", {"fidelity.inertia": "quasi_static"}),
     ("mass_dashpot", "electrical=ideal", {"fidelity.electrical": "ideal"}),
     ("mass_dashpot", "material=elastic", {"fidelity.material": "elastic"}),
     ("mass_dashpot", "material=viscous", {"fidelity.material": "viscous"}),
+    ("leg_energy_recovery", "inertia=quasi_static", {"fidelity.inertia": "quasi_static"}),
     ("leg_energy_recovery", "electrical=ideal", {"fidelity.electrical": "ideal"}),
     ("leg_energy_recovery", "electrical=rc", {"fidelity.electrical": "rc"}),
     ("leg_energy_recovery", "material=elastic", {"fidelity.material": "elastic"}),
@@ -85,7 +88,8 @@ REDUCTIONS = (
     ("leg_energy_recovery", "electrical=ideal,material=elastic",
      {"fidelity.electrical": "ideal", "fidelity.material": "elastic"}),
 )
-REDUCTIONS_QUICK = ("quasi_static scene", "electrical=ideal", "material=elastic", "electrical=ideal,material=elastic")
+REDUCTIONS_QUICK = ("quasi_static scene", "inertia=quasi_static", "electrical=ideal", "material=elastic",
+                    "electrical=ideal,material=elastic")
 REDUCED_SOLVER = ("ros2", JAC_REUSE)
 REDUCED_DT = 1e-3
 SWEEP_N = 30
@@ -611,6 +615,18 @@ def adaptive_speedups(rows) -> dict:
     return out
 
 
+def _matched_reduction(rows, r) -> dict:
+    """A reduced scene against its full scene at matched stroke error: the full scene's cost on
+    its own work-precision curve (the same method's tolerance sweep in ``bench_rows``) at the
+    error the reduction makes, over the reduction's cost. 'above_range': the reduction's error
+    exceeds the full scene's loosest run, whose cost is then used (the full scene is cheaper
+    still at the reduction's error, so the ratio is an upper bound)."""
+    cost, status = _lsoda_cost_at(rows, r.scene, r.stroke_error_rel, solver=r.solver)
+    ok = status in ("matched", "above_range") and r.wall_s_per_sim_s > 0 and r.stable
+    return {"speedup_vs_full_matched_error": cost / r.wall_s_per_sim_s if ok else float("nan"),
+            "matched_error_status": status}
+
+
 def summarize(rows, sw, extra) -> dict:
     scene = "leg_energy_recovery"
     at_1ms = [r for r in rows if r.kind == "fixed" and r.scene == scene and r.dt_s == 1e-3]
@@ -670,7 +686,8 @@ def summarize(rows, sw, extra) -> dict:
         f"{r.scene}:{r.variant}": {"solver": r.solver, "rtol": r.rtol, "speedup_vs_full": r.speedup_vs_full,
                                    "stroke_error_rel_vs_full": r.stroke_error_rel,
                                    "energy_error_rel_vs_full": r.energy_error_rel,
-                                   "energy_observable": r.energy_observable, "nfev": r.nfev}
+                                   "energy_observable": r.energy_observable, "nfev": r.nfev,
+                                   **_matched_reduction(rows, r)}
         for r in rows if r.kind == "reduced_adaptive" and r.variant != "full"}
     best_red = max((v for k, v in reduced.items() if "adds physics" not in k and v["speedup_vs_full"]),
                    key=lambda v: v["speedup_vs_full"], default=None)
