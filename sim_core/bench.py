@@ -393,6 +393,7 @@ def reduced_rows(labels, budget_s, quiet=False, truths=None):
 
 
 REDUCED_ADAPTIVE = ("rodas3", 1e-6)  # (method, rtol) of the reduced-vs-full comparison at one tolerance
+LOOSE_RTOL = 1e-3  # the matched-error comparison of the reductions: both at this tolerance
 
 
 def reduced_adaptive_rows(labels, budget_s, quiet=False, truths=None, solver=REDUCED_ADAPTIVE[0],
@@ -427,6 +428,16 @@ def reduced_adaptive_rows(labels, budget_s, quiet=False, truths=None, solver=RED
         t_full, t_red = _best_time_pair(lambda: runs.simulate(full, solver, T, rtol=rtol),
                                         lambda: runs.simulate(red, solver, T, rtol=rtol), budget_s)
         row.speedup_vs_full = t_full / t_red
+        # at matched error: a reduction's error is its model error (>= 1e-4 here), which the full scene
+        # beats at the loosest tolerance; so compare both at that tolerance (full: error and cost there)
+        loose = LOOSE_RTOL
+        run_l = runs.simulate(full, solver, SAMPLE_S, rtol=loose)
+        e_full_loose = _errors(truth, *_run_series(run_l, truth.observable))[0]
+        tf_l, tr_l = _best_time_pair(lambda: runs.simulate(full, solver, T, rtol=loose),
+                                     lambda: runs.simulate(red, solver, T, rtol=loose), budget_s)
+        row.matched = {"loose_rtol": loose, "full_stroke_error_rel_at_loose": e_full_loose,
+                       "speedup_vs_full_at_loose": tf_l / tr_l, "reduced_wall_s_per_sim_s_at_loose": tr_l / T,
+                       "full_at_loose_as_accurate": bool(e_full_loose <= row.stroke_error_rel)}
         rows.append(row)
         _log(f"  reduced/adaptive {full_name:20s} {label:36s} {solver} rtol={rtol:g} x{row.speedup_vs_full:.2f} "
              f"err_d={row.stroke_error_rel:.2e} err_E={row.energy_error_rel:.2e} nfev {row.nfev} "
@@ -616,15 +627,22 @@ def adaptive_speedups(rows) -> dict:
 
 
 def _matched_reduction(rows, r) -> dict:
-    """A reduced scene against its full scene at matched stroke error: the full scene's cost on
-    its own work-precision curve (the same method's tolerance sweep in ``bench_rows``) at the
-    error the reduction makes, over the reduction's cost. 'above_range': the reduction's error
-    exceeds the full scene's loosest run, whose cost is then used (the full scene is cheaper
-    still at the reduction's error, so the ratio is an upper bound)."""
+    """A reduced scene against its full scene at matched stroke error. A reduction's error is model
+    error (>= 1e-4 of the stroke here), so its cheapest run is at a loose tolerance (LOOSE_RTOL).
+    Where the full scene at that tolerance is at least as accurate (``full_at_loose_as_accurate``)
+    both run there and the speed-up is the alternating timing of the pair; otherwise the full
+    scene's cost at the reduction's error on its own tolerance sweep over the reduction's cost at
+    LOOSE_RTOL."""
+    m = getattr(r, "matched", None) or {}
+    if not m:
+        return {"speedup_vs_full_matched_error": float("nan")}
+    if m["full_at_loose_as_accurate"]:
+        return {"speedup_vs_full_matched_error": m["speedup_vs_full_at_loose"], **m}
+    # the reduction is more accurate than the full scene at LOOSE_RTOL: the full scene's cost at the
+    # reduction's error on its own work-precision curve over the reduction's cost at LOOSE_RTOL
     cost, status = _lsoda_cost_at(rows, r.scene, r.stroke_error_rel, solver=r.solver)
-    ok = status in ("matched", "above_range") and r.wall_s_per_sim_s > 0 and r.stable
-    return {"speedup_vs_full_matched_error": cost / r.wall_s_per_sim_s if ok else float("nan"),
-            "matched_error_status": status}
+    sp = cost / m["reduced_wall_s_per_sim_s_at_loose"] if status == "matched" else float("nan")
+    return {"speedup_vs_full_matched_error": sp, "full_curve_status": status, **m}
 
 
 def summarize(rows, sw, extra) -> dict:
