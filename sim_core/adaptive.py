@@ -333,6 +333,7 @@ def integrate(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, bounds, U, t_out, Y
     err = np.empty(n)
     xo = np.empty(n)
     held = np.full(1, -1.0)  # the input is held over each segment (no stage times)
+    mh = np.empty(6)  # the membranes' (lam1, sigma, E) at x_new (model.rhs_health)
     alpha = np.zeros(s)
     f_t = np.zeros(n)
     u_st = np.empty(2)
@@ -385,15 +386,17 @@ def integrate(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, bounds, U, t_out, Y
             stats[4] = min(stats[4], h)
             stats[5] = max(stats[5], h)
             t_new = t1 if land else t + h
+            for k in range(flags.shape[0]):
+                flags[k] = 0
             if fsal and kind == 0:  # the last stage is f(x_new) bit for bit (its point sums the same terms)
                 for q in range(n):
                     f_new[q] = K[s - 1, q]
+                health.check_step(kind, A, w, C, gamma, x, x_new, h, u, P, F, ws, J, True, hist, flags)
             else:
-                model.rhs(x_new, u, P, F, f_new)  # the next step's first stage (and the Hermite end slope)
+                # the next step's first stage (and the Hermite end slope); its membranes give the health check
+                model.rhs_health(x_new, u, P, F, f_new, mh)
                 stats[2] += 1
-            for k in range(flags.shape[0]):
-                flags[k] = 0
-            health.check_step(kind, A, w, C, gamma, x, x_new, h, u, P, F, ws, J, True, hist, flags)
+                health.check_state(x_new, P, F, mh, flags)
             for k in range(health.N_EVENTS):
                 if flags[k] and math.isnan(ev_time[k]):
                     ev_time[k] = t_new

@@ -42,8 +42,8 @@ import numba as nb
 
 from . import model
 
-__all__ = ["EVENT_NAMES", "FATAL", "N_EVENTS", "check_step", "pull_in", "STRETCH_LIMIT", "UNSTABLE_STEPS",
-           "HIST_SIZE", "MAX_STATES", "stability_function"]
+__all__ = ["EVENT_NAMES", "FATAL", "N_EVENTS", "check_step", "check_state", "pull_in", "STRETCH_LIMIT",
+           "UNSTABLE_STEPS", "HIST_SIZE", "MAX_STATES", "stability_function"]
 
 EVENT_NAMES = (
     "non_finite",  # a state became NaN/inf
@@ -219,19 +219,41 @@ def check_step(kind, A, w, C, gamma, x_old, x, h, u, P, F, ws, J, algebraic, his
             flags[EV_UNSTABLE] = 1
     iv = F[model.F_I_V]
     v = x[iv] if iv >= 0 else 0.0
-    d = x[F[model.F_I_D]]
-    half = 0.5 * P[model.P_L]
-    if abs(d) >= 0.95 * half:
-        flags[EV_STROKE] = 1
+    _check_stroke(x, P, F, flags)
     # the membrane limits are checked beyond the stroke range too: never a silent crossing
     for k in range(2):
         lam1, sigma, E = model.membrane_health(k, x, u, P, F, v)
-        if lam1 > STRETCH_LIMIT:
-            flags[EV_STRETCH] = 1
-        if sigma <= 0.0:
-            flags[EV_TENSION] = 1
-        if abs(E) > P[model.P_E_BREAK]:
-            flags[EV_BREAKDOWN] = 1
+        _check_membrane(lam1, sigma, E, P, flags)
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def _check_stroke(x, P, F, flags):
+    if abs(x[F[model.F_I_D]]) >= 0.95 * 0.5 * P[model.P_L]:
+        flags[EV_STROKE] = 1
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def _check_membrane(lam1, sigma, E, P, flags):
+    if lam1 > STRETCH_LIMIT:
+        flags[EV_STRETCH] = 1
+    if sigma <= 0.0:
+        flags[EV_TENSION] = 1
+    if abs(E) > P[model.P_E_BREAK]:
+        flags[EV_BREAKDOWN] = 1
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def check_state(x, P, F, mh, flags):
+    """The validity events of ``check_step`` without its instability detector (the adaptive loops:
+    error control, not the detector, keeps them stable), from the membranes' (lam1, sigma, E) in mh
+    (``model.rhs_health`` at x). Sets flags[k] = 1 for every condition that holds."""
+    for k in range(x.shape[0]):
+        if not math.isfinite(x[k]):
+            flags[EV_NON_FINITE] = 1
+            return
+    _check_stroke(x, P, F, flags)
+    for k in range(2):
+        _check_membrane(mh[3 * k], mh[3 * k + 1], mh[3 * k + 2], P, flags)
 
 
 @nb.njit(cache=True, error_model="numpy")

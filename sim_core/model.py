@@ -35,7 +35,7 @@ from .layout import (  # noqa: F401  (model.P_*, model.F_* stay the public names
 __all__ = [
     "P_NAMES", "F_NAMES", "N_P", "N_F", "OUT_NAMES", "N_OUT", "MEMBRANE_FIELDS", "N_MB", "Membrane", "EPS0",
     "rhs", "outputs", "membrane", "membrane_health", "membrane_forces_v", "static_force", "stiffness",
-    "quasi_static_velocity", "jacobian", "cycle_observables",
+    "quasi_static_velocity", "jacobian", "cycle_observables", "rhs_health",
 ]
 
 EPS0 = 8.8541878128e-12
@@ -276,12 +276,9 @@ def quasi_static_velocity(x, u, P, F):
     return _balance_velocity(m0, m1, x[F[F_I_D]], P, F)
 
 
-@_jit
-def rhs(x, u, P, F, dx):
-    """Vector field dx = f(x, u): eqs (6), (10), (12)-(14). Writes into dx, returns nothing.
-
-    Quasi-static inertia: the membranes are evaluated once, at v = 0 (what the charge and
-    Maxwell rates read does not depend on v; the balance velocity is ``_balance_velocity``)."""
+@_jit_inline
+def _rhs_membranes(x, u, P, F, dx):
+    """``rhs`` into dx; returns the two Membranes it evaluated (at v; at 0 when quasi-static)."""
     d = x[F[F_I_D]]
     if F[F_INERTIA] == InertiaKind.DYNAMIC:
         v = x[F[F_I_V]]
@@ -304,6 +301,30 @@ def rhs(x, u, P, F, dx):
         if iq >= 0:
             i_supply = (u[k] - mk.phi) / P[P_RS]  # series resistor: i = (Phi_in - Q/C)/R_s
             dx[iq] = i_supply - mk.i_leak  # eq (12): Q_dot = i - i_leak
+    return m0, m1
+
+
+@_jit
+def rhs(x, u, P, F, dx):
+    """Vector field dx = f(x, u): eqs (6), (10), (12)-(14). Writes into dx, returns nothing.
+
+    Quasi-static inertia: the membranes are evaluated once, at v = 0 (what the charge and
+    Maxwell rates read does not depend on v; the balance velocity is ``_balance_velocity``)."""
+    _rhs_membranes(x, u, P, F, dx)
+
+
+@_jit
+def rhs_health(x, u, P, F, dx, mh):
+    """``rhs``, and what the health check reads of the membranes it evaluated: mh[3 k : 3 k + 3] =
+    (lam1, sigma_total, E) of membrane k, as ``membrane_health`` at the velocity x[v] (0 when
+    quasi-static) gives them, without evaluating the membranes again."""
+    m0, m1 = _rhs_membranes(x, u, P, F, dx)
+    mh[0] = m0.lam1
+    mh[1] = m0.sigma
+    mh[2] = m0.E
+    mh[3] = m1.lam1
+    mh[4] = m1.sigma
+    mh[5] = m1.E
 
 
 @nb.njit(inline="always", **MODEL_JIT)

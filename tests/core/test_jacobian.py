@@ -89,3 +89,21 @@ def test_derived_parameters_follow_the_parameters():
         again = fill_derived(P.copy())
         np.testing.assert_array_equal(P, again)
         assert P[model.P_LAM_P_NEG_AL1] == pytest.approx(P[model.P_LAM_P] ** -P[model.P_AL1], rel=1e-15)
+
+
+def test_rhs_health_is_rhs_and_the_membrane_health():
+    """model.rhs_health: the same dx as rhs, and each membrane's (lam1, sigma, E) as membrane_health."""
+    for name, ov in (("leg_energy_recovery", {}), ("bare", {"fidelity.inertia": "quasi_static"})):
+        scene = load_scene(name, overrides=ov)
+        x = scene.x0.copy()
+        x[0] += 1e-3
+        u = np.array([2500.0, 0.0])
+        dx, dx2, mh = np.empty(scene.n_states), np.empty(scene.n_states), np.empty(6)
+        model.rhs(x, u, scene.P, scene.F, dx)
+        model.rhs_health(x, u, scene.P, scene.F, dx2, mh)
+        np.testing.assert_array_equal(dx, dx2)
+        iv = scene.F[model.F_I_V]
+        v = x[iv] if iv >= 0 else 0.0
+        for k in range(2):
+            np.testing.assert_allclose(mh[3 * k:3 * k + 3], model.membrane_health(k, x, u, scene.P, scene.F, v),
+                                       rtol=1e-12)
