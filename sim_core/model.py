@@ -26,7 +26,8 @@ from . import loads
 from .layout import (  # noqa: F401  (model.P_*, model.F_* stay the public names of the packed layout)
     F_CAPACITANCE, F_ELECTRICAL, F_GRAVITY, F_I_D, F_I_Q_BOTTOM, F_I_Q_TOP, F_I_V, F_I_XI_BOTTOM, F_I_XI_TOP,
     F_INERTIA, F_LOAD, F_MATERIAL, F_NAMES, MODEL_JIT, N_F, N_P, P_A, P_AL1, P_AL2, P_AL3, P_B, P_B_KNEE, P_C, P_C0,
-    P_E_BREAK, P_EB, P_EPS, P_ETA1, P_ETA2, P_G, P_GAMMA, P_H0, P_H_ANKLE, P_L, P_L1, P_L2, P_LAM_P, P_LEVER, P_M,
+    P_E_BREAK, P_EB, P_EPS, P_ETA1, P_ETA2, P_G, P_GAMMA, P_H0, P_H_ANKLE, P_L, P_L1, P_L2, P_LAM_P, P_LAM_P_NEG_AL1,
+    P_LAM_P_NEG_AL2, P_LEVER, P_M,
     P_M_BODY, P_M_ROD, P_MU1, P_MU2, P_MU3, P_NAMES, P_Q0, P_R_EFF, P_RS, CapacitanceKind, ElectricalKind,
     InertiaKind, MaterialKind,
 )
@@ -34,7 +35,7 @@ from .layout import (  # noqa: F401  (model.P_*, model.F_* stay the public names
 __all__ = [
     "P_NAMES", "F_NAMES", "N_P", "N_F", "OUT_NAMES", "N_OUT", "MEMBRANE_FIELDS", "N_MB", "Membrane", "EPS0",
     "rhs", "outputs", "membrane", "membrane_health", "membrane_forces_v", "static_force", "stiffness",
-    "quasi_static_velocity",
+    "quasi_static_velocity", "jacobian", "cycle_observables", "rhs_health",
 ]
 
 EPS0 = 8.8541878128e-12
@@ -86,27 +87,34 @@ N_MB = len(MEMBRANE_FIELDS)
 Membrane = namedtuple("Membrane", MEMBRANE_FIELDS)
 
 _jit = nb.njit(**MODEL_JIT)
+_jit_inline = nb.njit(inline="always", **MODEL_JIT)
 
 
 @_jit
-def _ogden_stress(lam1, lam2, P):
-    """Hyperelastic radial stress [Pa], first two terms of eq (9) (lambda3 = 1/(lam1 lam2)).
+def _ogden_stress(lam1, P):
+    """Hyperelastic radial stress [Pa], first two terms of eq (9) with lambda2 = lam_p, lambda3 =
+    1/(lam1 lam_p).
 
-    Written with one log and four exp: lam^alpha = exp(alpha log lam) (the hot path)."""
+    One log and two exp (the hot path): lam1^alpha = exp(alpha log lam1) and lambda3^alpha =
+    lam_p^-alpha / lam1^alpha, lam_p^-alpha packed once (P_LAM_P_NEG_AL1/2, scene.fill_derived)."""
     l1 = math.log(lam1)
-    l3 = -(l1 + math.log(lam2))
-    return (P[P_MU1] * (math.exp(P[P_AL1] * l1) - math.exp(P[P_AL1] * l3))
-            + P[P_MU2] * (math.exp(P[P_AL2] * l1) - math.exp(P[P_AL2] * l3)))
+    p1 = math.exp(P[P_AL1] * l1)
+    p2 = math.exp(P[P_AL2] * l1)
+    return P[P_MU1] * (p1 - P[P_LAM_P_NEG_AL1] / p1) + P[P_MU2] * (p2 - P[P_LAM_P_NEG_AL2] / p2)
 
 
-@_jit
-def _ogden_energy_density(lam1, lam2, P):
-    """Strain energy density [J/m^3], eq (23) with the Ogden exponents alpha_p (not 2 and 4)."""
-    l3 = 1.0 / (lam1 * lam2)
-    w = 0.0
-    for mu, al in ((P[P_MU1], P[P_AL1]), (P[P_MU2], P[P_AL2])):
-        w += mu / al * (lam1 ** al + lam2 ** al + l3 ** al - 3.0)
-    return w
+@_jit_inline
+def _ogden_energy_density(lam1, P):
+    """Strain energy density [J/m^3], eq (23) with the Ogden exponents alpha_p (not 2 and 4),
+    lambda2 = lam_p, lambda3 = 1/(lam1 lam_p): the powers as in ``_ogden_stress``."""
+    l1 = math.log(lam1)
+    p1 = math.exp(P[P_AL1] * l1)
+    p2 = math.exp(P[P_AL2] * l1)
+    r = 1.0 / (p1 * p2)
+    n1 = P[P_LAM_P_NEG_AL1]
+    n2 = P[P_LAM_P_NEG_AL2]
+    return (P[P_MU1] / P[P_AL1] * (p1 + 1.0 / n1 + n1 * p2 * r - 3.0)
+            + P[P_MU2] / P[P_AL2] * (p2 + 1.0 / n2 + n2 * p1 * r - 3.0))
 
 
 @_jit
@@ -160,7 +168,7 @@ def _capacitance(lam1, cos_t, H, P, F):
     return P[P_EPS] * area / H
 
 
-@_jit
+@_jit_inline
 def membrane(k, x, u, P, F, v):
     """Membrane k (0 top, 1 bottom) at state x, velocity v: a ``Membrane`` (MEMBRANE_FIELDS):
     force_up, lam1, dlam, sin_t, cos_t, H, phi (across the membrane), E, sigma (total), sigma_visc,
@@ -172,7 +180,7 @@ def membrane(k, x, u, P, F, v):
     iq = F[F_I_Q_TOP + k]
     phi = u[k] if iq < 0 else x[iq] / C
     E = phi / H
-    sigma = _ogden_stress(lam1, P[P_LAM_P], P) - P[P_EPS] * E * E
+    sigma = _ogden_stress(lam1, P) - P[P_EPS] * E * E
     lam_e = 1.0
     ixi = F[F_I_XI_TOP + k]
     if ixi >= 0:
@@ -199,7 +207,7 @@ def membrane_health(k, x, u, P, F, v):
     iq = F[F_I_Q_TOP + k]
     phi = u[k] if iq < 0 else x[iq] / _capacitance(lam1, cos_t, H, P, F)
     E = phi / H
-    sigma = _ogden_stress(lam1, P[P_LAM_P], P) - P[P_EPS] * E * E
+    sigma = _ogden_stress(lam1, P) - P[P_EPS] * E * E
     ixi = F[F_I_XI_TOP + k]
     if ixi >= 0:
         sigma += _maxwell_stress(lam1 / x[ixi], P)
@@ -221,7 +229,7 @@ def membrane_forces_v(x, u, P, F, out_m, v):
     return net
 
 
-@_jit
+@_jit_inline
 def _load(d, v, P, F):
     """The rod and its load (sim_core.loads) at stroke d, velocity v: LoadTerms with mass_kg and
     force_n the totals (effective mass, force up [N])."""
@@ -237,33 +245,53 @@ def static_force(x, u, P, F, v):
     return fm + fl
 
 
-@_jit
-def quasi_static_velocity(x, u, P, F):
-    """Overdamped rod: the force is affine in v, F(v) = F0 - B v; the balance gives v = F0 / B."""
-    f0 = static_force(x, u, P, F, 0.0)
-    f1 = static_force(x, u, P, F, 1.0)
-    B = f0 - f1
+@_jit_inline
+def _force_per_velocity(k, m, P, F):
+    """d(force_up)/dv of membrane k (Membrane m): its eta2 dashpot's share of eq (6)'s damping,
+    from eq (9)'s last term sigma_visc = eta2 lam1_dot / lam1 = eta2 dlam v / lam1 [N s/m]."""
+    if F[F_MATERIAL] == MaterialKind.ELASTIC:
+        return 0.0
+    g = 2.0 * math.pi * P[P_R_EFF] * m.H * m.sin_t * P[P_ETA2] * m.dlam / m.lam1
+    return -g if k == 0 else g
+
+
+@_jit_inline
+def _balance_velocity(m0, m1, d, P, F):
+    """Overdamped rod from the membranes at v = 0: the net force is affine in v, F(v) = F0 - B v
+    (membranes' eta2 and the load's damping), and the balance gives v = F0 / B (0 when B <= 0)."""
+    l0 = _load(d, 0.0, P, F).force_n
+    l1 = _load(d, 1.0, P, F).force_n
+    f0 = m0.force_up + m1.force_up + l0
+    B = -(_force_per_velocity(0, m0, P, F) + _force_per_velocity(1, m1, P, F) + (l1 - l0))
     if B <= 0.0:
         return 0.0
     return f0 / B
 
 
 @_jit
-def rhs(x, u, P, F, dx):
-    """Vector field dx = f(x, u): eqs (6), (10), (12)-(14). Writes into dx, returns nothing."""
+def quasi_static_velocity(x, u, P, F):
+    """Overdamped rod: the force is affine in v, F(v) = F0 - B v; the balance gives v = F0 / B."""
+    m0 = membrane(0, x, u, P, F, 0.0)
+    m1 = membrane(1, x, u, P, F, 0.0)
+    return _balance_velocity(m0, m1, x[F[F_I_D]], P, F)
+
+
+@_jit_inline
+def _rhs_membranes(x, u, P, F, dx):
+    """``rhs`` into dx; returns the two Membranes it evaluated (at v; at 0 when quasi-static)."""
     d = x[F[F_I_D]]
     if F[F_INERTIA] == InertiaKind.DYNAMIC:
         v = x[F[F_I_V]]
-    else:
-        v = quasi_static_velocity(x, u, P, F)
-    m0 = membrane(0, x, u, P, F, v)
-    m1 = membrane(1, x, u, P, F, v)
-    dx[F[F_I_D]] = v
-    if F[F_INERTIA] == InertiaKind.DYNAMIC:
-        fm = m0.force_up + m1.force_up
+        m0 = membrane(0, x, u, P, F, v)
+        m1 = membrane(1, x, u, P, F, v)
         ld = _load(d, v, P, F)
         # eq (6) (+ the leg's configuration-dependent inertia term)
-        dx[F[F_I_V]] = (fm + ld.force_n - ld.half_dm_dd * v * v) / ld.mass_kg
+        dx[F[F_I_V]] = (m0.force_up + m1.force_up + ld.force_n - ld.half_dm_dd * v * v) / ld.mass_kg
+    else:
+        m0 = membrane(0, x, u, P, F, 0.0)
+        m1 = membrane(1, x, u, P, F, 0.0)
+        v = _balance_velocity(m0, m1, d, P, F)
+    dx[F[F_I_D]] = v
     for k in range(2):
         mk = m0 if k == 0 else m1
         ixi = F[F_I_XI_TOP + k]
@@ -273,6 +301,108 @@ def rhs(x, u, P, F, dx):
         if iq >= 0:
             i_supply = (u[k] - mk.phi) / P[P_RS]  # series resistor: i = (Phi_in - Q/C)/R_s
             dx[iq] = i_supply - mk.i_leak  # eq (12): Q_dot = i - i_leak
+    return m0, m1
+
+
+@_jit
+def rhs(x, u, P, F, dx):
+    """Vector field dx = f(x, u): eqs (6), (10), (12)-(14). Writes into dx, returns nothing.
+
+    Quasi-static inertia: the membranes are evaluated once, at v = 0 (what the charge and
+    Maxwell rates read does not depend on v; the balance velocity is ``_balance_velocity``)."""
+    _rhs_membranes(x, u, P, F, dx)
+
+
+@_jit
+def rhs_health(x, u, P, F, dx, mh):
+    """``rhs``, and what the health check reads of the membranes it evaluated: mh[3 k : 3 k + 3] =
+    (lam1, sigma_total, E) of membrane k, as ``membrane_health`` at the velocity x[v] (0 when
+    quasi-static) gives them, without evaluating the membranes again."""
+    m0, m1 = _rhs_membranes(x, u, P, F, dx)
+    mh[0] = m0.lam1
+    mh[1] = m0.sigma
+    mh[2] = m0.E
+    mh[3] = m1.lam1
+    mh[4] = m1.sigma
+    mh[5] = m1.E
+
+
+@nb.njit(inline="always", **MODEL_JIT)
+def _fd_column(x, u, P, F, f0, J, xp, fp, j):
+    """Column j of the Jacobian by a forward difference (xp == x on entry and on return)."""
+    h = max(1e-7 * abs(x[j]), 1e-11)
+    xp[j] = x[j] + h
+    rhs(xp, u, P, F, fp)
+    for i in range(x.shape[0]):
+        J[i, j] = (fp[i] - f0[i]) / h
+    xp[j] = x[j]
+
+
+@_jit
+def jacobian(x, u, P, F, f0, J, xp, fp):
+    """J = df/dx of ``rhs`` at x (f0 = rhs(x)) into J[n, n]; xp, fp: work [n].
+
+    The column of d (read by every component) is a forward difference (the step of
+    integrators.jacobian_fd_ws). The others are exact: v enters dd/dt = v and, affinely (the
+    eta2 dashpots, the load's damping) plus the leg's -half_dm_dd v^2, dv/dt; a membrane's own
+    states, xi_k and q_k, reach only that membrane's rates and, through its force, dv/dt -- eqs
+    (6), (9), (10), (12), (15) differentiated at the membranes of the base point (two membrane
+    and two load evaluations instead of five rhs calls). Quasi-static inertia (v = F0/B depends
+    on every state): all columns by differences.
+    Returns the number of rhs calls made."""
+    n = x.shape[0]
+    for j in range(n):
+        xp[j] = x[j]
+    iv = F[F_I_V]
+    if F[F_INERTIA] != InertiaKind.DYNAMIC:
+        for j in range(n):
+            _fd_column(x, u, P, F, f0, J, xp, fp, j)
+        return n
+    i_d = F[F_I_D]
+    _fd_column(x, u, P, F, f0, J, xp, fp, i_d)
+    v = x[iv]
+    d = x[i_d]
+    ld = _load(d, v, P, F)
+    mass = ld.mass_kg
+    # the v column: dd/dt = v; dv/dt through the eta2 dashpots, the load's damping (affine in v)
+    # and the leg's -half_dm_dd v^2; the membranes' charge and Maxwell rates do not read v
+    for i in range(n):
+        J[i, iv] = 0.0
+    J[i_d, iv] = 1.0
+    dload = _load(d, v + 1.0, P, F).force_n - ld.force_n
+    m0 = membrane(0, x, u, P, F, v)
+    m1 = membrane(1, x, u, P, F, v)
+    J[iv, iv] = (_force_per_velocity(0, m0, P, F) + _force_per_velocity(1, m1, P, F) + dload
+                 - 2.0 * ld.half_dm_dd * v) / mass
+    for k in range(2):
+        ixi = F[F_I_XI_TOP + k]
+        iq = F[F_I_Q_TOP + k]
+        if ixi < 0 and iq < 0:
+            continue
+        m = m0 if k == 0 else m1
+        dforce = 2.0 * math.pi * P[P_R_EFF] * m.H * m.sin_t  # d(force)/d(sigma), eq (7)
+        if k == 0:
+            dforce = -dforce
+        if ixi >= 0:  # lam_e = lam1 / xi
+            for i in range(n):
+                J[i, ixi] = 0.0
+            p, inv = _pow_pair(m.lam_e, P[P_AL3])
+            mu3 = P[P_MU3]
+            al3 = P[P_AL3]
+            xi = x[ixi]
+            J[iv, ixi] = dforce * (-mu3 * al3 * (p + inv) / xi) / mass
+            J[ixi, ixi] = (mu3 * (p - 0.5 * inv - 0.5) - mu3 * al3 * (p + 0.5 * inv)) / (3.0 * P[P_ETA1])
+        if iq >= 0:  # phi = q / C, E = phi / H
+            for i in range(n):
+                J[i, iq] = 0.0
+            dE = 1.0 / (m.C * m.H)
+            J[iv, iq] = dforce * (-2.0 * P[P_EPS] * m.E * dE) / mass
+            di_leak = 0.0
+            if F[F_ELECTRICAL] == ElectricalKind.RC_LEAK:
+                area = math.pi * (P[P_B] * P[P_B] - P[P_A] * P[P_A]) / m.cos_t
+                di_leak = P[P_GAMMA] * area * math.exp(m.E / P[P_EB]) * (1.0 + m.E / P[P_EB]) * dE
+            J[iq, iq] = -1.0 / (m.C * P[P_RS]) - di_leak
+    return 1
 
 
 @_jit
@@ -318,7 +448,7 @@ def outputs(x, u, P, F, y):
         E = out_m[k, MB_E]
         C = out_m[k, MB_C]
         i_leak = out_m[k, MB_I_LEAK]
-        es += vol * _ogden_energy_density(lam1, P[P_LAM_P], P)  # eq (22)
+        es += vol * _ogden_energy_density(lam1, P)  # eq (22)
         lam_dot_rel = dlam * v / lam1
         if F[F_I_XI_TOP + k] >= 0:
             ixi = F[F_I_XI_TOP + k]
@@ -369,3 +499,25 @@ def outputs(x, u, P, F, y):
     y[O_KNEE_VELOCITY_RAD_PER_S] = lo.joint_rad_per_s
     y[O_KNEE_TORQUE_NM] = lo.joint_torque_nm
     y[O_STIFFNESS_N_PER_M] = stiffness(x, u, P, F)
+
+
+@_jit
+def cycle_observables(x, u, P, F, y):
+    """The outputs the batch energetics read (kernels.BATCH_NAMES), into their OUT_NAMES slots
+    of y[N_OUT] (the others are left as they are): stroke, velocity, the two supply currents,
+    p_load_w, strain and kinetic energy. The same formulas as ``outputs``, without the power
+    flows and the stiffness that the batch does not sum (a third of the cost of ``outputs``)."""
+    d = x[F[F_I_D]]
+    v = x[F[F_I_V]] if F[F_INERTIA] == InertiaKind.DYNAMIC else quasi_static_velocity(x, u, P, F)
+    vol = math.pi * (P[P_B] ** 2 - P[P_A] ** 2) * P[P_H0] / P[P_LAM_P] ** 2  # eq (24)
+    es = 0.0
+    for k in range(2):
+        m = membrane(k, x, u, P, F, v)
+        es += vol * _ogden_energy_density(m.lam1, P)  # eq (22)
+        y[O_CURRENT_TOP_A + k] = (u[k] - m.phi) / P[P_RS] if F[F_I_Q_TOP + k] >= 0 else m.i_leak
+    ld = _load(d, v, P, F)
+    y[O_STROKE_M] = d
+    y[O_VELOCITY_M_PER_S] = v
+    y[O_P_LOAD_W] = ld.power_w
+    y[O_STRAIN_ENERGY_J] = es
+    y[O_KINETIC_ENERGY_J] = 0.5 * ld.mass_kg * v * v if F[F_INERTIA] == InertiaKind.DYNAMIC else 0.0
