@@ -80,23 +80,30 @@ class ChannelGuard:
         ``published``: commands the sender published since the previous one we took (from the
         publication sequence number; > 1 when the keep-last-1 queue dropped older ones).
         """
-        published = max(1, int(published))
+        if published != 1:
+            published = max(1, int(published))
+            self.dropped_by_queue += published - 1
         self.received += 1
-        self.dropped_by_queue += published - 1
         self.last_raw = raw
         self._count_arrival(t_s, published)
+        if not 0.0 <= raw <= self.rules.max_voltage_v:  # also NaN
+            return self._submit_bad(raw, t_s)
+        self._accept(float(raw), t_s)
+        return Verdict.ACCEPTED
+
+    def _submit_bad(self, raw: float, t_s: float) -> str:
         if not math.isfinite(raw):
             self.rejected_non_finite += 1
             return Verdict.REJECTED_NON_FINITE
-        verdict = Verdict.ACCEPTED
         if raw < 0.0:
-            value, verdict = 0.0, Verdict.CLAMPED_NEGATIVE
             self.clamped_negative += 1
-        elif raw > self.rules.max_voltage_v:
-            value, verdict = self.rules.max_voltage_v, Verdict.CLAMPED_OVER_LIMIT
-            self.clamped_over_limit += 1
-        else:
-            value = float(raw)
+            self._accept(0.0, t_s)
+            return Verdict.CLAMPED_NEGATIVE
+        self.clamped_over_limit += 1
+        self._accept(self.rules.max_voltage_v, t_s)
+        return Verdict.CLAMPED_OVER_LIMIT
+
+    def _accept(self, value: float, t_s: float) -> None:
         if self._unused:
             self.superseded += 1
         self._unused = True
@@ -104,24 +111,24 @@ class ChannelGuard:
         self.last_accept_t_s = t_s
         self.accepted += 1
         self._timed_out = False
-        return verdict
 
     def _count_arrival(self, t_s: float, n: int = 1) -> None:
-        if t_s - self._window_start_t_s >= self.rules.flood_window_s or t_s < self._window_start_t_s:
-            span = max(t_s - self._window_start_t_s, self.rules.flood_window_s)
+        rules = self.rules
+        if t_s - self._window_start_t_s >= rules.flood_window_s or t_s < self._window_start_t_s:
+            span = max(t_s - self._window_start_t_s, rules.flood_window_s)
             self.arrival_rate_hz = self._window_count / span if span > 0 else 0.0
             was = self.flooding
-            self.flooding = self.arrival_rate_hz > self.rules.flood_rate_hz
+            self.flooding = self.arrival_rate_hz > rules.flood_rate_hz
             if self.flooding and not was:
                 self.floods += 1
             self._window_start_t_s = t_s
             self._window_count = 0
         self._window_count += n
         # a flood shows within its first window, before the window closes
-        if (not self.flooding and self._window_count > self.rules.flood_rate_hz * self.rules.flood_window_s):
+        if not self.flooding and self._window_count > rules.flood_rate_hz * rules.flood_window_s:
             self.flooding = True
             self.floods += 1
-            span = max(t_s - self._window_start_t_s, self.rules.flood_window_s * 1e-3)
+            span = max(t_s - self._window_start_t_s, rules.flood_window_s * 1e-3)
             self.arrival_rate_hz = self._window_count / span
 
     def value(self, t_s: float) -> tuple[float, bool]:
@@ -199,6 +206,17 @@ class CommandGuard:
     def constant_until_s(self, t_s: float) -> float:
         """Simulated time before which ``values`` stays what it is at ``t_s`` (see ChannelGuard)."""
         return min(ch.constant_until_s(t_s) for ch in self.channels)
+
+    def take(self, t_s: float) -> tuple[float, float, list[str], float]:
+        """``values(t_s)`` and ``constant_until_s(t_s)`` in one call: (top, bottom, the channels whose
+        timeout began now, the time before which the values stay). Without a watchdog (timeout
+        disabled, or no command yet) that is the held values until ever, with no per-channel work."""
+        top, bottom = self.channels
+        if self.rules.command_timeout_s <= 0 or (top.last_accept_t_s is None and bottom.last_accept_t_s is None):
+            top._unused = bottom._unused = False
+            return top.held_v, bottom.held_v, [], math.inf
+        (u0, u1), started = self.values(t_s)
+        return u0, u1, started, self.constant_until_s(t_s)
 
     def values(self, t_s: float) -> tuple[tuple[float, float], list[str]]:
         """(top, bottom) to apply at ``t_s`` and the names of channels whose timeout began now."""

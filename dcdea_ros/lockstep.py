@@ -169,7 +169,7 @@ class DeviceStepper:
         self.dt_ns = int(dt_ns)
         self.dt_s = self.dt_ns * 1e-9
         self.k = 0
-        self._lock = lock if lock is not None else threading.Lock()
+        self._lock = lock  # None: one thread only (the in-process device), no locking
         self.calls = 0
         self.u_applied = (0.0, 0.0)  # the supply voltages of the last step (0 V in the safe state)
 
@@ -184,18 +184,23 @@ class DeviceStepper:
         propagates."""
         events: list = []
         left = int(n)
+        sim, guard, dt_s = self.sim, self.guard, self.dt_s
         while left > 0:
-            t_s = self.k * self.dt_s
-            with self._lock:
-                u, started = self.guard.values(t_s)
-                until = self.guard.constant_until_s(t_s)
-            if on_timeout is not None:
+            t_s = self.k * dt_s
+            if self._lock is None:
+                u0, u1, started, until = guard.take(t_s)
+            else:
+                with self._lock:  # the subscription thread submits commands
+                    u0, u1, started, until = guard.take(t_s)
+            if started and on_timeout is not None:
                 for ch in started:
                     on_timeout(ch)
-            m = left if until == math.inf else max(1, min(left, math.floor((until - t_s) / self.dt_s - 1e-6)))
-            self.u_applied = (0.0, 0.0) if self.sim.safe_state else (float(u[0]), float(u[1]))
+            m = left if until == math.inf else max(1, min(left, math.floor((until - t_s) / dt_s - 1e-6)))
+            self.u_applied = (0.0, 0.0) if sim.safe_state else (float(u0), float(u1))
             try:
-                events.extend(self.sim.step(u, self.dt_s, m))
+                new = sim.step((u0, u1), dt_s, m)
+                if new:
+                    events.extend(new)
             except Exception as exc:  # noqa: BLE001 - the caller decides (the node: keep running, loudly)
                 if on_error is None:
                     raise

@@ -106,6 +106,15 @@ class Simulator:
         self.jac_every = jac_every
         self._tab = tableau_arrays(METHODS[solver])
 
+    def _bind(self) -> None:
+        """Bind the arguments of ``kernels.advance`` around (h, n_steps) once: the arrays are
+        changed in place only, so the binding holds until ``reset`` or the safe state rebinds."""
+        kind, A, w, C, gamma = self._tab
+        self._head = (kind, A, w, C, gamma, self._x, self._u, self.scene.P, self.scene.F)
+        self._tail = (self.scene.algebraic, self._hist, self._flags, self._J, self.jac_every, self._jac_counter,
+                      self._active)
+        self._out_args = (self._x, self._u, self.scene.P, self.scene.F)
+
     def reset(self) -> None:
         """Rest state at t = 0, no events, out of the safe state, with the configured solver,
         sub-steps and Jacobian rule (not the safe state's fallback)."""
@@ -122,6 +131,7 @@ class Simulator:
         self._y = np.empty(model.N_OUT)
         self.events: list[HealthEvent] = []
         self.safe_state = False
+        self._bind()
 
     @property
     def x(self) -> np.ndarray:
@@ -135,33 +145,40 @@ class Simulator:
         self._use("ros2", max(self.n_substeps, 10), 1)
         self._jac_counter[:] = [0.0, np.nan, np.nan]
         self._hist[:] = 0.0
+        self._bind()
 
     def step(self, u, dt_s: float, n_steps: int = 1) -> tuple:
         """Hold u = (top, bottom) supply voltages [V] for dt_s [s]; return the new HealthEvents.
 
-        The lean real-time path: no Outputs are built (call ``outputs()`` when publishing).
-        ``n_steps``: that many steps of dt_s at the same u in the same compiled call (the same
-        numbers as n_steps calls; a lockstep device advances a controller period at once)."""
+        The lean real-time path: no Outputs are built (call ``outputs()`` or ``output_vector()``
+        when publishing). ``n_steps``: that many steps of dt_s at the same u in the same compiled
+        call (the same numbers as n_steps calls; a lockstep device advances a controller period at
+        once). Python work per call is a few checks and one call with pre-bound arguments; the
+        events are decoded only when one rose."""
         u0, u1 = float(u[0]), float(u[1])
         if not (math.isfinite(u0) and math.isfinite(u1)):
             raise ValueError(f"u: {[u0, u1]} is not finite (the caller must filter commands)")
         if not (math.isfinite(dt_s) and dt_s > 0):
             raise ValueError(f"dt_s: {dt_s!r} must be a positive number")
+        if n_steps != 1 or type(n_steps) is not int:
+            n_steps = int(n_steps)
+            if n_steps < 1:
+                raise ValueError(f"n_steps: {n_steps!r} must be >= 1")
+        uu = self._u
         if self.safe_state:
-            u0 = u1 = 0.0
-        self._u[0] = u0
-        self._u[1] = u1
-        kind, A, w, C, gamma = self._tab
+            uu[0] = uu[1] = 0.0
+        else:
+            uu[0] = u0
+            uu[1] = u1
         h = dt_s / self.n_substeps
-        n_steps = int(n_steps)
-        if n_steps < 1:
-            raise ValueError(f"n_steps: {n_steps!r} must be >= 1")
-        taken, rising = kernels.advance(kind, A, w, C, gamma, self._x, self._u, self.scene.P, self.scene.F, h,
-                                        self.n_substeps * n_steps, self.scene.algebraic, self._hist, self._flags,
-                                        self._J, self.jac_every, self._jac_counter, self._active)
+        taken, rising = kernels.advance(*self._head, h, self.n_substeps * n_steps, *self._tail)
         self.t_s += dt_s * n_steps
         if not rising:
             return ()
+        return self._rose(rising, taken, h, n_steps)
+
+    def _rose(self, rising: int, taken: int, h: float, n_steps: int) -> tuple:
+        """Label the events of a step's rising mask; a fatal one enters the safe state."""
         new = []
         for k in range(health.N_EVENTS):
             if not rising >> k & 1:
@@ -180,10 +197,14 @@ class Simulator:
         return self.outputs(self.step(u, dt_s))
 
     def outputs(self, events=()) -> Outputs:
-        model.outputs(self._x, self._u, self.scene.P, self.scene.F, self._y)
+        model.outputs(*self._out_args, self._y)
         return outputs_from_vector(self.t_s, self._y, self._u, self.scene.has_leg, events)
 
-    def output_vector(self) -> np.ndarray:
-        """Raw outputs (model.OUT_NAMES order) at the current state."""
-        model.outputs(self._x, self._u, self.scene.P, self.scene.F, self._y)
-        return self._y.copy()
+    def output_vector(self, out: np.ndarray | None = None) -> np.ndarray:
+        """Raw outputs (model.OUT_NAMES order) at the current state: a new array, or written into
+        ``out`` (float64, C-contiguous, ``model.N_OUT`` long, e.g. a row of the caller's buffer)."""
+        if out is None:
+            model.outputs(*self._out_args, self._y)
+            return self._y.copy()
+        model.outputs(*self._out_args, out)
+        return out
