@@ -45,21 +45,33 @@ def state_index(has_leg: bool) -> np.ndarray:
     return np.array([where[v] for v in values.values()], dtype=np.int64)
 
 
-@dataclasses.dataclass
 class InProcessResult:
-    """Every published state (``{t_ns: STATE_FIELDS values}``), and the loop's counters."""
+    """Every published state and the loop's counters. ``t_ns`` (int64, n) and ``rows`` (n x
+    ``len(STATE_FIELDS)``, in ``STATE_FIELDS`` order) are the samples as arrays; ``samples`` is the
+    same as ``{t_ns: tuple of values}`` (built on first use)."""
 
-    samples: dict[int, tuple[float, ...]]
-    handshakes: int
-    wall_s: float
-    calls: int  # compiled Simulator calls
-    events: list
-    bag_counts: dict[str, int] | None = None
+    def __init__(self, t_ns: np.ndarray, rows: np.ndarray, handshakes: int, wall_s: float, calls: int,
+                 events: list, bag_counts: dict[str, int] | None = None) -> None:
+        self.t_ns, self.rows = t_ns, rows
+        self.handshakes, self.wall_s, self.calls, self.events, self.bag_counts = (handshakes, wall_s, calls, events,
+                                                                                  bag_counts)
+        self._samples: dict[int, tuple[float, ...]] | None = None
+
+    @property
+    def samples(self) -> dict[int, tuple[float, ...]]:
+        if self._samples is None:
+            self._samples = dict(zip(self.t_ns.tolist(), map(tuple, self.rows.tolist())))
+        return self._samples
 
 
 class InProcessDevice:
     """One lockstep device: ``run(driver, duration_s)``; parameters as sim_node's (``params``:
-    ``max_voltage_v``, ``command_timeout_s``, ``timeout_ramp_v_per_s``, ``flood_rate_hz``)."""
+    ``max_voltage_v``, ``command_timeout_s``, ``timeout_ramp_v_per_s``, ``flood_rate_hz``).
+
+    The loop per handshake is kept lean: the outputs of each publish instant go straight into a
+    row of a preallocated array (one compiled call), the driver gets a ``StateSample`` view of
+    that row (no dict built), and the samples, their labels and the last-good rule over
+    non-finite rows are made once, vectorised, at the end."""
 
     def __init__(self, scene: str, *, overrides: dict[str, Any] | None = None, solver: str = "ros2",
                  n_substeps: int = 1, control_rate_hz: float = 1000.0, period_steps: int = 1,
@@ -81,62 +93,126 @@ class InProcessDevice:
         self.stepper = DeviceStepper(self.sim, self.guard, self.dt_ns)
         self._labels = [label for label, _ in api.STATE_FIELDS]
         self._state_index = state_index(self.scene.has_leg)
-        self._last_good: tuple[float, ...] | None = None
+        # label -> position in [t, u_top, u_bottom, 0, *model outputs] (what a StateSample reads)
+        self._positions = {label: int(j) for label, j in zip(self._labels, self._state_index)}
+        self._last_good: tuple[float, ...] | None = None  # [t, u_top, u_bottom, 0, *outputs]
 
-    def _row(self) -> tuple[float, ...] | None:
-        """The dcdea/state sample the device would publish now (the last good one over non-finite
-        outputs; None before any good one): ``msg_defs.output_values`` of the Simulator's outputs,
-        gathered from the raw output vector in one indexing (``state_index``)."""
+    def current_state(self) -> tuple[float, ...]:
+        """The ``dcdea/state`` values of the current instant (``msg_defs.output_values`` of the
+        Simulator's outputs, the device's time ``k * dt``), gathered from the raw output vector in
+        one indexing (``state_index``); non-finite values as they are."""
         u = self.stepper.u_applied
         z = np.concatenate(((self.stepper.t_s, u[0], u[1], 0.0), self.sim.output_vector()))
-        row = tuple(z[self._state_index].tolist())
-        if not math.isfinite(sum(row)) and any(not math.isfinite(v) for v in row):
-            return self._last_good
-        self._last_good = row
-        return row
+        return tuple(z[self._state_index].tolist())
+
+    def _good(self, z: Sequence[float]) -> bool:
+        """Every STATE_FIELDS value of ``z`` (``[t, u_top, u_bottom, 0, *outputs]``) is finite (an
+        output outside the state may not be: a finite sum of ``z`` is the quick yes)."""
+        return all(math.isfinite(z[j]) for j in self._state_index.tolist())
 
     def run(self, driver: Driver, duration_s: float, bag: str | Path | None = None, storage: str = "mcap",
             record: Sequence[str] = ("state", "rod_state", "joint_states", "top_voltage_cmd",
                                      "bottom_voltage_cmd", "clock")) -> InProcessResult:
-        """Step to ``duration_s`` (simulated), calling ``driver(t_s, state)`` at every handshake."""
+        """Step to ``duration_s`` (simulated), calling ``driver(t_s, state)`` at every handshake.
+
+        A handshake publishes the state of its instant (the last good one when an output is
+        non-finite; nothing before the first good one), the driver answers it, the
+        ``CommandGuard`` takes both commands, and the device advances to the next publish instant
+        in one ``DeviceStepper.advance``. ``state`` is a ``dcdea_ros.testing.StateSample`` (a
+        read-only mapping over the row, as the DDS driver gets)."""
+        from dcdea_ros.testing import StateSample
+
         end_ns = int(round(float(duration_s) * 1e9))
-        samples: dict[int, tuple[float, ...]] = {}
+        stepper, sim = self.stepper, self.sim
+        top_guard, bottom_guard = self.guard.channels
+        dt_ns, period, every, positions = self.dt_ns, self.period_steps, self.publish_every, self._positions
+        cap = max(0, -(-end_ns // dt_ns) - stepper.k) // every + 2  # publish instants up to the first at/after the end
+        Y = np.empty((cap, model.N_OUT))  # the raw outputs of every publish instant
+        ks: list[int] = []  # its control step
+        us: list[tuple[float, float]] = []  # its applied supply voltages
+        last_good = self._last_good  # [t, u_top, u_bottom, 0, *outputs] of the last good sample, or None
         events: list = []
         writer = _BagOut(bag, storage, self.scene, record) if bag is not None else None
         handshakes = 0
         wall0 = time.perf_counter()
-        stepper, guard = self.stepper, self.guard
         try:
             while True:
                 k = stepper.k
-                t_ns = k * self.dt_ns
-                handshake = k % self.period_steps == 0
+                t_ns = k * dt_ns
+                handshake = k % period == 0
                 if writer is not None and handshake:
                     writer.clock(t_ns)
-                row = self._row() if k % self.publish_every == 0 else None
-                if row is not None:
-                    samples[t_ns] = row
-                    if writer is not None:
-                        writer.outputs(self.sim.outputs(), row[0], t_ns)
+                if k % every == 0:
+                    y = Y[len(ks)]
+                    sim.output_vector(y)
+                    ks.append(k)
+                    u0, u1 = stepper.u_applied
+                    us.append((u0, u1))
+                    if handshake or writer is not None:  # the state published now, for the driver or the bag
+                        z = (stepper.t_s, u0, u1, 0.0, *y.tolist())
+                        if math.isfinite(sum(z)) or self._good(z):
+                            last_good = z
+                        else:
+                            last_good = self._last_good_before(len(ks) - 1, Y, ks, us)
+                        if writer is not None and last_good is not None:
+                            writer.outputs(sim.outputs(), last_good[0], t_ns)
                 if t_ns >= end_ns:
                     break
                 if handshake:
-                    state = samples.get(t_ns)
-                    if state is None:  # non-finite outputs and no good sample yet: nothing was published
+                    if last_good is None:
                         raise RuntimeError(f"non-finite outputs at t={stepper.t_s:.6f} s before any good sample")
-                    top, bottom = driver(state[0], dict(zip(self._labels, state)))
                     t_s = stepper.t_s
-                    guard.submit(0, float(top), t_s)
-                    guard.submit(1, float(bottom), t_s)
+                    top, bottom = driver(last_good[0], StateSample(last_good, positions))
+                    top, bottom = float(top), float(bottom)
+                    top_guard.submit(top, t_s)
+                    bottom_guard.submit(bottom, t_s)
                     handshakes += 1
                     if writer is not None:
-                        writer.commands(t_ns, float(top), float(bottom))
-                n = min((k // self.period_steps + 1) * self.period_steps,
-                        (k // self.publish_every + 1) * self.publish_every) - k
-                events.extend(stepper.advance(n))
+                        writer.commands(t_ns, top, bottom)
+                ev = stepper.advance(every - k % every)  # to the next publish instant (every | period)
+                if ev:
+                    events.extend(ev)
         finally:
             counts = writer.close() if writer is not None else None
-        return InProcessResult(samples, handshakes, time.perf_counter() - wall0, stepper.calls, events, counts)
+        t_ns_rows, rows = self._published(ks, us, Y[:len(ks)])
+        return InProcessResult(t_ns_rows, rows, handshakes, time.perf_counter() - wall0, stepper.calls, events,
+                               counts)
+
+    def _z(self, ks: list[int], us: list[tuple[float, float]], Y: np.ndarray) -> np.ndarray:
+        """``[t, u_top, u_bottom, 0, *outputs]`` of every row (t = k * dt, as ``DeviceStepper.t_s``)."""
+        z = np.empty((len(ks), 4 + Y.shape[1]))
+        z[:, 0] = np.asarray(ks, dtype=np.int64) * self.stepper.dt_s
+        z[:, 1:3] = np.asarray(us, dtype=float).reshape(len(us), 2)
+        z[:, 3] = 0.0
+        z[:, 4:] = Y
+        return z
+
+    def _last_good_before(self, i: int, Y: np.ndarray, ks: list[int], us: list) -> tuple[float, ...] | None:
+        """The last good sample before row ``i`` of this run (else the previous run's): the state a
+        non-finite instant publishes again."""
+        if i > 0:
+            z = self._z(ks[:i], us[:i], Y[:i])
+            good = np.flatnonzero(np.isfinite(z[:, self._state_index]).all(axis=1))
+            if len(good):
+                return tuple(z[good[-1]].tolist())
+        return self._last_good
+
+    def _published(self, ks: list[int], us: list, Y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The rows as published (``STATE_FIELDS`` order): a row with a non-finite value repeats the
+        last good one (of this run, else of the previous run); none before the first good one."""
+        z = self._z(ks, us, Y)
+        if self._last_good is not None:  # row -1: the previous run's last sample
+            z = np.vstack((np.asarray(self._last_good)[None, :], z))
+        good = np.isfinite(z[:, self._state_index]).all(axis=1)
+        src = np.where(good, np.arange(len(z)), -1)
+        np.maximum.accumulate(src, out=src)  # the last good row at or before each row
+        if self._last_good is not None:
+            src = src[1:]
+        keep = src >= 0
+        if keep.any():
+            self._last_good = tuple(z[src[-1]].tolist())
+        t_ns = np.asarray(ks, dtype=np.int64)[keep] * self.dt_ns
+        return t_ns, z[src[keep]][:, self._state_index]
 
 
 class _BagOut:

@@ -30,13 +30,14 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 __all__ = [
     "VirtualDevice",
     "DeviceRun",
+    "StateSample",
     "ESSENTIAL_TOPICS",
     "TRANSPORTS",
     "virtual_device",
@@ -230,6 +231,46 @@ ESSENTIAL_TOPICS = ("state", "rod_state", "joint_states", "top_voltage_cmd", "bo
                     "diagnostics", "clock")
 
 
+class StateSample(Mapping):
+    """The ``state`` a driver gets: one ``dcdea/state`` sample as a read-only mapping
+    ``{label: float}`` over ``msg_defs.STATE_FIELDS`` (``state["stroke_m"]``, ``dict(state)``).
+
+    A view, not a dict: building one costs a few hundred ns however many labels there are, which
+    matters at a 1 kHz handshake. ``values`` is the sample's sequence (the message's data, or the
+    in-process device's row), ``positions`` maps each label to its index in it (default: the
+    ``STATE_FIELDS`` order). Each handshake gets its own sample; keeping one is safe."""
+
+    __slots__ = ("_values", "_positions")
+
+    def __init__(self, values: Sequence[float], positions: dict[str, int] | None = None) -> None:
+        self._values = values
+        self._positions = positions if positions is not None else _state_positions()
+
+    def __getitem__(self, label: str) -> float:
+        return self._values[self._positions[label]]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._positions)
+
+    def __len__(self) -> int:
+        return len(self._positions)
+
+    def __repr__(self) -> str:
+        return f"StateSample({dict(self)!r})"
+
+
+_POSITIONS: dict[str, int] = {}
+
+
+def _state_positions() -> dict[str, int]:
+    """``{label: index}`` in ``STATE_FIELDS`` order (the layout of ``dcdea/state``'s data)."""
+    if not _POSITIONS:
+        from msg_defs import interface as api
+
+        _POSITIONS.update((label, j) for j, (label, _) in enumerate(api.STATE_FIELDS))
+    return _POSITIONS
+
+
 class DeviceRun(dict):
     """What :meth:`VirtualDevice.run` returns: ``{label: np.ndarray}`` over simulated time.
 
@@ -321,7 +362,10 @@ class VirtualDevice:
 
     # -- configuration --
     def drive(self, law: Any) -> "VirtualDevice":
-        """Command law: ``f(t_s, state) -> (top_v, bottom_v)``, a Waveform (``.value(t)``) or a pair."""
+        """Command law: ``f(t_s, state) -> (top_v, bottom_v)``, a Waveform (``.value(t)``) or a pair.
+
+        ``state`` is the handshake's ``dcdea/state`` sample as a :class:`StateSample` (a read-only
+        mapping ``label -> float``; ``dict(state)`` for a dict of your own), on either transport."""
         if hasattr(law, "value") and callable(law.value):
             waveform = law
             self._driver = lambda t, _state: tuple(waveform.value(t))
@@ -453,8 +497,10 @@ class VirtualDevice:
             cmd_pubs: list[Any] = []
             first: list[Float64MultiArray] = []  # state(0): answered once the recorder is matched
 
+            positions = _state_positions()
+
             def respond(msg: Float64MultiArray) -> None:
-                top, bottom = self._driver(msg.data[0], dict(zip(labels, msg.data)))
+                top, bottom = self._driver(msg.data[0], StateSample(msg.data, positions))
                 cmd_pubs[0].publish(Float64(data=float(top)))
                 cmd_pubs[1].publish(Float64(data=float(bottom)))
 
@@ -603,8 +649,11 @@ class VirtualDevice:
         labels = [label for label, _ in api.STATE_FIELDS]
         if bag is not None:
             run = self._read(duration_s, result.samples, labels)
-        else:
-            run = self._unrecorded(duration_s, result.samples, labels)
+        else:  # the result's arrays are the columns already (sorted by time, one row per instant)
+            keep = result.t_ns <= int(round(duration_s * 1e9))
+            run = DeviceRun({label: result.rows[keep, i] for i, label in enumerate(labels)})
+            run.bag, run.bag_missing, run.stats, run.cpu_s = None, 0, {}, {}
+            run.wall_s = result.wall_s
         run.stats = {"lockstep_handshakes": float(result.handshakes), "lockstep_timeouts": 0.0,
                      "achieved_real_time_factor": duration_s / result.wall_s if result.wall_s > 0 else math.inf,
                      "simulator_calls": float(result.calls)}

@@ -98,5 +98,65 @@ def test_state_rows_are_msg_defs_output_values():
         dev.stepper.advance(37)
         values = api.output_values(dev.sim.outputs())
         values["t_s"] = dev.stepper.t_s
-        assert dev._row() == tuple(values.values())
+        assert dev.current_state() == tuple(values.values())
         assert list(values) == [label for label, _ in api.STATE_FIELDS]
+
+
+def test_a_non_finite_instant_publishes_the_last_good_sample():
+    """The last-good rule, as sim_node's: an instant whose outputs are non-finite publishes (and
+    hands the driver) the last good sample again, whether that was a handshake or a publish in
+    between; the other rows are the run's own. Oracle: the same run with finite outputs."""
+    from sim_core import model
+
+    def run(poison):
+        dev = InProcessDevice(SCENE, period_steps=4, publish_every=2, params={"command_timeout_s": 0.0})
+        real = dev.sim.output_vector
+
+        def output_vector(out=None):
+            y = real(out)
+            if dev.stepper.k in poison:
+                y[model.OUT_NAMES.index("stroke_m")] = np.nan
+            return y
+
+        dev.sim.output_vector = output_vector
+        seen = []
+        res = dev.run(lambda t, state: (seen.append(dict(state)), (2500.0, 0.0))[1], 0.05)
+        return res, seen
+
+    clean, clean_seen = run(set())
+    res, seen = run({8, 9, 10, 20})  # rows at k = 8 and 10 (a handshake and a publish); 9 is not published
+    assert list(res.t_ns) == list(clean.t_ns) and len(seen) == len(clean_seen)
+    rows, ref = res.rows, clean.rows
+    at = {int(t) // 1_000_000: i for i, t in enumerate(res.t_ns)}
+    for k in (8, 10):
+        np.testing.assert_array_equal(rows[at[k]], ref[at[6]])  # k=6: the last good publish
+    np.testing.assert_array_equal(rows[at[20]], ref[at[18]])
+    others = [i for k, i in at.items() if k not in (8, 10, 20)]
+    np.testing.assert_array_equal(rows[others], ref[others])
+    # the driver at the handshakes k = 8 and k = 20 got those samples (t_s of k = 6 and 18)
+    assert seen[2]["t_s"] == pytest.approx(0.006) and seen[5]["t_s"] == pytest.approx(0.018)
+    assert seen[3] == clean_seen[3]
+    assert res.samples[8_000_000] == tuple(ref[at[6]].tolist())
+
+
+def test_the_driver_gets_a_read_only_mapping_of_the_state():
+    from msg_defs import interface as api
+
+    from dcdea_ros.testing import StateSample
+
+    got = []
+    with virtual_device(SCENE, transport="inprocess", controller_rate_hz=100.0) as dev:
+        run = dev.drive(lambda t, state: (got.append(state), (1000.0, 0.0))[1]).run(0.05)
+    labels = [label for label, _ in api.STATE_FIELDS]
+    assert len(got) == 5 and all(isinstance(s, StateSample) for s in got)
+    # kept samples stay what they were: each is the run's row at its handshake (t = 10 ms * j)
+    for j, state in enumerate(got):
+        assert list(state) == labels and len(state) == len(labels)
+        i = int(np.flatnonzero(np.abs(run["t_s"] - 0.01 * j) < 1e-9)[0])
+        assert dict(state) == {label: run[label][i] for label in labels}
+        assert state["t_s"] == run["t_s"][i] and "stroke_m" in state and "nope" not in state
+    assert got[1]["stroke_m"] != got[4]["stroke_m"]
+    with pytest.raises(TypeError):
+        got[0]["stroke_m"] = 0.0
+    view = StateSample(tuple(range(len(labels))))
+    assert view["t_s"] == 0 and view.get("nope") is None and dict(view) == dict(zip(labels, range(len(labels))))
