@@ -477,6 +477,7 @@ class VirtualDevice:
             raise RuntimeError("call drive(...) or attach_controller(...) before run()")
         if self.transport == "inprocess":
             return self._run_inprocess(duration_s)
+        from rclpy.node import Node
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from std_msgs.msg import Float64, Float64MultiArray
 
@@ -519,7 +520,36 @@ class VirtualDevice:
                     else:
                         respond(msg)
 
+            # With a controller program nothing here answers a sample: they are taken in batches
+            # (every spin of the wait below, 10 ms) from a node no executor runs, instead of one
+            # executor wake-up and callback per sample (most of this process's CPU at 1 kHz, on
+            # the cores the loop needs). Wall times then come from the samples' reception stamps.
+            from dcdea_ros.command_intake import CommandIntake
+
+            batch_node = None if self._driver is not None else Node("dcdea_testing_samples", context=node.context)
+            batch = CommandIntake(batch_node, lambda _i, msg, info: on_batched(msg, info)) if batch_node else None
+            ended: list[float] = []
+
+            def perf_at(info: dict) -> float:
+                """A sample's reception time (system clock, ns) on this process's perf_counter."""
+                return time.perf_counter() - (time.time_ns() - info["received_timestamp"]) * 1e-9
+
+            def on_batched(msg: Float64MultiArray, info: dict) -> None:
+                t_ns = int(round(msg.data[0] * 1e9))
+                if t_ns > 0 and not started:
+                    started.append(perf_at(info))
+                    cpu_at_start.update(_cpu_seconds(self._procs))
+                seen[t_ns] = tuple(msg.data)
+                if t_ns >= end_ns and not ended:
+                    ended.append(perf_at(info))
+                    done.set()
+
             def subscribe_state() -> None:
+                if batch is not None:
+                    # deep: the batches must never lose a sample (10 s of 1 kHz samples)
+                    batch.subscribe(Float64MultiArray, state_topic,
+                                    QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE))
+                    return
                 node.create_subscription(Float64MultiArray, state_topic, on_state,
                                          QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
 
@@ -581,9 +611,13 @@ class VirtualDevice:
                             "the recorder to match the controller's commands", self._procs)
                 subscribe_state()
             wall_start = time.perf_counter()
-            _spin_until(node, done.is_set, max(60.0, duration_s * 600.0), f"simulated time {duration_s:g} s",
+            finished = done.is_set if batch is None else (lambda: batch.take(0.0) >= 0 and done.is_set())
+            _spin_until(node, finished, max(60.0, duration_s * 600.0), f"simulated time {duration_s:g} s",
                         self._procs)
-            self.last_wall_s = time.perf_counter() - (started[0] if started else wall_start)
+            self.last_wall_s = (ended[0] if ended else time.perf_counter()) - (started[0] if started else wall_start)
+            if batch is not None:
+                batch.close()
+                batch_node.destroy_node()
             cpu1 = _cpu_seconds(self._procs)
             self.last_cpu_s = {k: round(cpu1[k] - cpu_at_start.get(k, 0.0), 3) for k in cpu1}
             sim.stop(signal.SIGINT)
