@@ -13,19 +13,21 @@ from __future__ import annotations
 
 import gc
 import math
+import operator
 import threading
 import time
 import traceback
 from typing import Any
 
+import numpy as np
 from rclpy.node import Node
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
 from msg_defs import convert
-from msg_defs.interface import CHANNELS, SCALAR_OUTPUTS, service, topic
+from msg_defs.interface import CHANNELS, SCALAR_OUTPUTS, STATE_FIELDS, service, topic
 from msg_defs.qos import qos_for
-from sim_core import solvers
+from sim_core import model, solvers
 from sim_core.params import ConfigError, parameter_specs
 from sim_core.scene import load_scene
 from sim_core.simulator import Simulator
@@ -33,6 +35,7 @@ from sim_core.simulator import Simulator
 from dcdea_ros.command_intake import CommandIntake
 from dcdea_ros.command_rules import CommandGuard, InputRules, Verdict
 from dcdea_ros.diagnostics import COMMAND_TYPE, DiagnosticsReporter
+from dcdea_ros.inprocess import state_index
 from dcdea_ros.lockstep import HANDSHAKE, STOPPED, DeviceStepper, LockstepGate, ZeroRepeat
 from dcdea_ros.pacing import Pacer, name_os_thread
 from dcdea_ros.shutdown import run_node
@@ -82,6 +85,9 @@ SIM_PARAMS: tuple[NodeParam, ...] = (
               "number of control steps per publish); 0 = once per handshake", 0.0, 20000.0, read_only=True),
     NodeParam("lockstep_clock_every_step", False, "", "in lockstep, publish /clock at every control step (default: "
               "at the handshake instants only)", read_only=True),
+    NodeParam("lockstep_answered_topic", "clock", "", "in lockstep, the topic the controller answers, published "
+              "first at a handshake instant (controller_node: clock; dcdea_ros.testing's Python driver: state)",
+              read_only=True, choices=("clock", "state")),
     NodeParam("lockstep_wait_for_controller", True, "", "in lockstep, do not start stepping until a publisher "
               "of each required command topic is matched and the first handshake is answered (no timeout)",
               read_only=True),
@@ -169,17 +175,26 @@ class SimNode(Node):
                                             self.guard, self._dt_s, self.gate if self.cfg["lockstep"] else None,
                                             hold_s=self.cfg["diagnostics_hold_s"])
         self.stats = self.reporter.stats  # counters for diagnostics
-        self._last_good_values: dict[str, float] | None = None
+        self._last_good_row: tuple[float, ...] | None = None
+        self._row: tuple[float, ...] | None = None  # the row of the current publish instant
         self._out_msgs = convert.OutputMessages(self.scene.has_leg, self.cfg["joint_prefix"],
                                                 self.cfg["frame_prefix"])
+        self._labels = [label for label, _ in STATE_FIELDS]
+        self._gather = operator.itemgetter(*state_index(self.scene.has_leg).tolist())  # row from [t, u, 0, *y]
+        self._y = np.empty(model.N_OUT)
+        self._state_first = self.cfg["lockstep"] and self.cfg["lockstep_answered_topic"] == "state"
 
         from diagnostic_msgs.msg import DiagnosticArray
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray
         types = {"rod_state": JointState, "state": Float64MultiArray, "joint_states": JointState}
+        keys = self._output_keys()
+        keys.sort(key=lambda k: k != "state")  # the state first: a Python driver answers it
         self._pubs = {key: self.create_publisher(types.get(key, Float64), topic(key).name, qos_for(topic(key)))
-                      for key in self._output_keys()}
+                      for key in keys}
+        self._pub_keys = tuple(self._pubs)
+        self._pub_list = tuple(self._pubs.values())
         self._diag_pub = self.create_publisher(DiagnosticArray, topic("diagnostics").name,
                                                qos_for(topic("diagnostics")))
         self._clock_pub = (self.create_publisher(Clock, topic("clock").name, qos_for(topic("clock")))
@@ -400,8 +415,7 @@ class SimNode(Node):
         if self.cfg["lockstep"] and self.cfg["lockstep_wait_for_controller"]:
             self._wait_for_controller()
         diag_next = time.monotonic()
-        self._tick_clock()
-        self._publish_outputs()
+        self._publish_instant(True)
         self.pacer.start(time.monotonic())
         self.reporter.restart_window()
         last_step_wall = time.monotonic()
@@ -471,16 +485,25 @@ class SimNode(Node):
         self._clock_pub.publish(self._clock_msg)
 
     def _tick_clock(self) -> None:
-        """Mark the lockstep gate at a handshake step, then publish /clock for the current step (if
-        owned; in lockstep only at handshakes unless lockstep_clock_every_step)."""
+        """The instant of the current step: mark the lockstep gate at a handshake step, then publish
+        /clock (if owned; in lockstep only at handshakes unless lockstep_clock_every_step)."""
+        self._mark_handshake()
+        self._publish_clock_if_due()
+
+    def _mark_handshake(self) -> bool:
+        """At a handshake step, before anything the controller answers goes out: what arrived before
+        this instant is not its answer. True at a handshake step."""
+        if not self.gate.is_handshake(self.stepper.k):
+            return False
+        if self._intake is not None:
+            self._intake.take(0.0)
+        self.gate.mark_tick()
+        return True
+
+    def _publish_clock_if_due(self) -> None:
         k = self.stepper.k
-        handshake = self.gate.is_handshake(k)
-        if handshake:
-            if self._intake is not None:
-                self._intake.take(0.0)  # what arrived before this instant is not its answer
-            self.gate.mark_tick()
         lean = self.cfg["lockstep"] and not self.cfg["lockstep_clock_every_step"]
-        if self._clock_pub is not None and (handshake or not lean):
+        if self._clock_pub is not None and (not lean or self.gate.is_handshake(k)):
             if k == 0 and self._zero_repeat is not None:
                 self._zero_repeat.arm()  # before publishing (see dcdea_ros.lockstep)
             self._publish_clock()
@@ -519,15 +542,13 @@ class SimNode(Node):
         try:
             if events:
                 self._on_events(events)
-            self._tick_clock()
             k = self.stepper.k
             if self.cfg["lockstep"]:
                 due = k % self._lockstep_publish_every == 0
             else:
                 pr, cr = self._publish_cr
                 due = math.floor(k * pr / cr + 1e-9) > math.floor(k0 * pr / cr + 1e-9)
-            if due:
-                self._publish_outputs()
+            self._publish_instant(due)
         except Exception:  # noqa: BLE001 - a publish after shutdown ends the loop; anything else is logged
             if self._stop.is_set() or not self.context.ok():
                 raise
@@ -543,25 +564,51 @@ class SimNode(Node):
                            f"{ev.detail}{extra}")
         self._publish_diagnostics()
 
-    def _publish_outputs(self) -> None:
-        out = self.sim.outputs()
-        values = convert.output_values(out)
-        values["t_s"] = self.sim_time_s()  # the device's time: never jumps back on a model reset
-        bad = convert.non_finite_fields(values)
+    def _publish_instant(self, outputs_due: bool) -> None:
+        """What goes out at the current step: the handshake mark, /clock and (when due) the outputs,
+        the answered topic first (``lockstep_answered_topic``); the rest overlaps the answer."""
+        if not self._state_first or not outputs_due:
+            self._tick_clock()
+            if outputs_due:
+                self._publish_outputs()
+            return
+        self._mark_handshake()
+        self._publish_outputs(1)  # dcdea/state
+        self._publish_clock_if_due()
+        self._publish_outputs(start=1)
+
+    def _publish_outputs(self, stop: int | None = None, start: int = 0) -> None:
+        """The output topics ``[start:stop]`` of ``_pubs`` (the state first) for the current step:
+        one gather from the raw output vector to the ``dcdea/state`` row (``STATE_FIELDS`` order),
+        the messages of the published topics refilled from it. Non-finite values: the last good row."""
+        if start == 0:
+            y = self.sim.output_vector(self._y)
+            u0, u1 = self.sim.u
+            row = self._gather((self.sim_time_s(), u0, u1, 0.0, *y.tolist()))  # t: the device's time
+            if not math.isfinite(sum(row)) and self._bad_row(row):
+                if self._last_good_row is None:
+                    self._row = None
+                    return
+                row = self._last_good_row
+            else:
+                self._last_good_row = row
+            self._row = row
+        elif self._row is None:
+            return
+        keys = self._pub_keys[start:stop]
+        msgs = self._out_msgs.fill_row(self._row, self._stamp_ns(self.stepper.k), keys)
+        for key, pub in zip(keys, self._pub_list[start:stop]):
+            pub.publish(msgs[key])
+        if stop is None:
+            self.stats["published"] += 1
+
+    def _bad_row(self, row: tuple[float, ...]) -> bool:
+        bad = [label for label, v in zip(self._labels, row) if not math.isfinite(v)]
         if bad:
             self.stats["non_finite_outputs"] += 1
-            self._throttle("error", "non_finite_output", f"non-finite outputs {bad} at t={out.t_s:.6f} s; "
+            self._throttle("error", "non_finite_output", f"non-finite outputs {bad} at t={self.sim_time_s():.6f} s; "
                            "publishing the last good sample")
-            if self._last_good_values is None:
-                return
-            values = dict(self._last_good_values)
-        else:
-            self._last_good_values = values
-        stamp = self._stamp_ns(self.stepper.k)
-        msgs = self._out_msgs.fill(values, stamp)
-        for key, pub in self._pubs.items():
-            pub.publish(msgs[key])
-        self.stats["published"] += 1
+        return bool(bad)
 
     # ---------------------------------------------------------------- diagnostics
     def diagnostics_reports(self) -> list[convert.StatusReport]:

@@ -9,8 +9,9 @@ the node keeps the last good sample and decides what to publish when values are 
 
 from __future__ import annotations
 
+from array import array
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any, Iterable, Mapping, Sequence
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -114,35 +115,43 @@ class OutputMessages:
     """The same messages as ``output_messages``, built once and refilled for every publish.
 
     For a publisher loop: rclpy serializes on ``publish``, so reusing the objects is safe, and it
-    saves most of the per-message construction cost. ``fill`` returns {topic key: message}.
+    saves most of the per-message construction cost. ``fill`` returns {topic key: message};
+    ``fill_row`` fills only the messages asked for, from the values as one sequence in
+    ``STATE_FIELDS`` order (a node's publish path: no dict per publish).
     """
 
     def __init__(self, has_leg: bool, joint_prefix: str = "", frame_prefix: str = ""):
         proto = {label: 0.0 for label, _ in STATE_FIELDS}
         self._msgs = output_messages(proto, 0, has_leg, joint_prefix, frame_prefix)
-        self._scalars = [(self._msgs[key], label) for key, label in SCALAR_LABELS.items()]
         self._labels = [label for label, _ in STATE_FIELDS]
-        self._stamped = [self._msgs["rod_state"]] + ([self._msgs["joint_states"]] if has_leg else [])
+        at = {label: j for j, label in enumerate(self._labels)}
+        self._scalar_at = {key: at[label] for key, label in SCALAR_LABELS.items()}
+        self._joint_at = {"rod_state": (at["stroke_m"], at["velocity_m_per_s"], at["actuator_force_n"]),
+                          "joint_states": (at["knee_angle_rad"], at["knee_velocity_rad_per_s"], at["knee_torque_nm"])}
         self.has_leg = has_leg
 
     def fill(self, values: Mapping[str, float], stamp_ns: int) -> dict[str, Any]:
-        for msg, label in self._scalars:
-            msg.data = float(values[label])
+        return self.fill_row([float(values[label]) for label in self._labels], stamp_ns)
+
+    def fill_row(self, row: Sequence[float], stamp_ns: int, keys: Iterable[str] | None = None) -> dict[str, Any]:
+        """Refill the messages of ``keys`` (default: all) from ``row`` (floats, ``STATE_FIELDS``
+        order); the other messages keep what they had. Returns {topic key: message}."""
+        msgs = self._msgs
         sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
-        for msg in self._stamped:
-            msg.header.stamp.sec = sec
-            msg.header.stamp.nanosec = nsec
-        rod = self._msgs["rod_state"]
-        rod.position[0] = float(values["stroke_m"])
-        rod.velocity[0] = float(values["velocity_m_per_s"])
-        rod.effort[0] = float(values["actuator_force_n"])
-        if self.has_leg:
-            js = self._msgs["joint_states"]
-            js.position[0] = float(values["knee_angle_rad"])
-            js.velocity[0] = float(values["knee_velocity_rad_per_s"])
-            js.effort[0] = float(values["knee_torque_nm"])
-        self._msgs["state"].data = [float(values[label]) for label in self._labels]
-        return self._msgs
+        for key in msgs if keys is None else keys:
+            msg = msgs[key]
+            if key == "state":
+                msg.data = array("d", row)
+            elif key in self._joint_at:
+                msg.header.stamp.sec = sec
+                msg.header.stamp.nanosec = nsec
+                p, v, e = self._joint_at[key]
+                msg.position[0] = row[p]
+                msg.velocity[0] = row[v]
+                msg.effort[0] = row[e]
+            else:
+                msg.data = float(row[self._scalar_at[key]])
+        return msgs
 
 
 def clock_message(t_ns: int) -> Clock:

@@ -137,6 +137,12 @@ class Simulator:
     def x(self) -> np.ndarray:
         return self._x.copy()
 
+    @property
+    def u(self) -> tuple[float, float]:
+        """The supply voltages [V] held over the last step (0 V in the safe state): the outputs'
+        ``supply_voltage_v``."""
+        return float(self._u[0]), float(self._u[1])
+
     def _enter_safe_state(self) -> None:
         """The defined safe state: the scene's rest state (discharged, Maxwell relaxed, at
         balance), both inputs forced to 0 V, and the L-stable ROS2 method at 10 sub-steps."""

@@ -181,3 +181,19 @@ def test_reused_output_messages_equal_fresh_ones_every_time():
         assert set(filled) == set(fresh)
         for key in fresh:
             assert filled[key] == fresh[key], key
+
+
+def test_output_messages_fill_row_refills_only_the_keys_asked_for():
+    from msg_defs.convert import OutputMessages, output_messages, output_values
+    from msg_defs.interface import STATE_FIELDS
+    reuse = OutputMessages(has_leg=True)
+    first = output_values(FakeOutputs())
+    reuse.fill(first, 5)
+    second = output_values(FakeOutputs(stroke_m=-2e-3, knee_angle_rad=1.1, t_s=2.0))
+    row = [second[label] for label, _ in STATE_FIELDS]
+    filled = reuse.fill_row(row, 2_000_000_000, ("state", "stroke", "joint_states"))
+    fresh_second = output_messages(second, 2_000_000_000, has_leg=True)
+    fresh_first = output_messages(first, 5, has_leg=True)
+    for key in fresh_second:
+        want = fresh_second if key in ("state", "stroke", "joint_states") else fresh_first
+        assert filled[key] == want[key], key
