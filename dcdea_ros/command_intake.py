@@ -87,13 +87,17 @@ class CommandIntake:
                 ws.add_subscription(h)
             ws.add_guard_condition(self._wake.handle)
             ws.wait(int(timeout_s * 1e9))
-        return self._drain()
+            ready = ws.get_ready_entities("subscription")
+        return self._drain(ready) if ready else 0
 
-    def _drain(self) -> int:
-        """Deliver every message waiting on any subscription (non-blocking takes); the count."""
+    def _drain(self, ready=None) -> int:
+        """Deliver every message waiting on the subscriptions (all, or those whose handle pointer is
+        in ``ready``: after a wait, no failed take on the others); the count."""
         n = 0
         for i, sub in enumerate(self.subscriptions):
             h = sub.handle
+            if ready is not None and h.pointer not in ready:
+                continue
             with h:
                 while True:
                     taken = h.take_message(sub.msg_type, sub.raw)

@@ -208,11 +208,11 @@ class ControllerNode(Node):
                 self.get_logger().fatal("/clock thread failed:\n" + traceback.format_exc())
 
     def _on_clock_taken(self, _index: int, msg: ClockMsg, _info: dict) -> None:
+        with self._lock:
+            self._on_clock(msg)  # the answer first: it is what the simulator waits for
         ts = self._fed_time_source
         if ts is not None and ts.ros_time_is_active and ts._clock_sub is None:
             ts.clock_callback(msg)  # what rclpy's own subscription did: the node clock follows /clock
-        with self._lock:
-            self._on_clock(msg)
 
     def _stop_clock_thread(self) -> None:
         if self._clock_intake is None:

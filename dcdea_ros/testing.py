@@ -457,9 +457,14 @@ class VirtualDevice:
     def _sim_args(self) -> list[str]:
         params = {
             "scene": self.scene, "solver": self.solver, "control_rate_hz": self.control_rate_hz,
-            "publish_rate_hz": self.publish_rate_hz, "publish_clock": True, "use_sim_time": False,
+            "publish_rate_hz": self.publish_rate_hz, "use_sim_time": False,
+            # /clock for a controller program and for the bag; a drive(...) law unrecorded reads only
+            # dcdea/state, and every /clock would be one more DDS delivery per handshake
+            "publish_clock": self._driver is None or self.record != "off",
             "lockstep": True, "lockstep_period_steps": self.period_steps, "lockstep_channels": "both",
             "lockstep_publish_rate_hz": self.publish_rate_hz, "publish_topics": ",".join(self._publish_topics()),
+            # the topic that gets answered goes out first: dcdea/state for drive(...), /clock for a controller
+            "lockstep_answered_topic": "state" if self._driver is not None else "clock",
             "lockstep_timeout_s": self.lockstep_timeout_s, "real_time_factor": self.real_time_factor,
             "command_timeout_s": 0.0, "diagnostics_rate_hz": 1.0,
             # t=0 only once the recorder's and our dcdea/state readers are matched (see DeviceRun)
@@ -500,10 +505,14 @@ class VirtualDevice:
 
             positions = _state_positions()
 
+            cmd_msgs = (Float64(), Float64())  # refilled (rclpy serialises at publish)
+
             def respond(msg: Float64MultiArray) -> None:
                 top, bottom = self._driver(msg.data[0], StateSample(msg.data, positions))
-                cmd_pubs[0].publish(Float64(data=float(top)))
-                cmd_pubs[1].publish(Float64(data=float(bottom)))
+                cmd_msgs[0].data = float(top)
+                cmd_msgs[1].data = float(bottom)
+                cmd_pubs[0].publish(cmd_msgs[0])
+                cmd_pubs[1].publish(cmd_msgs[1])
 
             def on_state(msg: Float64MultiArray) -> None:
                 t_ns = int(round(msg.data[0] * 1e9))
@@ -554,12 +563,7 @@ class VirtualDevice:
                                          QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
 
             if self._driver is not None:
-                subscribe_state()
-                if self.record == "off":  # sim_node starts once /clock has a reader (a controller's)
-                    from rosgraph_msgs.msg import Clock
-
-                    node.create_subscription(Clock, api.absolute_name("/", api.topic("clock").name),
-                                             lambda _msg: None, qos_for(api.topic("clock")))
+                subscribe_state()  # (unrecorded: no /clock at all, nobody would read it)
             rec = None
             if self.record != "off":
                 rec_topics = {"topics": self._record_topics()} if self.record != "all" else {}
@@ -816,13 +820,17 @@ def _spin_until(node: Any, predicate: Callable[[], bool], timeout_s: float, what
     executor.add_node(node)
     try:
         deadline = time.monotonic() + timeout_s
+        next_check = 0.0
         while not predicate():
-            for p in procs:
-                if not p.alive:
-                    raise RuntimeError(f"{p.argv[2] if len(p.argv) > 2 else p.argv} exited "
-                                       f"({p.proc.returncode}) while waiting for {what}:\n{p.output}")
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"timed out after {timeout_s:g} s waiting for {what}")
+            now = time.monotonic()
+            if now >= next_check:  # not at every message: a spin returns after each callback
+                next_check = now + 0.1
+                for p in procs:
+                    if not p.alive:
+                        raise RuntimeError(f"{p.argv[2] if len(p.argv) > 2 else p.argv} exited "
+                                           f"({p.proc.returncode}) while waiting for {what}:\n{p.output}")
+                if now > deadline:
+                    raise TimeoutError(f"timed out after {timeout_s:g} s waiting for {what}")
             executor.spin_once(timeout_sec=0.01)
     finally:
         executor.remove_node(node)
