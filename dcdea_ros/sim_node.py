@@ -86,7 +86,8 @@ SIM_PARAMS: tuple[NodeParam, ...] = (
     NodeParam("lockstep_clock_every_step", False, "", "in lockstep, publish /clock at every control step (default: "
               "at the handshake instants only)", read_only=True),
     NodeParam("lockstep_answered_topic", "clock", "", "in lockstep, the topic the controller answers, published "
-              "first at a handshake instant (controller_node: clock; dcdea_ros.testing's Python driver: state)",
+              "first at a handshake instant (controller_node: clock; dcdea_ros.testing's Python driver: state). "
+              "With state, a recorder may log state(k) before /clock(k), at the previous instant's time",
               read_only=True, choices=("clock", "state")),
     NodeParam("lockstep_wait_for_controller", True, "", "in lockstep, do not start stepping until a publisher "
               "of each required command topic is matched and the first handshake is answered (no timeout)",

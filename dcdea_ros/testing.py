@@ -463,8 +463,10 @@ class VirtualDevice:
             "publish_clock": self._driver is None or self.record != "off",
             "lockstep": True, "lockstep_period_steps": self.period_steps, "lockstep_channels": "both",
             "lockstep_publish_rate_hz": self.publish_rate_hz, "publish_topics": ",".join(self._publish_topics()),
-            # the topic that gets answered goes out first: dcdea/state for drive(...), /clock for a controller
-            "lockstep_answered_topic": "state" if self._driver is not None else "clock",
+            # the topic that gets answered goes out first: dcdea/state for drive(...), /clock for a
+            # controller; but with a recorder /clock always leads: the recorder logs a sample at the
+            # simulated time of the last /clock it took, so state(k) must not overtake /clock(k)
+            "lockstep_answered_topic": "state" if self._driver is not None and self.record == "off" else "clock",
             "lockstep_timeout_s": self.lockstep_timeout_s, "real_time_factor": self.real_time_factor,
             "command_timeout_s": 0.0, "diagnostics_rate_hz": 1.0,
             # t=0 only once the recorder's and our dcdea/state readers are matched (see DeviceRun)
