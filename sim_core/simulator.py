@@ -84,6 +84,18 @@ _DETAIL = {
 }
 
 
+def _compiled(dispatcher, args):
+    """The compiled function of ``dispatcher`` for the types of ``args``, called directly: a
+    per-call saving of the dispatcher's type resolution (~0.5 us for the 18 arguments of
+    ``kernels.advance``). The simulator binds arguments of fixed types (its own arrays; h a float,
+    the step count an int), so the resolution can be done once; the dispatcher itself when the
+    overload cannot be found (numba's ``Dispatcher.get_overload``)."""
+    try:
+        return dispatcher.get_overload(tuple(dispatcher.typeof_pyval(a) for a in args))
+    except (AttributeError, KeyError, TypeError, ValueError):
+        return dispatcher
+
+
 class Simulator:
     """Fixed-step real-time stepper of a Scene."""
 
@@ -114,6 +126,7 @@ class Simulator:
         self._tail = (self.scene.algebraic, self._hist, self._flags, self._J, self.jac_every, self._jac_counter,
                       self._active)
         self._out_args = (self._x, self._u, self.scene.P, self.scene.F)
+        self._advance = self._outputs = None  # resolved to the compiled functions at their first call
 
     def reset(self) -> None:
         """Rest state at t = 0, no events, out of the safe state, with the configured solver,
@@ -177,7 +190,12 @@ class Simulator:
             uu[0] = u0
             uu[1] = u1
         h = dt_s / self.n_substeps
-        taken, rising = kernels.advance(*self._head, h, self.n_substeps * n_steps, *self._tail)
+        args = (*self._head, h, self.n_substeps * n_steps, *self._tail)
+        if self._advance is None:
+            taken, rising = kernels.advance(*args)
+            self._advance = _compiled(kernels.advance, args)
+        else:
+            taken, rising = self._advance(*args)
         self.t_s += dt_s * n_steps
         if not rising:
             return ()
@@ -203,14 +221,16 @@ class Simulator:
         return self.outputs(self.step(u, dt_s))
 
     def outputs(self, events=()) -> Outputs:
-        model.outputs(*self._out_args, self._y)
+        self.output_vector(self._y)
         return outputs_from_vector(self.t_s, self._y, self._u, self.scene.has_leg, events)
 
     def output_vector(self, out: np.ndarray | None = None) -> np.ndarray:
         """Raw outputs (model.OUT_NAMES order) at the current state: a new array, or written into
         ``out`` (float64, C-contiguous, ``model.N_OUT`` long, e.g. a row of the caller's buffer)."""
-        if out is None:
-            model.outputs(*self._out_args, self._y)
-            return self._y.copy()
-        model.outputs(*self._out_args, out)
-        return out
+        y = self._y if out is None else out
+        if self._outputs is None:
+            model.outputs(*self._out_args, y)
+            self._outputs = _compiled(model.outputs, (*self._out_args, y))
+        else:
+            self._outputs(*self._out_args, y)
+        return y.copy() if out is None else out
