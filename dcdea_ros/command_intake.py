@@ -22,6 +22,7 @@ from typing import Any, Callable
 
 from rclpy.callback_groups import CallbackGroup
 from rclpy.guard_condition import GuardCondition
+from rclpy.qos import HistoryPolicy
 
 __all__ = ["HeldCallbackGroup", "CommandIntake"]
 
@@ -50,12 +51,15 @@ class CommandIntake:
         self._on_message = on_message
         self.group = HeldCallbackGroup()
         self.subscriptions: list = []
+        self._single: list[bool] = []
         self._wake = GuardCondition(None, None, node.context)  # stop() wakes a waiting take()
         self._ws = None
 
     def subscribe(self, msg_type, topic: str, qos):
         sub = self._node.create_subscription(msg_type, topic, _never_called, qos, callback_group=self.group)
         self.subscriptions.append(sub)
+        # a keep-last-1 reader holds one sample at most: one take empties it (no failed take after it)
+        self._single.append(qos.history == HistoryPolicy.KEEP_LAST and qos.depth == 1)
         self._ws = None
         return sub
 
@@ -105,6 +109,8 @@ class CommandIntake:
                         break
                     n += 1
                     self._on_message(i, taken[0], taken[1])
+                    if self._single[i]:
+                        break
         return n
 
     def close(self) -> None:
