@@ -22,6 +22,7 @@ from typing import Any, Callable
 
 from rclpy.callback_groups import CallbackGroup
 from rclpy.guard_condition import GuardCondition
+from rclpy.qos import HistoryPolicy
 
 __all__ = ["HeldCallbackGroup", "CommandIntake"]
 
@@ -50,12 +51,15 @@ class CommandIntake:
         self._on_message = on_message
         self.group = HeldCallbackGroup()
         self.subscriptions: list = []
+        self._single: list[bool] = []
         self._wake = GuardCondition(None, None, node.context)  # stop() wakes a waiting take()
         self._ws = None
 
     def subscribe(self, msg_type, topic: str, qos):
         sub = self._node.create_subscription(msg_type, topic, _never_called, qos, callback_group=self.group)
         self.subscriptions.append(sub)
+        # a keep-last-1 reader holds one sample at most: one take empties it (no failed take after it)
+        self._single.append(qos.history == HistoryPolicy.KEEP_LAST and qos.depth == 1)
         self._ws = None
         return sub
 
@@ -87,13 +91,17 @@ class CommandIntake:
                 ws.add_subscription(h)
             ws.add_guard_condition(self._wake.handle)
             ws.wait(int(timeout_s * 1e9))
-        return self._drain()
+            ready = ws.get_ready_entities("subscription")
+        return self._drain(ready) if ready else 0
 
-    def _drain(self) -> int:
-        """Deliver every message waiting on any subscription (non-blocking takes); the count."""
+    def _drain(self, ready=None) -> int:
+        """Deliver every message waiting on the subscriptions (all, or those whose handle pointer is
+        in ``ready``: after a wait, no failed take on the others); the count."""
         n = 0
         for i, sub in enumerate(self.subscriptions):
             h = sub.handle
+            if ready is not None and h.pointer not in ready:
+                continue
             with h:
                 while True:
                     taken = h.take_message(sub.msg_type, sub.raw)
@@ -101,6 +109,8 @@ class CommandIntake:
                         break
                     n += 1
                     self._on_message(i, taken[0], taken[1])
+                    if self._single[i]:
+                        break
         return n
 
     def close(self) -> None:

@@ -30,13 +30,14 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 __all__ = [
     "VirtualDevice",
     "DeviceRun",
+    "StateSample",
     "ESSENTIAL_TOPICS",
     "TRANSPORTS",
     "virtual_device",
@@ -230,6 +231,46 @@ ESSENTIAL_TOPICS = ("state", "rod_state", "joint_states", "top_voltage_cmd", "bo
                     "diagnostics", "clock")
 
 
+class StateSample(Mapping):
+    """The ``state`` a driver gets: one ``dcdea/state`` sample as a read-only mapping
+    ``{label: float}`` over ``msg_defs.STATE_FIELDS`` (``state["stroke_m"]``, ``dict(state)``).
+
+    A view, not a dict: building one costs a few hundred ns however many labels there are, which
+    matters at a 1 kHz handshake. ``values`` is the sample's sequence (the message's data, or the
+    in-process device's row), ``positions`` maps each label to its index in it (default: the
+    ``STATE_FIELDS`` order). Each handshake gets its own sample; keeping one is safe."""
+
+    __slots__ = ("_values", "_positions")
+
+    def __init__(self, values: Sequence[float], positions: dict[str, int] | None = None) -> None:
+        self._values = values
+        self._positions = positions if positions is not None else _state_positions()
+
+    def __getitem__(self, label: str) -> float:
+        return self._values[self._positions[label]]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._positions)
+
+    def __len__(self) -> int:
+        return len(self._positions)
+
+    def __repr__(self) -> str:
+        return f"StateSample({dict(self)!r})"
+
+
+_POSITIONS: dict[str, int] = {}
+
+
+def _state_positions() -> dict[str, int]:
+    """``{label: index}`` in ``STATE_FIELDS`` order (the layout of ``dcdea/state``'s data)."""
+    if not _POSITIONS:
+        from msg_defs import interface as api
+
+        _POSITIONS.update((label, j) for j, (label, _) in enumerate(api.STATE_FIELDS))
+    return _POSITIONS
+
+
 class DeviceRun(dict):
     """What :meth:`VirtualDevice.run` returns: ``{label: np.ndarray}`` over simulated time.
 
@@ -321,7 +362,10 @@ class VirtualDevice:
 
     # -- configuration --
     def drive(self, law: Any) -> "VirtualDevice":
-        """Command law: ``f(t_s, state) -> (top_v, bottom_v)``, a Waveform (``.value(t)``) or a pair."""
+        """Command law: ``f(t_s, state) -> (top_v, bottom_v)``, a Waveform (``.value(t)``) or a pair.
+
+        ``state`` is the handshake's ``dcdea/state`` sample as a :class:`StateSample` (a read-only
+        mapping ``label -> float``; ``dict(state)`` for a dict of your own), on either transport."""
         if hasattr(law, "value") and callable(law.value):
             waveform = law
             self._driver = lambda t, _state: tuple(waveform.value(t))
@@ -413,9 +457,16 @@ class VirtualDevice:
     def _sim_args(self) -> list[str]:
         params = {
             "scene": self.scene, "solver": self.solver, "control_rate_hz": self.control_rate_hz,
-            "publish_rate_hz": self.publish_rate_hz, "publish_clock": True, "use_sim_time": False,
+            "publish_rate_hz": self.publish_rate_hz, "use_sim_time": False,
+            # /clock for a controller program and for the bag; a drive(...) law unrecorded reads only
+            # dcdea/state, and every /clock would be one more DDS delivery per handshake
+            "publish_clock": self._driver is None or self.record != "off",
             "lockstep": True, "lockstep_period_steps": self.period_steps, "lockstep_channels": "both",
             "lockstep_publish_rate_hz": self.publish_rate_hz, "publish_topics": ",".join(self._publish_topics()),
+            # the topic that gets answered goes out first: dcdea/state for drive(...), /clock for a
+            # controller; but with a recorder /clock always leads: the recorder logs a sample at the
+            # simulated time of the last /clock it took, so state(k) must not overtake /clock(k)
+            "lockstep_answered_topic": "state" if self._driver is not None and self.record == "off" else "clock",
             "lockstep_timeout_s": self.lockstep_timeout_s, "real_time_factor": self.real_time_factor,
             "command_timeout_s": 0.0, "diagnostics_rate_hz": 1.0,
             # t=0 only once the recorder's and our dcdea/state readers are matched (see DeviceRun)
@@ -433,6 +484,7 @@ class VirtualDevice:
             raise RuntimeError("call drive(...) or attach_controller(...) before run()")
         if self.transport == "inprocess":
             return self._run_inprocess(duration_s)
+        from rclpy.node import Node
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from std_msgs.msg import Float64, Float64MultiArray
 
@@ -453,10 +505,16 @@ class VirtualDevice:
             cmd_pubs: list[Any] = []
             first: list[Float64MultiArray] = []  # state(0): answered once the recorder is matched
 
+            positions = _state_positions()
+
+            cmd_msgs = (Float64(), Float64())  # refilled (rclpy serialises at publish)
+
             def respond(msg: Float64MultiArray) -> None:
-                top, bottom = self._driver(msg.data[0], dict(zip(labels, msg.data)))
-                cmd_pubs[0].publish(Float64(data=float(top)))
-                cmd_pubs[1].publish(Float64(data=float(bottom)))
+                top, bottom = self._driver(msg.data[0], StateSample(msg.data, positions))
+                cmd_msgs[0].data = float(top)
+                cmd_msgs[1].data = float(bottom)
+                cmd_pubs[0].publish(cmd_msgs[0])
+                cmd_pubs[1].publish(cmd_msgs[1])
 
             def on_state(msg: Float64MultiArray) -> None:
                 t_ns = int(round(msg.data[0] * 1e9))
@@ -473,17 +531,41 @@ class VirtualDevice:
                     else:
                         respond(msg)
 
+            # With a controller program nothing here answers a sample: they are taken in batches
+            # (every spin of the wait below, 10 ms) from a node no executor runs, instead of one
+            # executor wake-up and callback per sample (most of this process's CPU at 1 kHz, on
+            # the cores the loop needs). Wall times then come from the samples' reception stamps.
+            from dcdea_ros.command_intake import CommandIntake
+
+            batch_node = None if self._driver is not None else Node("dcdea_testing_samples", context=node.context)
+            batch = CommandIntake(batch_node, lambda _i, msg, info: on_batched(msg, info)) if batch_node else None
+            ended: list[float] = []
+
+            def perf_at(info: dict) -> float:
+                """A sample's reception time (system clock, ns) on this process's perf_counter."""
+                return time.perf_counter() - (time.time_ns() - info["received_timestamp"]) * 1e-9
+
+            def on_batched(msg: Float64MultiArray, info: dict) -> None:
+                t_ns = int(round(msg.data[0] * 1e9))
+                if t_ns > 0 and not started:
+                    started.append(perf_at(info))
+                    cpu_at_start.update(_cpu_seconds(self._procs))
+                seen[t_ns] = tuple(msg.data)
+                if t_ns >= end_ns and not ended:
+                    ended.append(perf_at(info))
+                    done.set()
+
             def subscribe_state() -> None:
+                if batch is not None:
+                    # deep: the batches must never lose a sample (10 s of 1 kHz samples)
+                    batch.subscribe(Float64MultiArray, state_topic,
+                                    QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE))
+                    return
                 node.create_subscription(Float64MultiArray, state_topic, on_state,
                                          QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
 
             if self._driver is not None:
-                subscribe_state()
-                if self.record == "off":  # sim_node starts once /clock has a reader (a controller's)
-                    from rosgraph_msgs.msg import Clock
-
-                    node.create_subscription(Clock, api.absolute_name("/", api.topic("clock").name),
-                                             lambda _msg: None, qos_for(api.topic("clock")))
+                subscribe_state()  # (unrecorded: no /clock at all, nobody would read it)
             rec = None
             if self.record != "off":
                 rec_topics = {"topics": self._record_topics()} if self.record != "all" else {}
@@ -535,9 +617,13 @@ class VirtualDevice:
                             "the recorder to match the controller's commands", self._procs)
                 subscribe_state()
             wall_start = time.perf_counter()
-            _spin_until(node, done.is_set, max(60.0, duration_s * 600.0), f"simulated time {duration_s:g} s",
+            finished = done.is_set if batch is None else (lambda: batch.take(0.0) >= 0 and done.is_set())
+            _spin_until(node, finished, max(60.0, duration_s * 600.0), f"simulated time {duration_s:g} s",
                         self._procs)
-            self.last_wall_s = time.perf_counter() - (started[0] if started else wall_start)
+            self.last_wall_s = (ended[0] if ended else time.perf_counter()) - (started[0] if started else wall_start)
+            if batch is not None:
+                batch.close()
+                batch_node.destroy_node()
             cpu1 = _cpu_seconds(self._procs)
             self.last_cpu_s = {k: round(cpu1[k] - cpu_at_start.get(k, 0.0), 3) for k in cpu1}
             sim.stop(signal.SIGINT)
@@ -603,8 +689,11 @@ class VirtualDevice:
         labels = [label for label, _ in api.STATE_FIELDS]
         if bag is not None:
             run = self._read(duration_s, result.samples, labels)
-        else:
-            run = self._unrecorded(duration_s, result.samples, labels)
+        else:  # the result's arrays are the columns already (sorted by time, one row per instant)
+            keep = result.t_ns <= int(round(duration_s * 1e9))
+            run = DeviceRun({label: result.rows[keep, i] for i, label in enumerate(labels)})
+            run.bag, run.bag_missing, run.stats, run.cpu_s = None, 0, {}, {}
+            run.wall_s = result.wall_s
         run.stats = {"lockstep_handshakes": float(result.handshakes), "lockstep_timeouts": 0.0,
                      "achieved_real_time_factor": duration_s / result.wall_s if result.wall_s > 0 else math.inf,
                      "simulator_calls": float(result.calls)}
@@ -733,13 +822,17 @@ def _spin_until(node: Any, predicate: Callable[[], bool], timeout_s: float, what
     executor.add_node(node)
     try:
         deadline = time.monotonic() + timeout_s
+        next_check = 0.0
         while not predicate():
-            for p in procs:
-                if not p.alive:
-                    raise RuntimeError(f"{p.argv[2] if len(p.argv) > 2 else p.argv} exited "
-                                       f"({p.proc.returncode}) while waiting for {what}:\n{p.output}")
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"timed out after {timeout_s:g} s waiting for {what}")
+            now = time.monotonic()
+            if now >= next_check:  # not at every message: a spin returns after each callback
+                next_check = now + 0.1
+                for p in procs:
+                    if not p.alive:
+                        raise RuntimeError(f"{p.argv[2] if len(p.argv) > 2 else p.argv} exited "
+                                           f"({p.proc.returncode}) while waiting for {what}:\n{p.output}")
+                if now > deadline:
+                    raise TimeoutError(f"timed out after {timeout_s:g} s waiting for {what}")
             executor.spin_once(timeout_sec=0.01)
     finally:
         executor.remove_node(node)
