@@ -212,9 +212,16 @@ class CommandGuard:
         timeout began now, the time before which the values stay). Without a watchdog (timeout
         disabled, or no command yet) that is the held values until ever, with no per-channel work."""
         top, bottom = self.channels
-        if self.rules.command_timeout_s <= 0 or (top.last_accept_t_s is None and bottom.last_accept_t_s is None):
+        timeout = self.rules.command_timeout_s
+        ta, tb = top.last_accept_t_s, bottom.last_accept_t_s
+        if timeout <= 0 or (ta is None and tb is None):
             top._unused = bottom._unused = False
             return top.held_v, bottom.held_v, [], math.inf
+        if (ta is not None and tb is not None and t_s - ta < timeout and t_s - tb < timeout
+                and t_s < ta + timeout and t_s < tb + timeout):  # value's and constant_until_s's tests
+            # both channels fresh (the lockstep case): held values until the earlier timeout start
+            top._unused = bottom._unused = False
+            return top.held_v, bottom.held_v, [], min(ta, tb) + timeout
         (u0, u1), started = self.values(t_s)
         return u0, u1, started, self.constant_until_s(t_s)
 

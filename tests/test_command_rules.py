@@ -97,3 +97,24 @@ def test_applied_v_is_value_without_side_effects():
         assert g.applied_v(t) == g.value(t)[0]
     assert g.applied_v(0.9) == 0.0 and g.held_v == 2500.0  # ramped down: 0 V applied, 2500 V held
     assert g.timeouts == 1  # counted by value() only
+
+
+@given(st.lists(st.tuples(st.sampled_from(["top", "bottom", "take"]), st.floats(0.0, 0.2),
+                          st.floats(-100.0, 5000.0)), max_size=40),
+       st.sampled_from([0.0, 0.05, 0.25]))
+def test_take_equals_values_and_constant_until(ops, timeout):
+    """``CommandGuard.take`` (with its fast path for two fresh channels) gives what ``values`` and
+    ``constant_until_s`` give, with the same side effects, at every step of a random command history."""
+    rules = InputRules(command_timeout_s=timeout, timeout_ramp_v_per_s=20000.0)
+    fast, slow = CommandGuard(rules), CommandGuard(rules)
+    t = 0.0
+    for what, dt, raw in ops:
+        t += dt
+        if what == "take":
+            u0, u1, started, until = fast.take(t)
+            (v0, v1), started_slow = slow.values(t)
+            assert (u0, u1, started, until) == (v0, v1, started_slow, slow.constant_until_s(t))
+            assert [c.counters() for c in fast.channels] == [c.counters() for c in slow.channels]
+        else:
+            i = 0 if what == "top" else 1
+            assert fast.submit(i, raw, t) == slow.submit(i, raw, t)
