@@ -228,6 +228,10 @@ class Simulator:
         """Raw outputs (model.OUT_NAMES order) at the current state: a new array, or written into
         ``out`` (float64, C-contiguous, ``model.N_OUT`` long, e.g. a row of the caller's buffer)."""
         y = self._y if out is None else out
+        if out is not None and not (out.dtype == np.float64 and out.flags.c_contiguous and out.shape == (model.N_OUT,)):
+            # the compiled overload is called without numba's type check: never hand it another layout
+            raise ValueError(f"out: a C-contiguous float64 array of {model.N_OUT} is needed, not "
+                             f"{out.dtype} {out.shape} (c_contiguous={out.flags.c_contiguous})")
         if self._outputs is None:
             model.outputs(*self._out_args, y)
             self._outputs = _compiled(model.outputs, (*self._out_args, y))

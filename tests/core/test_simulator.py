@@ -127,3 +127,17 @@ def test_safe_state_names_the_fallback_and_reset_restores_the_configured_solver(
     assert (sim2.solver, sim2.n_substeps, sim2.jac_every) == ("ros2", 10, 1)
     sim2.reset()
     assert (sim2.solver, sim2.n_substeps, sim2.jac_every) == ("lie", 2, 5)
+
+
+def test_output_vector_into_a_row_equals_a_new_vector_and_refuses_other_layouts():
+    """``output_vector(out)`` calls the compiled overload without numba's type check: a row of a
+    C-contiguous buffer gets the same numbers as a new vector; any other layout is refused."""
+    sim = Simulator(load_scene("bare"))
+    sim.step((3000.0, 0.0), 1e-3, 5)
+    fresh = sim.output_vector()
+    buf = np.full((3, fresh.size), np.nan)
+    sim.output_vector(buf[1])
+    assert np.array_equal(buf[1], fresh) and np.isnan(buf[0]).all() and np.isnan(buf[2]).all()
+    for bad in (np.empty((fresh.size, 2))[:, 0], np.empty(fresh.size, dtype=np.float32), np.empty(fresh.size + 1)):
+        with pytest.raises(ValueError, match="out:"):
+            sim.output_vector(bad)
