@@ -13,11 +13,19 @@ _SCALES = {"d_m": 1e-3, "v_m_per_s": 1e-2, "q_top_c": 3e-6, "q_bottom_c": 3e-6}
 
 
 def _combos():
+    """Every scene x fidelity combination the scene builder accepts and that has an ODE (the
+    refused and the algebraic ones are left out here, not skipped)."""
     for name in list_scenes():
         for el, mat, cap, inertia in itertools.product(("ideal", "rc", "rc_leak"), ("elastic", "viscous", "maxwell"),
                                                        ("constant", "deforming"), ("dynamic", "quasi_static")):
-            yield name, {"fidelity.electrical": el, "fidelity.material": mat, "fidelity.capacitance": cap,
+            overrides = {"fidelity.electrical": el, "fidelity.material": mat, "fidelity.capacitance": cap,
                          "fidelity.inertia": inertia}
+            try:
+                if load_scene(name, overrides=overrides).algebraic:
+                    continue
+            except ConfigError:
+                continue
+            yield name, overrides
 
 
 def _states(scene, rng):
@@ -37,12 +45,7 @@ def _states(scene, rng):
 
 @pytest.mark.parametrize("name,overrides", list(_combos()))
 def test_jacobian_matches_forward_differences(name, overrides):
-    try:
-        scene = load_scene(name, overrides=overrides)
-    except ConfigError:
-        pytest.skip("combination refused by the scene builder")
-    if scene.algebraic:
-        pytest.skip("algebraic: no ODE")
+    scene = load_scene(name, overrides=overrides)
     n = scene.n_states
     s = np.array([_SCALES.get(label, 1.0) for label in scene.state_labels])
     rng = np.random.default_rng(11)
