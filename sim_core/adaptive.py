@@ -35,6 +35,7 @@ import numpy as np
 
 from . import health, model
 from .integrators import _workspace, tableau_arrays
+from .layout import MODEL_JIT
 from .waveforms import wave_value
 
 __all__ = ["AdaptiveMethod", "ADAPTIVE_METHODS", "adaptive_arrays", "integrate", "H_MIN_REL"]
@@ -153,17 +154,20 @@ def stage_times(method: AdaptiveMethod):
     return (A @ G).sum(axis=1), G.sum(axis=1)
 
 
-_jit = nb.njit(cache=True, error_model="numpy")
+_jit = nb.njit(**MODEL_JIT)
+_jit_inline = nb.njit(inline="always", **MODEL_JIT)
 
 
-@nb.njit(cache=True, error_model="numpy", inline="always")
+@_jit_inline
 def _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, xs, J, LU, piv, xp, fp,
-              wp, t, alpha, gam_i, f_t, u_st):
+              wp, t, alpha, gam_i, f_t, u_st, bord, dinv):
     """One attempted step from x (f_x = f(x, u)); x_new, err filled. Returns rhs calls.
 
     Time-dependent input when wp[0] >= 0 (a packed waveform, ``stage_times``' alpha, gam_i):
     stage i sees the input at t + alpha_i h (into u_st) and, for Rosenbrock methods, the term
-    h gamma_i df/dt (f_t: df/dt at (t, x)); wp[0] < 0: the input u held over the step."""
+    h gamma_i df/dt (f_t: df/dt at (t, x)); wp[0] < 0: the input u held over the step.
+    Rosenbrock: bord (``_find_border`` of J) says whether G = I/(h gamma) - J is bordered-diagonal;
+    then every stage is solved through its 2 x 2 Schur complement (dinv: work [n]), else G is inverted."""
     n = x.shape[0]
     s = w.shape[0]
     calls = 0
@@ -192,13 +196,19 @@ def _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, 
             x_new[q] = acc
             err[q] = e
         return calls
-    # Rosenbrock (KPP form): G = I/(h gamma) - J inverted once per attempt (LU holds G^-1; each
-    # stage is then one matrix-vector product instead of a triangular solve with its divisions)
+    # Rosenbrock (KPP form): G = I/(h gamma) - J, factorised once per attempt: by its Schur complement
+    # on the border when bordered-diagonal (``_find_border``), else inverted (LU holds G^-1; each stage
+    # is then one matrix-vector product instead of a triangular solve with its divisions)
     for r in range(n):
         for q in range(n):
             LU[r, q] = -J[r, q]
         LU[r, r] += 1.0 / (h * gamma)
-    _invert_inplace(LU, piv)
+    arrow = bord[0] == 1
+    s00 = s01 = s10 = s11 = 0.0
+    if arrow:
+        s00, s01, s10, s11 = _schur_factor(LU, bord, dinv)
+    else:
+        _invert_inplace(LU, piv)
     inv_h = 1.0 / h
     for i in range(s):
         new_f = True
@@ -236,11 +246,14 @@ def _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, 
         if timed and gam_i[i] != 0.0:
             for q in range(n):
                 xp[q] += h * gam_i[i] * f_t[q]
-        for r in range(n):  # K[i] = G^-1 (f + sum_j c_ij / h K[j] + h gamma_i df/dt)
-            acc = 0.0
-            for q in range(n):
-                acc += LU[r, q] * xp[q]
-            K[i, r] = acc
+        if arrow:  # K[i] = G^-1 (f + sum_j c_ij / h K[j] + h gamma_i df/dt)
+            _schur_solve(LU, bord, dinv, s00, s01, s10, s11, xp, K[i])
+        else:
+            for r in range(n):
+                acc = 0.0
+                for q in range(n):
+                    acc += LU[r, q] * xp[q]
+                K[i, r] = acc
     for q in range(n):
         acc = x[q]
         e = 0.0
@@ -252,7 +265,97 @@ def _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, 
     return calls
 
 
-@nb.njit(cache=True, error_model="numpy", inline="always")
+@_jit_inline
+def _find_border(J, bord):
+    """Whether G = I/(h gamma) - J is bordered-diagonal: two border states (the two with the most
+    off-diagonal entries in their row and column) and every other state coupled only to itself and
+    to the border (its row and column zero off the diagonal and the border). bord[0] = 1 if so,
+    bord[1:3] = the border, bord[3:n+1] = the others; 0 otherwise (n < 3, or a coupling among the
+    others). A mechanical system's d and v and its self-relaxing internal states are such a matrix."""
+    n = J.shape[0]
+    bord[0] = 0
+    if n < 3:
+        return
+    b0 = -1
+    b1 = -1
+    c0 = -1
+    c1 = -1
+    for i in range(n):
+        c = 0
+        for j in range(n):
+            if j != i:
+                if J[i, j] != 0.0:
+                    c += 1
+                if J[j, i] != 0.0:
+                    c += 1
+        if c > c0:
+            b1, c1 = b0, c0
+            b0, c0 = i, c
+        elif c > c1:
+            b1, c1 = i, c
+    m = 3
+    for i in range(n):
+        if i == b0 or i == b1:
+            continue
+        for j in range(n):
+            if j != i and j != b0 and j != b1 and J[i, j] != 0.0:
+                return
+        bord[m] = i
+        m += 1
+    bord[1] = b0
+    bord[2] = b1
+    bord[0] = 1
+
+
+@_jit_inline
+def _schur_factor(G, bord, dinv):
+    """The 2 x 2 Schur complement S = G_BB - G_BN D^-1 G_NB of a bordered-diagonal G (border B =
+    bord[1:3], D = the diagonal of the others); dinv[i] = 1 / G[i, i] of the others. Returns S^-1."""
+    n = G.shape[0]
+    b0 = bord[1]
+    b1 = bord[2]
+    a00 = G[b0, b0]
+    a01 = G[b0, b1]
+    a10 = G[b1, b0]
+    a11 = G[b1, b1]
+    for k in range(3, n + 1):
+        i = bord[k]
+        di = 1.0 / G[i, i]
+        dinv[i] = di
+        g0 = G[b0, i] * di
+        g1 = G[b1, i] * di
+        a00 -= g0 * G[i, b0]
+        a01 -= g0 * G[i, b1]
+        a10 -= g1 * G[i, b0]
+        a11 -= g1 * G[i, b1]
+    rdet = 1.0 / (a00 * a11 - a01 * a10)
+    return a11 * rdet, -a01 * rdet, -a10 * rdet, a00 * rdet
+
+
+@_jit_inline
+def _schur_solve(G, bord, dinv, s00, s01, s10, s11, b, out):
+    """out = G^-1 b for a bordered-diagonal G factorised by ``_schur_factor`` (S^-1 = s..)."""
+    n = G.shape[0]
+    b0 = bord[1]
+    b1 = bord[2]
+    r0 = b[b0]
+    r1 = b[b1]
+    for k in range(3, n + 1):
+        i = bord[k]
+        y = b[i] * dinv[i]
+        out[i] = y
+        r0 -= G[b0, i] * y
+        r1 -= G[b1, i] * y
+    k0 = s00 * r0 + s01 * r1
+    k1 = s10 * r0 + s11 * r1
+    out[b0] = k0
+    out[b1] = k1
+    for k in range(3, n + 1):
+        i = bord[k]
+        out[i] -= dinv[i] * (G[i, b0] * k0 + G[i, b1] * k1)
+
+
+@_jit_inline
 def _invert_inplace(M, piv):
     """M <- M^-1 by Gauss-Jordan elimination with partial pivoting, in place (the row swaps are
     undone as column swaps of the inverse at the end); piv: int work [n]."""
@@ -290,7 +393,7 @@ def _invert_inplace(M, piv):
                 M[r, p] = tmp
 
 
-@nb.njit(cache=True, error_model="numpy", inline="always")
+@_jit_inline
 def _hermite(x0, f0, x1, f1, h, theta, out):
     t2 = theta * theta
     t3 = t2 * theta
@@ -324,6 +427,8 @@ def integrate(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, bounds, U, t_out, Y
     LU = ws[5]
     piv = ws[6]
     J = np.zeros((n, n))
+    bord = np.zeros(n + 1, dtype=np.int64)  # _find_border of J
+    dinv = np.empty(n)
     hist = np.zeros(health.HIST_SIZE)
     flags = np.zeros(health.N_EVENTS, dtype=np.int64)
     x = x0.copy()
@@ -360,10 +465,11 @@ def integrate(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, bounds, U, t_out, Y
                 land = True
             if kind == 2 and not have_j:
                 stats[2] += model.jacobian(x, u, P, F, f_x, J, xp, fp)
+                _find_border(J, bord)
                 stats[3] += 1
                 have_j = True
             stats[2] += _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, xs, J, LU, piv,
-                                  xp, fp, held, t, alpha, alpha, f_t, u_st)
+                                  xp, fp, held, t, alpha, alpha, f_t, u_st, bord, dinv)
             acc = 0.0
             for q in range(n):
                 sc = atol[q] + rtol * max(abs(x[q]), abs(x_new[q]))
@@ -431,6 +537,8 @@ def fixed_steps(kind, A, w, E, C, gamma, fsal, qexp, x0, u, P, F, h, n_steps, er
     n = x0.shape[0]
     ws = _workspace(n, w.shape[0])
     J = np.zeros((n, n))
+    bord = np.zeros(n + 1, dtype=np.int64)  # _find_border of J
+    dinv = np.empty(n)
     x = x0.copy()
     x_new = np.empty(n)
     f_x = np.empty(n)
@@ -442,15 +550,16 @@ def fixed_steps(kind, A, w, E, C, gamma, fsal, qexp, x0, u, P, F, h, n_steps, er
         model.rhs(x, u, P, F, f_x)
         if kind == 2:
             model.jacobian(x, u, P, F, f_x, J, ws[3], ws[4])
+            _find_border(J, bord)
         _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err_out, ws[0], ws[1], J, ws[5], ws[6],
-                  ws[3], ws[4], held, 0.0, alpha, alpha, f_t, u_st)
+                  ws[3], ws[4], held, 0.0, alpha, alpha, f_t, u_st, bord, dinv)
         for q in range(n):
             x[q] = x_new[q]
     return x
 
 
 # ------------------------------------------------------------------------------------ batch
-@nb.njit(cache=True, error_model="numpy", inline="always")
+@_jit_inline
 def _next_break(wp, t, t_max):
     """The end of the held-input segment that starts at t: a square drive's next switching edge,
     a sine's next 1/(200 f) sub-interval end (as ``runs.segments``), capped at t_max."""
@@ -520,6 +629,8 @@ def cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, wp, n_cycles, s
     LU = ws[5]
     piv = ws[6]
     J = np.zeros((n, n))
+    bord = np.zeros(n + 1, dtype=np.int64)  # _find_border of J
+    dinv = np.empty(n)
     hist = np.zeros(health.HIST_SIZE)
     flags = np.zeros(health.N_EVENTS, dtype=np.int64)
     x = x0.copy()
@@ -571,6 +682,7 @@ def cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, wp, n_cycles, s
                 land = True
             if kind == 2 and not have_j:
                 model.jacobian(x, u, P, F, f_x, J, xp, fp)
+                _find_border(J, bord)
                 if sine:  # df/dt at (t, x): the input's rate through the vector field
                     wave_value(wp, t + dt_ft, u_st)
                     model.rhs(x, u_st, P, F, f_t)
@@ -579,10 +691,10 @@ def cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, wp, n_cycles, s
                 have_j = True
             if sine:
                 _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, xs, J, LU, piv, xp, fp,
-                          wp, t, alpha, gam_i, f_t, u_st)
+                          wp, t, alpha, gam_i, f_t, u_st, bord, dinv)
             else:
                 _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, xs, J, LU, piv, xp, fp,
-                          held, t, alpha, gam_i, f_t, u_st)
+                          held, t, alpha, gam_i, f_t, u_st, bord, dinv)
             acc = 0.0
             for q in range(n):
                 sc = atol[q] + rtol * max(abs(x[q]), abs(x_new[q]))

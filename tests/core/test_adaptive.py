@@ -184,3 +184,39 @@ def test_stage_times_are_the_published_ones():
     alpha, gam = stage_times(ADAPTIVE_METHODS["dp54"])
     np.testing.assert_allclose(alpha, [0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1, 1], atol=1e-14)
     assert not gam.any()
+
+
+@pytest.mark.parametrize("scene_name", ["bare", "mass_dashpot", "leg_energy_recovery", "payload", "leg_squat"])
+def test_bordered_solve_is_the_dense_solve(scene_name):
+    """A Rosenbrock stage solved through the 2 x 2 Schur complement of a bordered-diagonal
+    G = I/(h gamma) - J equals numpy's dense solve, on the model's Jacobian part-way through a run
+    (every dynamic full-fidelity scene is such a matrix); a coupling among the other states (a
+    dense matrix) is refused, so the dense inverse is used there."""
+    from sim_core import model
+
+    scene = load_scene(scene_name)
+    run = runs.simulate(scene, "rodas4", 0.05, duration_s=0.3, rtol=1e-6)
+    x = run.x_final
+    n = x.size
+    u = np.array([3000.0, 0.0])
+    f0 = np.empty(n)
+    model.rhs(x, u, scene.P, scene.F, f0)
+    J = np.empty((n, n))
+    model.jacobian(x, u, scene.P, scene.F, f0, J, np.empty(n), np.empty(n))
+    bord = np.zeros(n + 1, dtype=np.int64)
+    adaptive._find_border(J, bord)
+    assert bord[0] == 1
+    assert set(bord[1:3]) == {scene.F[model.F_I_D], scene.F[model.F_I_V]}
+    rng = np.random.default_rng(3)
+    for h in (1e-6, 1e-3, 1.0):
+        G = np.eye(n) / (h * 0.25) - J
+        dinv = np.empty(n)
+        s = adaptive._schur_factor(G, bord, dinv)
+        b = rng.standard_normal(n)
+        out = np.empty(n)
+        adaptive._schur_solve(G, bord, dinv, *s, b, out)
+        ref = np.linalg.solve(G, b)
+        assert np.allclose(out, ref, rtol=1e-12, atol=1e-14 * np.abs(ref).max())
+    dense = rng.standard_normal((n, n))
+    adaptive._find_border(dense, bord)
+    assert bord[0] == 0
