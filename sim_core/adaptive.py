@@ -38,7 +38,7 @@ from .integrators import _workspace, tableau_arrays
 from .layout import MODEL_JIT
 from .waveforms import wave_value
 
-__all__ = ["AdaptiveMethod", "ADAPTIVE_METHODS", "adaptive_arrays", "integrate", "H_MIN_REL"]
+__all__ = ["AdaptiveMethod", "ADAPTIVE_METHODS", "adaptive_arrays", "integrate", "held_inputs", "H_MIN_REL"]
 
 SAMPLE_STRIDE = 4  # batch: in the sampled cycle a step spans at most this many grid intervals
 H_MIN_REL = 1e-12  # step-size floor relative to max(|t|, segment length); below it: step_size_collapse
@@ -556,6 +556,13 @@ def fixed_steps(kind, A, w, E, C, gamma, fsal, qexp, x0, u, P, F, h, n_steps, er
         for q in range(n):
             x[q] = x_new[q]
     return x
+
+
+@_jit
+def held_inputs(wp, times, U):
+    """U[k] = the packed waveform wp at times[k] (``runs.segments``: the input held on each segment)."""
+    for k in range(times.shape[0]):
+        wave_value(wp, times[k], U[k])
 
 
 # ------------------------------------------------------------------------------------ batch

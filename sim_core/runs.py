@@ -100,14 +100,13 @@ def segments(drive: Waveform, t_end: float, hold_dt_s: float | None = None, t0: 
         breaks = drive.edges(t0, t_end)
     else:
         breaks = list(np.arange(0.0, t_end, 1.0 / (200.0 * drive.frequency_hz))[1:])
-    bounds = [t0] + [b for b in breaks if t0 + 1e-13 < b < t_end - 1e-13] + [t_end]
-    U = []
-    for t0, t1 in zip(bounds[:-1], bounds[1:]):
-        if hold_dt_s:
-            U.append(drive.value(t0))
-        else:
-            U.append(drive.value(0.5 * (t0 + t1)) if drive.kind == "square" else drive.value(t0))
-    return np.array(bounds, dtype=float), np.array(U, dtype=float).reshape(-1, 2)
+    bounds = np.array([t0] + [b for b in breaks if t0 + 1e-13 < b < t_end - 1e-13] + [t_end], dtype=float)
+    # the input at each segment's start (a square: at its middle), in one compiled call (drive.value's
+    # wave_value; one Python-level call per segment was half of a short adaptive run's overhead)
+    times = bounds[:-1] if hold_dt_s or drive.kind != "square" else 0.5 * (bounds[:-1] + bounds[1:])
+    U = np.empty((times.shape[0], 2))
+    adaptive.held_inputs(drive.packed, times, U)
+    return bounds, U
 
 
 @functools.lru_cache(maxsize=None)
