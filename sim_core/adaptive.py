@@ -438,7 +438,7 @@ def integrate(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, bounds, U, t_out, Y
     err = np.empty(n)
     xo = np.empty(n)
     held = np.full(1, -1.0)  # the input is held over each segment (no stage times)
-    mh = np.empty(6)  # the membranes' (lam1, sigma, E) at x_new (model.rhs_health)
+    mh = np.empty(model.N_MH)  # the membranes at x (model.rhs_health): the health check and the Jacobian read them
     alpha = np.zeros(s)
     f_t = np.zeros(n)
     u_st = np.empty(2)
@@ -452,7 +452,7 @@ def integrate(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, bounds, U, t_out, Y
         if t1 - t <= 0.0:
             continue
         u = U[seg]
-        model.rhs(x, u, P, F, f_x)
+        model.rhs_health(x, u, P, F, f_x, mh)
         stats[2] += 1
         last_seg = seg == bounds.shape[0] - 2
         h_floor = H_MIN_REL * max(abs(t1), t1 - t, 1e-300)
@@ -464,7 +464,7 @@ def integrate(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, bounds, U, t_out, Y
                 h = remaining
                 land = True
             if kind == 2 and not have_j:
-                stats[2] += model.jacobian(x, u, P, F, f_x, J, xp, fp)
+                stats[2] += model.jacobian_mh(x, u, P, F, f_x, mh, J, xp, fp)
                 _find_border(J, bord)
                 stats[3] += 1
                 have_j = True

@@ -35,7 +35,7 @@ from .layout import (  # noqa: F401  (model.P_*, model.F_* stay the public names
 __all__ = [
     "P_NAMES", "F_NAMES", "N_P", "N_F", "OUT_NAMES", "N_OUT", "MEMBRANE_FIELDS", "N_MB", "Membrane", "EPS0",
     "rhs", "outputs", "membrane", "membrane_health", "membrane_forces_v", "static_force", "stiffness",
-    "quasi_static_velocity", "jacobian", "cycle_observables", "rhs_health",
+    "quasi_static_velocity", "jacobian", "jacobian_mh", "cycle_observables", "rhs_health", "N_MH",
 ]
 
 EPS0 = 8.8541878128e-12
@@ -85,6 +85,10 @@ N_MB = len(MEMBRANE_FIELDS)
 (MB_FORCE_UP, MB_LAM1, MB_DLAM, MB_SIN_T, MB_COS_T, MB_H, MB_PHI, MB_E, MB_SIGMA, MB_SIGMA_VISC, MB_LAM_E, MB_C,
  MB_I_LEAK) = range(N_MB)
 Membrane = namedtuple("Membrane", MEMBRANE_FIELDS)
+# rhs_health's mh: (lam1, sigma, E) of each membrane, then per membrane these fields for jacobian_mh
+(MH_H, MH_SIN_T, MH_DLAM, MH_LAM_E, MH_C, MH_COS_T) = range(6)
+N_MH_EXTRA = 6
+N_MH = 6 + 2 * N_MH_EXTRA
 
 _jit = nb.njit(**MODEL_JIT)
 _jit_inline = nb.njit(inline="always", **MODEL_JIT)
@@ -317,7 +321,8 @@ def rhs(x, u, P, F, dx):
 def rhs_health(x, u, P, F, dx, mh):
     """``rhs``, and what the health check reads of the membranes it evaluated: mh[3 k : 3 k + 3] =
     (lam1, sigma_total, E) of membrane k, as ``membrane_health`` at the velocity x[v] (0 when
-    quasi-static) gives them, without evaluating the membranes again."""
+    quasi-static) gives them, without evaluating the membranes again. With mh of N_MH entries also
+    what ``jacobian_mh`` reads of them at x (MH_* after the first six)."""
     m0, m1 = _rhs_membranes(x, u, P, F, dx)
     mh[0] = m0.lam1
     mh[1] = m0.sigma
@@ -325,6 +330,16 @@ def rhs_health(x, u, P, F, dx, mh):
     mh[3] = m1.lam1
     mh[4] = m1.sigma
     mh[5] = m1.E
+    if mh.shape[0] >= N_MH:
+        for k in range(2):
+            m = m0 if k == 0 else m1
+            o = 6 + N_MH_EXTRA * k
+            mh[o + MH_H] = m.H
+            mh[o + MH_SIN_T] = m.sin_t
+            mh[o + MH_DLAM] = m.dlam
+            mh[o + MH_LAM_E] = m.lam_e
+            mh[o + MH_C] = m.C
+            mh[o + MH_COS_T] = m.cos_t
 
 
 @nb.njit(inline="always", **MODEL_JIT)
@@ -338,8 +353,20 @@ def _fd_column(x, u, P, F, f0, J, xp, fp, j):
     xp[j] = x[j]
 
 
-@_jit
-def jacobian(x, u, P, F, f0, J, xp, fp):
+@_jit_inline
+def _jacobian_fields(k, x, u, P, F, v, mh, from_mh):
+    """(lam1, E, H, sin_t, dlam, lam_e, C, cos_t) of membrane k at (x, v): from mh (``rhs_health``'s
+    N_MH entries at x) or evaluated."""
+    if from_mh:
+        o = 6 + N_MH_EXTRA * k
+        return (mh[3 * k], mh[3 * k + 2], mh[o + MH_H], mh[o + MH_SIN_T], mh[o + MH_DLAM], mh[o + MH_LAM_E],
+                mh[o + MH_C], mh[o + MH_COS_T])
+    m = membrane(k, x, u, P, F, v)
+    return m.lam1, m.E, m.H, m.sin_t, m.dlam, m.lam_e, m.C, m.cos_t
+
+
+@_jit_inline
+def _jacobian(x, u, P, F, f0, J, xp, fp, mh, from_mh):
     """J = df/dx of ``rhs`` at x (f0 = rhs(x)) into J[n, n]; xp, fp: work [n].
 
     The column of d (read by every component) is a forward difference (the step of
@@ -349,7 +376,8 @@ def jacobian(x, u, P, F, f0, J, xp, fp):
     (6), (9), (10), (12), (15) differentiated at the membranes of the base point (two membrane
     and two load evaluations instead of five rhs calls). Quasi-static inertia (v = F0/B depends
     on every state): all columns by differences.
-    Returns the number of rhs calls made."""
+    Returns the number of rhs calls made. from_mh: the membranes' fields at x are read from mh
+    (``rhs_health`` at x, N_MH entries) instead of evaluated."""
     n = x.shape[0]
     for j in range(n):
         xp[j] = x[j]
@@ -370,23 +398,28 @@ def jacobian(x, u, P, F, f0, J, xp, fp):
         J[i, iv] = 0.0
     J[i_d, iv] = 1.0
     dload = _load(d, v + 1.0, P, F).force_n - ld.force_n
-    m0 = membrane(0, x, u, P, F, v)
-    m1 = membrane(1, x, u, P, F, v)
-    J[iv, iv] = (_force_per_velocity(0, m0, P, F) + _force_per_velocity(1, m1, P, F) + dload
-                 - 2.0 * ld.half_dm_dd * v) / mass
+    f0_ = _jacobian_fields(0, x, u, P, F, v, mh, from_mh)
+    f1_ = _jacobian_fields(1, x, u, P, F, v, mh, from_mh)
+    fpv = 0.0
+    if F[F_MATERIAL] != MaterialKind.ELASTIC:  # _force_per_velocity of each membrane
+        for k in range(2):
+            lam1, m_E, m_H, sin_t, dlam, lam_e, m_C, cos_t = f0_ if k == 0 else f1_
+            g = 2.0 * math.pi * P[P_R_EFF] * m_H * sin_t * P[P_ETA2] * dlam / lam1
+            fpv += -g if k == 0 else g
+    J[iv, iv] = (fpv + dload - 2.0 * ld.half_dm_dd * v) / mass
     for k in range(2):
         ixi = F[F_I_XI_TOP + k]
         iq = F[F_I_Q_TOP + k]
         if ixi < 0 and iq < 0:
             continue
-        m = m0 if k == 0 else m1
-        dforce = 2.0 * math.pi * P[P_R_EFF] * m.H * m.sin_t  # d(force)/d(sigma), eq (7)
+        lam1, m_E, m_H, sin_t, dlam, lam_e, m_C, cos_t = f0_ if k == 0 else f1_
+        dforce = 2.0 * math.pi * P[P_R_EFF] * m_H * sin_t  # d(force)/d(sigma), eq (7)
         if k == 0:
             dforce = -dforce
         if ixi >= 0:  # lam_e = lam1 / xi
             for i in range(n):
                 J[i, ixi] = 0.0
-            p, inv = _pow_pair(m.lam_e, P[P_AL3])
+            p, inv = _pow_pair(lam_e, P[P_AL3])
             mu3 = P[P_MU3]
             al3 = P[P_AL3]
             xi = x[ixi]
@@ -395,14 +428,28 @@ def jacobian(x, u, P, F, f0, J, xp, fp):
         if iq >= 0:  # phi = q / C, E = phi / H
             for i in range(n):
                 J[i, iq] = 0.0
-            dE = 1.0 / (m.C * m.H)
-            J[iv, iq] = dforce * (-2.0 * P[P_EPS] * m.E * dE) / mass
+            dE = 1.0 / (m_C * m_H)
+            J[iv, iq] = dforce * (-2.0 * P[P_EPS] * m_E * dE) / mass
             di_leak = 0.0
             if F[F_ELECTRICAL] == ElectricalKind.RC_LEAK:
-                area = math.pi * (P[P_B] * P[P_B] - P[P_A] * P[P_A]) / m.cos_t
-                di_leak = P[P_GAMMA] * area * math.exp(m.E / P[P_EB]) * (1.0 + m.E / P[P_EB]) * dE
-            J[iq, iq] = -1.0 / (m.C * P[P_RS]) - di_leak
+                area = math.pi * (P[P_B] * P[P_B] - P[P_A] * P[P_A]) / cos_t
+                di_leak = P[P_GAMMA] * area * math.exp(m_E / P[P_EB]) * (1.0 + m_E / P[P_EB]) * dE
+            J[iq, iq] = -1.0 / (m_C * P[P_RS]) - di_leak
     return 1
+
+
+@_jit
+def jacobian(x, u, P, F, f0, J, xp, fp):
+    """J = df/dx of ``rhs`` at x (f0 = rhs(x)) into J[n, n]; xp, fp: work [n] (``_jacobian``).
+    Returns the number of rhs calls made."""
+    return _jacobian(x, u, P, F, f0, J, xp, fp, xp, False)  # (xp: an mh that is not read)
+
+
+@_jit
+def jacobian_mh(x, u, P, F, f0, mh, J, xp, fp):
+    """``jacobian`` from the membranes that ``rhs_health`` at (x, u) left in mh[N_MH] (f0 its dx):
+    the same J, without evaluating the two membranes again."""
+    return _jacobian(x, u, P, F, f0, J, xp, fp, mh, True)
 
 
 @_jit

@@ -54,6 +54,13 @@ def test_jacobian_matches_forward_differences(name, overrides):
         integrators.jacobian_fd_ws(x, u, scene.P, scene.F, f0, j_fd, xp, fp)
         calls = model.jacobian(x, u, scene.P, scene.F, f0, j_an, xp, fp)
         assert calls == (1 if scene.F[model.F_I_V] >= 0 else n)
+        # the adaptive loop's variant, from the membranes rhs_health left at x: the same J (to round-off:
+        # the membranes evaluated inside the rhs compile to differently fused arithmetic)
+        mh, f1, j_mh = np.empty(model.N_MH), np.empty(n), np.full((n, n), np.nan)
+        model.rhs_health(x, u, scene.P, scene.F, f1, mh)
+        np.testing.assert_allclose(f1, f0, rtol=1e-13, atol=1e-13 * np.max(np.abs(f0)))  # fastmath: round-off
+        assert model.jacobian_mh(x, u, scene.P, scene.F, f0, mh, j_mh, xp, fp) == calls
+        np.testing.assert_allclose(j_mh, j_an, rtol=1e-12, atol=1e-14 * np.max(np.abs(j_an)))
         assert np.all(np.isfinite(j_an))
         # in state scales, so that entries of d, v, q and xi are comparable
         a, b = j_an * s[None, :] / s[:, None], j_fd * s[None, :] / s[:, None]
