@@ -445,6 +445,7 @@ def integrate(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, bounds, U, t_out, Y
     j_out = 0
     n_out = t_out.shape[0]
     h = h_first
+    h_seg0 = 1e300  # the accepted size of the previous segment's first step
     t_end = bounds[bounds.shape[0] - 1]
     for seg in range(bounds.shape[0] - 1):
         t = bounds[seg]
@@ -457,6 +458,8 @@ def integrate(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, bounds, U, t_out, Y
         last_seg = seg == bounds.shape[0] - 2
         h_floor = H_MIN_REL * max(abs(t1), t1 - t, 1e-300)
         have_j = False
+        first_step = True
+        h = min(h, h_seg0)
         while True:
             remaining = t1 - t
             land = False
@@ -488,6 +491,9 @@ def integrate(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, bounds, U, t_out, Y
                     return j_out
                 continue
             # accepted
+            if first_step:
+                h_seg0 = h
+                first_step = False
             stats[0] += 1
             stats[4] = min(stats[4], h)
             stats[5] = max(stats[5], h)
