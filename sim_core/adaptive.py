@@ -17,8 +17,9 @@ edges, exactly as ``runs.reference`` does; a sine is held over sub-intervals of 
 Every segment is integrated on its own and its last step lands exactly on the segment end, so
 **no step straddles an edge**; the step size carries over (the next step is bounded by the
 segment length and by the accepted size of the previous segment's first step: a size carried
-over from a smooth stretch was rejected two or three times at the edge's transient). Samples at requested times come from cubic Hermite interpolation on the
-accepted step (x, f(x), x+, f(x+): f(x+) is the next step's first stage, so it costs nothing).
+over from a smooth stretch was rejected two or three times at the edge's transient). Samples
+at requested times come from cubic Hermite interpolation on the accepted step (x, f(x), x+,
+f(x+): f(x+) is the next step's first stage, so it costs nothing).
 
 Health: the validity events of ``health.check_step`` after every accepted step; ``non_finite``
 ends the run; a step size driven below ``H_MIN_REL`` times the time scale (or a non-finite

@@ -92,6 +92,9 @@ N_MH = 6 + 2 * N_MH_EXTRA
 
 _jit = nb.njit(**MODEL_JIT)
 _jit_inline = nb.njit(inline="always", **MODEL_JIT)
+# the vector field and its Jacobian allocate nothing: compiled without the reference-counting runtime,
+# so the arrays passed into their inlined helpers take no atomic reference counts
+_jit_no_nrt = nb.njit(_nrt=False, **MODEL_JIT)
 
 
 @_jit
@@ -308,7 +311,7 @@ def _rhs_membranes(x, u, P, F, dx):
     return m0, m1
 
 
-@_jit
+@_jit_no_nrt
 def rhs(x, u, P, F, dx):
     """Vector field dx = f(x, u): eqs (6), (10), (12)-(14). Writes into dx, returns nothing.
 
@@ -317,7 +320,7 @@ def rhs(x, u, P, F, dx):
     _rhs_membranes(x, u, P, F, dx)
 
 
-@_jit
+@_jit_no_nrt
 def rhs_health(x, u, P, F, dx, mh):
     """``rhs``, and what the health check reads of the membranes it evaluated: mh[3 k : 3 k + 3] =
     (lam1, sigma_total, E) of membrane k, as ``membrane_health`` at the velocity x[v] (0 when
@@ -438,14 +441,14 @@ def _jacobian(x, u, P, F, f0, J, xp, fp, mh, from_mh):
     return 1
 
 
-@_jit
+@_jit_no_nrt
 def jacobian(x, u, P, F, f0, J, xp, fp):
     """J = df/dx of ``rhs`` at x (f0 = rhs(x)) into J[n, n]; xp, fp: work [n] (``_jacobian``).
     Returns the number of rhs calls made."""
     return _jacobian(x, u, P, F, f0, J, xp, fp, xp, False)  # (xp: an mh that is not read)
 
 
-@_jit
+@_jit_no_nrt
 def jacobian_mh(x, u, P, F, f0, mh, J, xp, fp):
     """``jacobian`` from the membranes that ``rhs_health`` at (x, u) left in mh[N_MH] (f0 its dx):
     the same J, without evaluating the two membranes again."""
@@ -548,7 +551,7 @@ def outputs(x, u, P, F, y):
     y[O_STIFFNESS_N_PER_M] = stiffness(x, u, P, F)
 
 
-@_jit
+@_jit_no_nrt
 def cycle_observables(x, u, P, F, y):
     """The outputs the batch energetics read (kernels.BATCH_NAMES), into their OUT_NAMES slots
     of y[N_OUT] (the others are left as they are): stroke, velocity, the two supply currents,
