@@ -201,15 +201,15 @@ def _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, 
     # Rosenbrock (KPP form): G = I/(h gamma) - J, factorised once per attempt: by its Schur complement
     # on the border when bordered-diagonal (``_find_border``), else inverted (LU holds G^-1; each stage
     # is then one matrix-vector product instead of a triangular solve with its divisions)
-    for r in range(n):
-        for q in range(n):
-            LU[r, q] = -J[r, q]
-        LU[r, r] += 1.0 / (h * gamma)
     arrow = bord[0] == 1
     s00 = s01 = s10 = s11 = 0.0
-    if arrow:
-        s00, s01, s10, s11 = _schur_factor(LU, bord, dinv)
+    if arrow:  # read from J itself (G's off-diagonal entries are -J's)
+        s00, s01, s10, s11 = _schur_factor(J, 1.0 / (h * gamma), bord, dinv)
     else:
+        for r in range(n):
+            for q in range(n):
+                LU[r, q] = -J[r, q]
+            LU[r, r] += 1.0 / (h * gamma)
         _invert_inplace(LU, piv)
     inv_h = 1.0 / h
     for i in range(s):
@@ -249,7 +249,7 @@ def _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, 
             for q in range(n):
                 xp[q] += h * gam_i[i] * f_t[q]
         if arrow:  # K[i] = G^-1 (f + sum_j c_ij / h K[j] + h gamma_i df/dt)
-            _schur_solve(LU, bord, dinv, s00, s01, s10, s11, xp, K[i])
+            _schur_solve(J, bord, dinv, s00, s01, s10, s11, xp, K[i])
         else:
             for r in range(n):
                 acc = 0.0
@@ -310,34 +310,35 @@ def _find_border(J, bord):
 
 
 @_jit_inline
-def _schur_factor(G, bord, dinv):
-    """The 2 x 2 Schur complement S = G_BB - G_BN D^-1 G_NB of a bordered-diagonal G (border B =
-    bord[1:3], D = the diagonal of the others); dinv[i] = 1 / G[i, i] of the others. Returns S^-1."""
-    n = G.shape[0]
+def _schur_factor(J, sigma, bord, dinv):
+    """The 2 x 2 Schur complement S = G_BB - G_BN D^-1 G_NB of a bordered-diagonal G = sigma I - J
+    (border B = bord[1:3], D = the diagonal of the others), read from J; dinv[i] = 1 / G[i, i] of the
+    others. Returns S^-1."""
+    n = J.shape[0]
     b0 = bord[1]
     b1 = bord[2]
-    a00 = G[b0, b0]
-    a01 = G[b0, b1]
-    a10 = G[b1, b0]
-    a11 = G[b1, b1]
+    a00 = sigma - J[b0, b0]
+    a01 = -J[b0, b1]
+    a10 = -J[b1, b0]
+    a11 = sigma - J[b1, b1]
     for k in range(3, n + 1):
         i = bord[k]
-        di = 1.0 / G[i, i]
+        di = 1.0 / (sigma - J[i, i])
         dinv[i] = di
-        g0 = G[b0, i] * di
-        g1 = G[b1, i] * di
-        a00 -= g0 * G[i, b0]
-        a01 -= g0 * G[i, b1]
-        a10 -= g1 * G[i, b0]
-        a11 -= g1 * G[i, b1]
+        g0 = J[b0, i] * di
+        g1 = J[b1, i] * di
+        a00 -= g0 * J[i, b0]
+        a01 -= g0 * J[i, b1]
+        a10 -= g1 * J[i, b0]
+        a11 -= g1 * J[i, b1]
     rdet = 1.0 / (a00 * a11 - a01 * a10)
     return a11 * rdet, -a01 * rdet, -a10 * rdet, a00 * rdet
 
 
 @_jit_inline
-def _schur_solve(G, bord, dinv, s00, s01, s10, s11, b, out):
-    """out = G^-1 b for a bordered-diagonal G factorised by ``_schur_factor`` (S^-1 = s..)."""
-    n = G.shape[0]
+def _schur_solve(J, bord, dinv, s00, s01, s10, s11, b, out):
+    """out = G^-1 b for a bordered-diagonal G = sigma I - J factorised by ``_schur_factor`` (S^-1 = s..)."""
+    n = J.shape[0]
     b0 = bord[1]
     b1 = bord[2]
     r0 = b[b0]
@@ -346,15 +347,15 @@ def _schur_solve(G, bord, dinv, s00, s01, s10, s11, b, out):
         i = bord[k]
         y = b[i] * dinv[i]
         out[i] = y
-        r0 -= G[b0, i] * y
-        r1 -= G[b1, i] * y
+        r0 += J[b0, i] * y
+        r1 += J[b1, i] * y
     k0 = s00 * r0 + s01 * r1
     k1 = s10 * r0 + s11 * r1
     out[b0] = k0
     out[b1] = k1
     for k in range(3, n + 1):
         i = bord[k]
-        out[i] -= dinv[i] * (G[i, b0] * k0 + G[i, b1] * k1)
+        out[i] += dinv[i] * (J[i, b0] * k0 + J[i, b1] * k1)
 
 
 @_jit_inline

@@ -211,10 +211,10 @@ def test_bordered_solve_is_the_dense_solve(scene_name):
     for h in (1e-6, 1e-3, 1.0):
         G = np.eye(n) / (h * 0.25) - J
         dinv = np.empty(n)
-        s = adaptive._schur_factor(G, bord, dinv)
+        s = adaptive._schur_factor(J, 1.0 / (h * 0.25), bord, dinv)
         b = rng.standard_normal(n)
         out = np.empty(n)
-        adaptive._schur_solve(G, bord, dinv, *s, b, out)
+        adaptive._schur_solve(J, bord, dinv, *s, b, out)
         ref = np.linalg.solve(G, b)
         assert np.allclose(out, ref, rtol=1e-12, atol=1e-14 * np.abs(ref).max())
     dense = rng.standard_normal((n, n))
