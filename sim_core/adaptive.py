@@ -160,7 +160,7 @@ _jit = nb.njit(**MODEL_JIT)
 _jit_inline = nb.njit(inline="always", **MODEL_JIT)
 
 
-@_jit_inline
+@nb.njit(_nrt=False, **MODEL_JIT)  # called, not inlined: an inlined call takes a reference count on each array
 def _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, xs, J, LU, piv, xp, fp,
               wp, t, alpha, gam_i, f_t, u_st, bord, dinv):
     """One attempted step from x (f_x = f(x, u)); x_new, err filled. Returns rhs calls.
