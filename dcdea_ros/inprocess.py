@@ -30,6 +30,12 @@ from dcdea_ros.lockstep import DeviceStepper
 
 __all__ = ["InProcessDevice", "InProcessResult", "state_index"]
 
+# publish instants per call of InProcessDevice._loop: Python 3.11 specialises a function's
+# bytecode only after it has been entered a few times (not on loop iterations), so a loop run from
+# one call stays generic for its whole length (measured: a first 5 s run at 1 kHz ~42x real time,
+# the same run once warm ~65x); entered once per chunk, the loop is specialised after a few chunks
+_LOOP_CHUNK = 32
+
 Driver = Callable[[float, dict], Sequence[float]]
 
 
@@ -120,13 +126,10 @@ class InProcessDevice:
         ``CommandGuard`` takes both commands, and the device advances to the next publish instant
         in one ``DeviceStepper.advance``. ``state`` is a ``dcdea_ros.testing.StateSample`` (a
         read-only mapping over the row, as the DDS driver gets)."""
-        from dcdea_ros.testing import StateSample
-
         end_ns = int(round(float(duration_s) * 1e9))
-        stepper, sim = self.stepper, self.sim
-        top_guard, bottom_guard = self.guard.channels
-        dt_ns, period, every, positions = self.dt_ns, self.period_steps, self.publish_every, self._positions
-        cap = max(0, -(-end_ns // dt_ns) - stepper.k) // every + 2  # publish instants up to the first at/after the end
+        stepper, every = self.stepper, self.publish_every
+        # publish instants up to the first at/after the end
+        cap = max(0, -(-end_ns // self.dt_ns) - stepper.k) // every + 2
         Y = np.empty((cap, model.N_OUT))  # the raw outputs of every publish instant
         ks: list[int] = []  # its control step
         us: list[tuple[float, float]] = []  # its applied supply voltages
@@ -136,47 +139,62 @@ class InProcessDevice:
         handshakes = 0
         wall0 = time.perf_counter()
         try:
-            while True:
-                k = stepper.k
-                t_ns = k * dt_ns
-                handshake = k % period == 0
-                if writer is not None and handshake:
-                    writer.clock(t_ns)
-                if k % every == 0:
-                    y = Y[len(ks)]
-                    sim.output_vector(y)
-                    ks.append(k)
-                    u0, u1 = stepper.u_applied
-                    us.append((u0, u1))
-                    if handshake or writer is not None:  # the state published now, for the driver or the bag
-                        z = (stepper.t_s, u0, u1, 0.0, *y.tolist())
-                        if math.isfinite(sum(z)) or self._good(z):
-                            last_good = z
-                        else:
-                            last_good = self._last_good_before(len(ks) - 1, Y, ks, us)
-                        if writer is not None and last_good is not None:
-                            writer.outputs(sim.outputs(), last_good[0], t_ns)
-                if t_ns >= end_ns:
-                    break
-                if handshake:
-                    if last_good is None:
-                        raise RuntimeError(f"non-finite outputs at t={stepper.t_s:.6f} s before any good sample")
-                    t_s = stepper.t_s
-                    top, bottom = driver(last_good[0], StateSample(last_good, positions))
-                    top, bottom = float(top), float(bottom)
-                    top_guard.submit(top, t_s)
-                    bottom_guard.submit(bottom, t_s)
-                    handshakes += 1
-                    if writer is not None:
-                        writer.commands(t_ns, top, bottom)
-                ev = stepper.advance(every - k % every)  # to the next publish instant (every | period)
-                if ev:
-                    events.extend(ev)
+            done = False
+            while not done:  # in chunks: see _LOOP_CHUNK
+                last_good, n, done = self._loop(driver, end_ns, Y, ks, us, last_good, events, writer)
+                handshakes += n
         finally:
             counts = writer.close() if writer is not None else None
         t_ns_rows, rows = self._published(ks, us, Y[:len(ks)])
         return InProcessResult(t_ns_rows, rows, handshakes, time.perf_counter() - wall0, stepper.calls, events,
                                counts)
+
+    def _loop(self, driver: Driver, end_ns: int, Y: np.ndarray, ks: list, us: list, last_good, events: list,
+              writer) -> tuple:
+        """Up to ``_LOOP_CHUNK`` publish instants of ``run``: (last_good, handshakes, finished)."""
+        from dcdea_ros.testing import StateSample
+
+        stepper, sim = self.stepper, self.sim
+        top_guard, bottom_guard = self.guard.channels
+        dt_ns, period, every, positions = self.dt_ns, self.period_steps, self.publish_every, self._positions
+        handshakes = 0
+        for _ in range(_LOOP_CHUNK):
+            k = stepper.k
+            t_ns = k * dt_ns
+            handshake = k % period == 0
+            if writer is not None and handshake:
+                writer.clock(t_ns)
+            if k % every == 0:
+                y = Y[len(ks)]
+                sim.output_vector(y)
+                ks.append(k)
+                u0, u1 = stepper.u_applied
+                us.append((u0, u1))
+                if handshake or writer is not None:  # the state published now, for the driver or the bag
+                    z = (stepper.t_s, u0, u1, 0.0, *y.tolist())
+                    if math.isfinite(sum(z)) or self._good(z):
+                        last_good = z
+                    else:
+                        last_good = self._last_good_before(len(ks) - 1, Y, ks, us)
+                    if writer is not None and last_good is not None:
+                        writer.outputs(sim.outputs(), last_good[0], t_ns)
+            if t_ns >= end_ns:
+                return last_good, handshakes, True
+            if handshake:
+                if last_good is None:
+                    raise RuntimeError(f"non-finite outputs at t={stepper.t_s:.6f} s before any good sample")
+                t_s = stepper.t_s
+                top, bottom = driver(last_good[0], StateSample(last_good, positions))
+                top, bottom = float(top), float(bottom)
+                top_guard.submit(top, t_s)
+                bottom_guard.submit(bottom, t_s)
+                handshakes += 1
+                if writer is not None:
+                    writer.commands(t_ns, top, bottom)
+            ev = stepper.advance(every - k % every)  # to the next publish instant (every | period)
+            if ev:
+                events.extend(ev)
+        return last_good, handshakes, False
 
     def _z(self, ks: list[int], us: list[tuple[float, float]], Y: np.ndarray) -> np.ndarray:
         """``[t, u_top, u_bottom, 0, *outputs]`` of every row (t = k * dt, as ``DeviceStepper.t_s``)."""
