@@ -138,7 +138,7 @@ def test_controller_publishes_at_edges_with_a_keep_alive(launch, graph):
     def changes(ch):
         return [t for (t, v), (_, w) in zip(got[ch], got[ch][1:]) if v != w]
 
-    graph.spin_until(lambda: len(changes("top")) >= 4, 60, "four edges of the top command")
+    graph.spin_until(lambda: len(changes("top")) >= 5, 60, "five edges of the top command")
     top = got["top"]
     ch = changes("top")
     window = ch[-1] - ch[0]
@@ -147,6 +147,8 @@ def test_controller_publishes_at_edges_with_a_keep_alive(launch, graph):
     assert {v for _, v in top} == {0.0, 3000.0} and {v for _, v in got["bottom"]} == {0.0, 3000.0}
     gaps = [b - a for (a, _), (b, _) in zip(top, top[1:])]
     assert max(gaps) < 0.5, max(gaps)  # inside the device's command_timeout_s
-    # the edges come every half period (1 Hz, duty 0.5): loose bounds, the wall clock of a busy box
-    assert all(0.3 < b - a < 0.7 for a, b in zip(ch, ch[1:])), ch
+    # the edges come every half period (1 Hz, duty 0.5): loose bounds, the wall clock of a busy box;
+    # from the second edge on (the first can come late while the node starts on a loaded machine:
+    # 0.28 s before the next one once, with a demo beside the suite; the later ones keep the schedule)
+    assert all(0.3 < b - a < 0.7 for a, b in zip(ch[1:], ch[2:])), ch
     assert ctl.stop(signal.SIGINT) == 0, ctl.output()
