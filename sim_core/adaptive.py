@@ -36,7 +36,7 @@ import numba as nb
 import numpy as np
 
 from . import health, model
-from .integrators import _workspace, tableau_arrays
+from .integrators import _workspace, pivot_rows, tableau_arrays
 from .layout import MODEL_JIT
 from .waveforms import wave_value
 
@@ -364,18 +364,7 @@ def _invert_inplace(M, piv):
     undone as column swaps of the inverse at the end); piv: int work [n]."""
     n = M.shape[0]
     for col in range(n):
-        p = col
-        big = abs(M[col, col])
-        for r in range(col + 1, n):
-            if abs(M[r, col]) > big:
-                big = abs(M[r, col])
-                p = r
-        piv[col] = p
-        if p != col:
-            for j in range(n):
-                tmp = M[col, j]
-                M[col, j] = M[p, j]
-                M[p, j] = tmp
+        piv[col] = pivot_rows(M, col, 0)
         d = 1.0 / M[col, col]
         M[col, col] = 1.0
         for j in range(n):

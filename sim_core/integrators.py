@@ -74,6 +74,25 @@ _jit = nb.njit(cache=True, error_model="numpy")
 
 
 @nb.njit(cache=True, error_model="numpy", inline="always")
+def pivot_rows(M, col, j0):
+    """Partial pivoting at column ``col``: the row p >= col of the largest |M[p, col]| is swapped
+    with row ``col`` over the columns j0..n-1; returns p (the elimination kernels' one pivot step)."""
+    n = M.shape[0]
+    p = col
+    big = abs(M[col, col])
+    for r in range(col + 1, n):
+        if abs(M[r, col]) > big:
+            big = abs(M[r, col])
+            p = r
+    if p != col:
+        for j in range(j0, n):
+            tmp = M[col, j]
+            M[col, j] = M[p, j]
+            M[p, j] = tmp
+    return p
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
 def _lu_factor_inplace(M, piv):
     """LINPACK-style LU with partial pivoting of M in place (multipliers below the diagonal,
     never swapped afterwards; piv[k] = row swapped with k at step k).
@@ -83,18 +102,7 @@ def _lu_factor_inplace(M, piv):
     solve-many W-method step is bit-for-bit the solve-every-stage one."""
     n = M.shape[0]
     for col in range(n):
-        p = col
-        big = abs(M[col, col])
-        for r in range(col + 1, n):
-            if abs(M[r, col]) > big:
-                big = abs(M[r, col])
-                p = r
-        piv[col] = p
-        if p != col:
-            for j in range(col, n):
-                tmp = M[col, j]
-                M[col, j] = M[p, j]
-                M[p, j] = tmp
+        piv[col] = pivot_rows(M, col, col)
         inv = 1.0 / M[col, col]
         for r in range(col + 1, n):
             fac = M[r, col] * inv
