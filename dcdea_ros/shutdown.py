@@ -11,7 +11,8 @@
 
 The signal rule. SIGINT and SIGTERM never raise KeyboardInterrupt: the first one sets a flag and
 the program shuts down in order (while run_node builds the node, where nothing needs an orderly
-stop yet, it ends that start-up at once; during a console script's imports, about 1 s, it waits
+stop yet, it ends that start-up at once, or, where the signal met code that cannot raise, such
+as a ctypes callback, as soon as the node is built; during a console script's imports, about 1 s, it waits
 for them); any
 later one (the terminal sends SIGINT to the whole process group and ``ros2 run`` or launch
 forwards it again, users press Ctrl-C twice) is counted and otherwise ignored, so nothing is
@@ -57,6 +58,22 @@ class _Stop:
 
 class _Interrupted(BaseException):
     """Raised by the first stop signal while nothing needs an orderly shutdown yet."""
+
+
+def _quiet_interrupts(previous):
+    """An ``sys.unraisablehook`` that drops our ``_Interrupted``.
+
+    The signal handler runs wherever the main thread is, and that can be code whose exceptions
+    Python cannot propagate: a ctypes callback (llvmlite's object-cache notify while numba
+    loads a cached kernel), a ``__del__``, a weakref or gc callback. There the interpreter
+    prints "Exception ignored ... Traceback" and goes on. The stop flag is already set, so
+    run_node ends the start-up as soon as ``make_node`` returns; the report is noise. Anything
+    else still goes to the previous hook."""
+    def hook(unraisable):
+        if isinstance(unraisable.exc_value, _Interrupted):
+            return
+        previous(unraisable)
+    return hook
 
 
 def _on_stop_signal(signum, _frame) -> None:
@@ -175,6 +192,8 @@ def run_node(prog: str, make_node: Callable, argv: list[str] | None = None, *,
         if stop_requested():
             return 0
         _Stop.raising = not stop_requested()
+        unraisablehook = sys.unraisablehook
+        sys.unraisablehook = _quiet_interrupts(unraisablehook)
         try:
             node = make_node()
         except BaseException as exc:  # noqa: BLE001
@@ -191,6 +210,7 @@ def run_node(prog: str, make_node: Callable, argv: list[str] | None = None, *,
             raise
         finally:
             _Stop.raising = False
+            sys.unraisablehook = unraisablehook
         from dcdea_ros.ros_params import warn_unmatched_params_file_keys
         warn_unmatched_params_file_keys(node, argv)
         if stop_requested():

@@ -58,3 +58,47 @@ def test_errors_while_the_context_is_up_propagate():
             spin_until_shutdown(Broken(context))
     finally:
         context.try_shutdown()
+
+
+_STOP_IN_A_DEL = r"""
+import signal, sys
+from rclpy.node import Node
+from dcdea_ros.shutdown import run_node
+
+class StopsInDel:
+    def __del__(self):
+        signal.raise_signal(signal.SIGINT)  # the handler runs here, where nothing can raise
+        sum(range(1000))
+
+def make_node():
+    obj = StopsInDel()
+    del obj
+    print("built after the stop", flush=True)
+    return Node("stop_in_del")
+
+sys.exit(run_node("sim_node", make_node, [sys.argv[0]]))
+"""
+
+
+def test_a_stop_signal_met_where_nothing_can_raise_ends_the_start_up_without_a_traceback(tmp_path):
+    """The CI case: the first SIGINT of start-up arrived inside llvmlite's ctypes callback, whose
+    exception Python reports as "Exception ignored ... Traceback" and drops. A ``__del__`` is the
+    same kind of place and can be reached on purpose: exit 0, the start-up ended as soon as the
+    node was built, and no traceback."""
+    import os
+    import subprocess
+    import sys
+
+    from dcdea_ros.testing import claim_domain_id
+
+    claim = claim_domain_id()
+    try:
+        env = dict(os.environ, ROS_DOMAIN_ID=str(claim.domain_id))
+        done = subprocess.run([sys.executable, "-c", _STOP_IN_A_DEL], capture_output=True, text=True,
+                              timeout=120, env=env, cwd=tmp_path)
+    finally:
+        claim.release()
+    output = done.stdout + done.stderr
+    assert done.returncode == 0, output
+    assert "built after the stop" in output, output
+    assert "Traceback" not in output and "Exception ignored" not in output, output
