@@ -136,27 +136,34 @@ class InProcessDevice:
         last_good = self._last_good  # [t, u_top, u_bottom, 0, *outputs] of the last good sample, or None
         events: list = []
         writer = _BagOut(bag, storage, self.scene, record) if bag is not None else None
+        self.sim.bind_rows(Y)  # each advance writes the next publish instant's outputs into its row
         handshakes = 0
         wall0 = time.perf_counter()
         try:
-            done = False
+            done, filled = False, False
             while not done:  # in chunks: see _LOOP_CHUNK
-                last_good, n, done = self._loop(driver, end_ns, Y, ks, us, last_good, events, writer)
+                last_good, n, done, filled = self._loop(driver, end_ns, Y, ks, us, last_good, events, writer,
+                                                        filled)
                 handshakes += n
         finally:
             counts = writer.close() if writer is not None else None
+            self.sim.bind_rows(None)
         t_ns_rows, rows = self._published(ks, us, Y[:len(ks)])
         return InProcessResult(t_ns_rows, rows, handshakes, time.perf_counter() - wall0, stepper.calls, events,
                                counts)
 
     def _loop(self, driver: Driver, end_ns: int, Y: np.ndarray, ks: list, us: list, last_good, events: list,
-              writer) -> tuple:
-        """Up to ``_LOOP_CHUNK`` publish instants of ``run``: (last_good, handshakes, finished)."""
+              writer, filled: bool) -> tuple:
+        """Up to ``_LOOP_CHUNK`` publish instants of ``run``: (last_good, handshakes, finished, filled).
+
+        ``filled``: the next row of Y already holds the outputs of the next publish instant (the
+        advance to it wrote them, in the step's own compiled call); else they are computed."""
         from dcdea_ros.testing import StateSample
 
-        stepper, sim = self.stepper, self.sim
+        stepper, sim, advance = self.stepper, self.sim, self.stepper.advance
         top_guard, bottom_guard = self.guard.channels
-        dt_ns, period, every, positions = self.dt_ns, self.period_steps, self.publish_every, self._positions
+        dt_ns, dt_s, period, every, positions = (self.dt_ns, stepper.dt_s, self.period_steps, self.publish_every,
+                                                 self._positions)
         handshakes = 0
         for _ in range(_LOOP_CHUNK):
             k = stepper.k
@@ -165,25 +172,26 @@ class InProcessDevice:
             if writer is not None and handshake:
                 writer.clock(t_ns)
             if k % every == 0:
-                y = Y[len(ks)]
-                sim.output_vector(y)
+                i = len(ks)
+                if not filled:
+                    sim.output_vector(Y[i])
                 ks.append(k)
-                u0, u1 = stepper.u_applied
-                us.append((u0, u1))
+                u = stepper.u_applied
+                us.append(u)
                 if handshake or writer is not None:  # the state published now, for the driver or the bag
-                    z = (stepper.t_s, u0, u1, 0.0, *y.tolist())
+                    z = (k * dt_s, *u, 0.0, *Y[i].tolist())  # t as DeviceStepper.t_s
                     if math.isfinite(sum(z)) or self._good(z):
                         last_good = z
                     else:
-                        last_good = self._last_good_before(len(ks) - 1, Y, ks, us)
+                        last_good = self._last_good_before(i, Y, ks, us)
                     if writer is not None and last_good is not None:
                         writer.outputs(sim.outputs(), last_good[0], t_ns)
             if t_ns >= end_ns:
-                return last_good, handshakes, True
+                return last_good, handshakes, True, False
             if handshake:
                 if last_good is None:
-                    raise RuntimeError(f"non-finite outputs at t={stepper.t_s:.6f} s before any good sample")
-                t_s = stepper.t_s
+                    raise RuntimeError(f"non-finite outputs at t={k * dt_s:.6f} s before any good sample")
+                t_s = k * dt_s
                 top, bottom = driver(last_good[0], StateSample(last_good, positions))
                 top, bottom = float(top), float(bottom)
                 top_guard.submit(top, t_s)
@@ -191,10 +199,12 @@ class InProcessDevice:
                 handshakes += 1
                 if writer is not None:
                     writer.commands(t_ns, top, bottom)
-            ev = stepper.advance(every - k % every)  # to the next publish instant (every | period)
+            # to the next publish instant (every | period), its outputs into its row
+            ev = advance(every - k % every, None, None, len(ks))
+            filled = True
             if ev:
                 events.extend(ev)
-        return last_good, handshakes, False
+        return last_good, handshakes, False, filled
 
     def _z(self, ks: list[int], us: list[tuple[float, float]], Y: np.ndarray) -> np.ndarray:
         """``[t, u_top, u_bottom, 0, *outputs]`` of every row (t = k * dt, as ``DeviceStepper.t_s``)."""

@@ -178,33 +178,41 @@ class DeviceStepper:
         return self.k * self.dt_s
 
     def advance(self, n: int = 1, on_timeout: Callable[[str], None] | None = None,
-                on_error: Callable[[Exception, float], None] | None = None) -> list:
+                on_error: Callable[[Exception, float], None] | None = None, row: int = -1) -> list:
         """n control steps; the solver events met. ``on_timeout(channel)`` when a command timeout
         begins; ``on_error(exc, t_s)`` when a step raises (the state is held, time goes on), else it
-        propagates."""
+        propagates. ``row``: the raw outputs at the end written into that row of the Simulator's
+        ``bind_rows`` buffer by the last step's call (after a step that raised, by
+        ``output_vector``); -1: none."""
         events: list = []
-        left = int(n)
-        sim, guard, dt_s = self.sim, self.guard, self.dt_s
+        left = n if type(n) is int else int(n)
+        sim, guard, dt_s, lock = self.sim, self.guard, self.dt_s, self._lock
         while left > 0:
             t_s = self.k * dt_s
-            if self._lock is None:
+            if lock is None:
                 u0, u1, started, until = guard.take(t_s)
             else:
-                with self._lock:  # the subscription thread submits commands
+                with lock:  # the subscription thread submits commands
                     u0, u1, started, until = guard.take(t_s)
             if started and on_timeout is not None:
                 for ch in started:
                     on_timeout(ch)
-            m = left if until == math.inf else max(1, min(left, math.floor((until - t_s) / dt_s - 1e-6)))
-            self.u_applied = (0.0, 0.0) if sim.safe_state else (float(u0), float(u1))
+            if until - t_s > (left + 2) * dt_s:  # (inf too) the floor below is then > left
+                m = left
+            else:
+                m = max(1, min(left, math.floor((until - t_s) / dt_s - 1e-6)))
+            self.u_applied = (0.0, 0.0) if sim.safe_state else (u0, u1)
+            last = row >= 0 and m == left
             try:
-                new = sim.step((u0, u1), dt_s, m)
+                new = sim.step(self.u_applied, dt_s, m, row if last else -1)
                 if new:
                     events.extend(new)
             except Exception as exc:  # noqa: BLE001 - the caller decides (the node: keep running, loudly)
                 if on_error is None:
                     raise
                 on_error(exc, t_s)
+                if last:
+                    sim.output_vector(sim.rows[row])
             self.calls += 1
             self.k += m
             left -= m

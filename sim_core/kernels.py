@@ -64,7 +64,8 @@ def _one_step(kind, A, w, C, gamma, x, u, P, F, h, xn, algebraic, J, refresh, ws
 
 
 @_jit
-def advance(kind, A, w, C, gamma, x, u, P, F, h, n_steps, algebraic, hist, flags, J, jac_every, counter, active):
+def advance(kind, A, w, C, gamma, x, u, P, F, h, n_steps, algebraic, hist, flags, J, jac_every, counter, active,
+            Y, row):
     """n_steps steps of h at input u, in place on x (the real-time path, one call per period).
 
     flags[k] is set for every event met during the call (cleared first; pull-in is checked once,
@@ -72,10 +73,11 @@ def advance(kind, A, w, C, gamma, x, u, P, F, h, n_steps, algebraic, hist, flags
     holds each event's state after the previous call and is updated. Returns (steps taken, the
     bit mask of the events that rose in this call: bit k = health.EVENT_NAMES[k]).
     J: Jacobian buffer kept across calls, refreshed by ``_jacobian_due`` (counter[0]: steps since
-    the refresh, counter[1:3]: the input it saw). The work buffers are allocated here: in compiled
-    code that is cheaper than passing eight buffers in through the dispatcher at every call
-    (tried: Simulator.step 3.9 -> 6.0 us, ros2 with jac_every 10), though W is then factorised
-    again at each call's first step."""
+    the refresh, counter[1:3]: the input it saw). Y[row]: the outputs at the end, written in
+    the same call when 0 <= row < len(Y) (a publish instant needs no second call; row -1: none).
+    The work buffers are allocated here: passing them in, as ten more arguments or as one tuple,
+    made a 1 kHz in-process handshake slower (measured 11.4 -> 12.1 us), though W is then
+    factorised again at each call's first step."""
     for k in range(flags.shape[0]):
         flags[k] = 0
     xn = np.empty_like(x)
@@ -101,6 +103,8 @@ def advance(kind, A, w, C, gamma, x, u, P, F, h, n_steps, algebraic, hist, flags
         if flags[k] == 1 and active[k] == 0:
             rising |= 1 << k
         active[k] = flags[k]
+    if 0 <= row < Y.shape[0]:
+        model.outputs(x, u, P, F, Y[row])
     return taken, rising
 
 

@@ -96,6 +96,17 @@ def _compiled(dispatcher, args):
         return dispatcher
 
 
+# positions in the argument list of kernels.advance that Simulator.step sets (see Simulator._bind)
+_A_H, _A_N, _A_ROWS, _A_ROW = 9, 10, 18, 19
+
+
+def _check_out(out: np.ndarray) -> None:
+    """The compiled overloads are called without numba's type check: never hand them another layout."""
+    if not (out.dtype == np.float64 and out.flags.c_contiguous and out.shape == (model.N_OUT,)):
+        raise ValueError(f"out: a C-contiguous float64 array of {model.N_OUT} is needed, not "
+                         f"{out.dtype} {out.shape} (c_contiguous={out.flags.c_contiguous})")
+
+
 class Simulator:
     """Fixed-step real-time stepper of a Scene."""
 
@@ -119,14 +130,29 @@ class Simulator:
         self._tab = tableau_arrays(METHODS[solver])
 
     def _bind(self) -> None:
-        """Bind the arguments of ``kernels.advance`` around (h, n_steps) once: the arrays are
-        changed in place only, so the binding holds until ``reset`` or the safe state rebinds."""
+        """Bind the arguments of ``kernels.advance`` once, as a list in which ``step`` sets only h,
+        the step count and the output row: the arrays are changed in place only, so the binding
+        holds until ``reset`` or the safe state rebinds."""
         kind, A, w, C, gamma = self._tab
-        self._head = (kind, A, w, C, gamma, self._x, self._u, self.scene.P, self.scene.F)
-        self._tail = (self.scene.algebraic, self._hist, self._flags, self._J, self.jac_every, self._jac_counter,
-                      self._active)
+        self._args = [kind, A, w, C, gamma, self._x, self._u, self.scene.P, self.scene.F, 0.0, 1,
+                      self.scene.algebraic, self._hist, self._flags, self._J, self.jac_every, self._jac_counter,
+                      self._active, self._rows, -1]
+        assert self._args[_A_ROWS] is self._rows and len(self._args) == _A_ROW + 1
         self._out_args = (self._x, self._u, self.scene.P, self.scene.F)
         self._advance = self._outputs = None  # resolved to the compiled functions at their first call
+
+    def bind_rows(self, rows: np.ndarray | None) -> None:
+        """``rows`` (float64, C-contiguous, n x ``model.N_OUT``): the buffer ``step(..., row=i)``
+        writes the outputs into (None: none). Checked here, once: the compiled step is called
+        without numba's type check."""
+        if rows is None:
+            rows = np.empty((0, model.N_OUT))
+        if not (isinstance(rows, np.ndarray) and rows.dtype == np.float64 and rows.flags.c_contiguous
+                and rows.flags.writeable and rows.ndim == 2 and rows.shape[1] == model.N_OUT):
+            raise ValueError(f"rows: a writeable C-contiguous float64 array of n x {model.N_OUT} is needed, not "
+                             f"{getattr(rows, 'dtype', type(rows))} {getattr(rows, 'shape', '')}")
+        self._rows = rows
+        self._args[_A_ROWS] = rows
 
     def reset(self) -> None:
         """Rest state at t = 0, no events, out of the safe state, with the configured solver,
@@ -142,9 +168,16 @@ class Simulator:
         self._active = np.zeros(health.N_EVENTS, dtype=np.int64)
         self._flags = np.zeros(health.N_EVENTS, dtype=np.int64)
         self._y = np.empty(model.N_OUT)
+        if not hasattr(self, "_rows"):  # a bind_rows buffer outlives reset()
+            self._rows = np.empty((0, model.N_OUT))
         self.events: list[HealthEvent] = []
         self.safe_state = False
         self._bind()
+
+    @property
+    def rows(self) -> np.ndarray:
+        """The ``bind_rows`` buffer (0 rows when none is bound)."""
+        return self._rows
 
     @property
     def x(self) -> np.ndarray:
@@ -166,14 +199,16 @@ class Simulator:
         self._hist[:] = 0.0
         self._bind()
 
-    def step(self, u, dt_s: float, n_steps: int = 1) -> tuple:
+    def step(self, u, dt_s: float, n_steps: int = 1, row: int = -1) -> tuple:
         """Hold u = (top, bottom) supply voltages [V] for dt_s [s]; return the new HealthEvents.
 
         The lean real-time path: no Outputs are built (call ``outputs()`` or ``output_vector()``
         when publishing). ``n_steps``: that many steps of dt_s at the same u in the same compiled
         call (the same numbers as n_steps calls; a lockstep device advances a controller period at
-        once). Python work per call is a few checks and one call with pre-bound arguments; the
-        events are decoded only when one rose."""
+        once). ``row``: the raw outputs at the end written into row ``row`` of the ``bind_rows``
+        buffer by the same call (what ``output_vector`` then gives; -1 or out of range: none).
+        Python work per call is a few checks and one call with pre-bound arguments; the events
+        are decoded only when one rose."""
         u0, u1 = float(u[0]), float(u[1])
         if not (math.isfinite(u0) and math.isfinite(u1)):
             raise ValueError(f"u: {[u0, u1]} is not finite (the caller must filter commands)")
@@ -190,7 +225,10 @@ class Simulator:
             uu[0] = u0
             uu[1] = u1
         h = dt_s / self.n_substeps
-        args = (*self._head, h, self.n_substeps * n_steps, *self._tail)
+        args = self._args
+        args[_A_H] = h
+        args[_A_N] = self.n_substeps * n_steps
+        args[_A_ROW] = row if type(row) is int else int(row)
         if self._advance is None:
             taken, rising = kernels.advance(*args)
             self._advance = _compiled(kernels.advance, args)
@@ -199,7 +237,10 @@ class Simulator:
         self.t_s += dt_s * n_steps
         if not rising:
             return ()
-        return self._rose(rising, taken, h, n_steps)
+        events = self._rose(rising, taken, h, n_steps)
+        if self.safe_state and 0 <= args[_A_ROW] < len(self._rows):
+            self.output_vector(self._rows[args[_A_ROW]])  # the safe state replaced the stepped state
+        return events
 
     def _rose(self, rising: int, taken: int, h: float, n_steps: int) -> tuple:
         """Label the events of a step's rising mask; a fatal one enters the safe state."""
@@ -228,10 +269,8 @@ class Simulator:
         """Raw outputs (model.OUT_NAMES order) at the current state: a new array, or written into
         ``out`` (float64, C-contiguous, ``model.N_OUT`` long, e.g. a row of the caller's buffer)."""
         y = self._y if out is None else out
-        if out is not None and not (out.dtype == np.float64 and out.flags.c_contiguous and out.shape == (model.N_OUT,)):
-            # the compiled overload is called without numba's type check: never hand it another layout
-            raise ValueError(f"out: a C-contiguous float64 array of {model.N_OUT} is needed, not "
-                             f"{out.dtype} {out.shape} (c_contiguous={out.flags.c_contiguous})")
+        if out is not None:
+            _check_out(out)
         if self._outputs is None:
             model.outputs(*self._out_args, y)
             self._outputs = _compiled(model.outputs, (*self._out_args, y))

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 from enum import IntEnum
 
 import numba as nb
@@ -93,6 +94,25 @@ class Waveform:
         out = np.empty(2)
         wave_value(wp, float(t_s), out)
         return float(out[0]), float(out[1])
+
+    def evaluator(self) -> Callable[[float], tuple[float, float]]:
+        """``value`` as a function of its own: the packed array, an output buffer and the compiled
+        ``wave_value`` for their types bound once (a driver evaluating the waveform at every
+        handshake saves about half of ``value``'s cost). Not for sharing between threads (one
+        buffer)."""
+        wp, out = self.packed, np.empty(2)
+        wave_value(wp, 0.0, out)  # compiled (or loaded from the cache) for these types
+        try:
+            fn = wave_value.get_overload((wave_value.typeof_pyval(wp), nb.float64, wave_value.typeof_pyval(out)))
+        except (AttributeError, KeyError, TypeError, ValueError):
+            fn = wave_value
+
+        def value(t_s: float) -> tuple[float, float]:
+            fn(wp, float(t_s), out)
+            top, bottom = out.tolist()
+            return top, bottom
+
+        return value
 
     def edges(self, t0: float, t1: float) -> list[float]:
         """Switching instants in (t0, t1) (square only; a sine has none)."""

@@ -118,7 +118,16 @@ def test_a_non_finite_instant_publishes_the_last_good_sample():
                 y[model.OUT_NAMES.index("stroke_m")] = np.nan
             return y
 
+        real_step = dev.sim.step
+
+        def step(u, dt_s, n_steps=1, row=-1):  # the outputs a step writes into its row
+            events = real_step(u, dt_s, n_steps, row)
+            if row >= 0 and dev.stepper.k + n_steps in poison:
+                dev.sim.rows[row, model.OUT_NAMES.index("stroke_m")] = np.nan
+            return events
+
         dev.sim.output_vector = output_vector
+        dev.sim.step = step
         seen = []
         res = dev.run(lambda t, state: (seen.append(dict(state)), (2500.0, 0.0))[1], 0.05)
         return res, seen

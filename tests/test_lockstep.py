@@ -162,7 +162,7 @@ def test_stepper_reports_a_step_error_and_keeps_time():
     class Broken:
         safe_state = False
 
-        def step(self, u, dt, n=1):
+        def step(self, u, dt, n=1, row=-1):
             raise RuntimeError("boom")
 
     stepper.sim = Broken()

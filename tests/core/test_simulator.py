@@ -141,3 +141,53 @@ def test_output_vector_into_a_row_equals_a_new_vector_and_refuses_other_layouts(
     for bad in (np.empty((fresh.size, 2))[:, 0], np.empty(fresh.size, dtype=np.float32), np.empty(fresh.size + 1)):
         with pytest.raises(ValueError, match="out:"):
             sim.output_vector(bad)
+
+
+@pytest.mark.parametrize("scene_name,solver,h,overrides", [
+    ("leg_energy_recovery", "ros2", 1e-3, {}),
+    ("bare", "rk4", 1e-3, {}),
+    ("mass_dashpot", "euler", 5e-3, {"load.damping_n_s_per_m": 100.0}),  # goes unstable: the safe state
+])
+def test_a_step_writing_its_row_equals_a_step_then_output_vector(scene_name, solver, h, overrides):
+    """``step(..., row=i)`` writes the outputs in the step's own compiled call: bit-identical to a
+    separate ``output_vector`` after the step, for every step of a drive, including the step that
+    enters the safe state (whose outputs are those of the rest state it returns to)."""
+    scene = load_scene(scene_name, overrides)
+    a, b = Simulator(scene, solver), Simulator(scene, solver)
+    rows = np.full((200, a.output_vector().size), np.nan)
+    a.bind_rows(rows)
+    for k in range(200):
+        u = scene.drive.value(k * h)
+        ev_a, ev_b = a.step(u, h, 1 + k % 3, row=k), b.step(u, h, 1 + k % 3)
+        assert [e.name for e in ev_a] == [e.name for e in ev_b]
+        np.testing.assert_array_equal(rows[k], b.output_vector())
+    assert a.safe_state == b.safe_state and (scene_name != "mass_dashpot" or a.safe_state)
+    a.step((0.0, 0.0), h, 1, row=-1)
+    a.step((0.0, 0.0), h, 1, row=len(rows))  # out of range: no row written, nothing raised
+    assert not np.isnan(rows).any()
+
+
+def test_bind_rows_refuses_a_buffer_the_compiled_step_cannot_take():
+    sim = Simulator(load_scene("bare"))
+    n = sim.output_vector().size
+    ro = np.zeros((3, n))
+    ro.flags.writeable = False
+    for bad in (np.zeros((3, n + 1)), np.zeros((3, n), dtype=np.float32), np.zeros((n, 3)).T, np.zeros(n), ro,
+                [[0.0] * n]):
+        with pytest.raises(ValueError, match="rows:"):
+            sim.bind_rows(bad)
+    sim.bind_rows(np.zeros((2, n)))
+    sim.reset()  # the binding outlives a reset
+    sim.step((3000.0, 0.0), 1e-3, 1, row=1)
+    assert sim.rows.shape == (2, n) and np.array_equal(sim.rows[1], sim.output_vector())
+
+
+@pytest.mark.parametrize("wave", [PRESETS["leg_energy_recovery"], reduced_duty_pair(2500.0, 1.3, 0.3),
+                                  sine_pair(3000.0, 2.0), sine_pair(3000.0, 2.0, "offset"),
+                                  constant_pair(1200.0, 300.0)])
+def test_a_waveform_evaluator_gives_value_exactly(wave):
+    value = wave.evaluator()
+    rng = np.random.default_rng(7)
+    for t in [0.0, *rng.uniform(0.0, 10.0, 500), *(k / (4 * wave.frequency_hz) for k in range(40))]:
+        got = value(t)
+        assert got == wave.value(t) and all(type(v) is float for v in got)
