@@ -259,4 +259,10 @@ def check_state(x, P, F, mh, flags):
 @nb.njit(cache=True, error_model="numpy")
 def pull_in(x, u, P, F):
     """True when the quasi-static stiffness -dF/dd of membranes + load is <= 0 at (x, u)."""
-    return model.stiffness(x, u, P, F) <= 0.0
+    return pulled_in(model.stiffness(x, u, P, F))
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def pulled_in(k_stiff):
+    """The pull-in rule on a known stiffness ``model.stiffness(x, u, P, F)`` [N/m]."""
+    return k_stiff <= 0.0

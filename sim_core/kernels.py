@@ -96,7 +96,8 @@ def advance(kind, A, w, C, gamma, x, u, P, F, h, n_steps, algebraic, hist, flags
         if flags[health.EV_UNSTABLE]:
             taken = k + 1
             break
-    if not flags[health.EV_NON_FINITE] and health.pull_in(x, u, P, F):
+    k_stiff = model.stiffness(x, u, P, F)  # the pull-in check's, and the outputs' stiffness
+    if not flags[health.EV_NON_FINITE] and health.pulled_in(k_stiff):
         flags[health.EV_PULL_IN] = 1
     rising = 0
     for k in range(flags.shape[0]):
@@ -104,7 +105,7 @@ def advance(kind, A, w, C, gamma, x, u, P, F, h, n_steps, algebraic, hist, flags
             rising |= 1 << k
         active[k] = flags[k]
     if 0 <= row < Y.shape[0]:
-        model.outputs(x, u, P, F, Y[row])
+        model.outputs_given_stiffness(x, u, P, F, Y[row], k_stiff)
     return taken, rising
 
 

@@ -472,6 +472,14 @@ def stiffness(x, u, P, F):
 @_jit
 def outputs(x, u, P, F, y):
     """Observables and power flows at (x, u) into y[N_OUT] (names in OUT_NAMES)."""
+    outputs_given_stiffness(x, u, P, F, y, stiffness(x, u, P, F))
+
+
+@_jit
+def outputs_given_stiffness(x, u, P, F, y, k_stiff):
+    """``outputs`` with the quasi-static stiffness already known (``stiffness(x, u, P, F)``, the
+    most costly output: a caller that has just computed it, the real-time step's pull-in check,
+    does not compute it twice)."""
     out_m = np.empty((2, N_MB))
     dx = np.empty(x.shape[0])
     rhs(x, u, P, F, dx)
@@ -548,7 +556,7 @@ def outputs(x, u, P, F, y):
     y[O_KNEE_ANGLE_RAD] = lo.joint_rad
     y[O_KNEE_VELOCITY_RAD_PER_S] = lo.joint_rad_per_s
     y[O_KNEE_TORQUE_NM] = lo.joint_torque_nm
-    y[O_STIFFNESS_N_PER_M] = stiffness(x, u, P, F)
+    y[O_STIFFNESS_N_PER_M] = k_stiff
 
 
 @_jit_no_nrt
