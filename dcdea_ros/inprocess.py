@@ -51,6 +51,33 @@ def state_index(has_leg: bool) -> np.ndarray:
     return np.array([where[v] for v in values.values()], dtype=np.int64)
 
 
+class _RowState:
+    """``[t, u_top, u_bottom, 0, *outputs]`` of one publish instant, read from its row of the run's
+    output array when a value is asked for (a ``StateSample``'s values): building the 23-value
+    tuple at every 1 kHz handshake cost ~1.5 us, and a driver reads a few of them, if any. The
+    row is written once per run, so a sample kept by a driver stays what it was."""
+
+    __slots__ = ("_head", "_row")
+
+    def __init__(self, t_s: float, u: tuple[float, float], row: np.ndarray) -> None:
+        self._head = (t_s, u[0], u[1], 0.0)
+        self._row = row
+
+    def __getitem__(self, j):
+        if type(j) is int and 0 <= j < 4:
+            return self._head[j]
+        if type(j) is int and j >= 4:
+            return self._row.item(j - 4)
+        return tuple(self)[j]  # slices, negative indices
+
+    def __len__(self) -> int:
+        return 4 + self._row.shape[0]
+
+    def __iter__(self):
+        yield from self._head
+        yield from self._row.tolist()
+
+
 class InProcessResult:
     """Every published state and the loop's counters. ``t_ns`` (int64, n) and ``rows`` (n x
     ``len(STATE_FIELDS)``, in ``STATE_FIELDS`` order) are the samples as arrays; ``samples`` is the
@@ -179,11 +206,11 @@ class InProcessDevice:
                 u = stepper.u_applied
                 us.append(u)
                 if handshake or writer is not None:  # the state published now, for the driver or the bag
-                    z = (k * dt_s, *u, 0.0, *Y[i].tolist())  # t as DeviceStepper.t_s
-                    if math.isfinite(sum(z)) or self._good(z):
-                        last_good = z
+                    if filled and sim.row_finite:  # the step that wrote the row found it finite
+                        last_good = _RowState(k * dt_s, u, Y[i])  # t as DeviceStepper.t_s
                     else:
-                        last_good = self._last_good_before(i, Y, ks, us)
+                        z = (k * dt_s, *u, 0.0, *Y[i].tolist())
+                        last_good = z if self._good(z) else self._last_good_before(i, Y, ks, us)
                     if writer is not None and last_good is not None:
                         writer.outputs(sim.outputs(), last_good[0], t_ns)
             if t_ns >= end_ns:

@@ -178,13 +178,13 @@ class DeviceStepper:
         return self.k * self.dt_s
 
     def advance(self, n: int = 1, on_timeout: Callable[[str], None] | None = None,
-                on_error: Callable[[Exception, float], None] | None = None, row: int = -1) -> list:
+                on_error: Callable[[Exception, float], None] | None = None, row: int = -1) -> Sequence:
         """n control steps; the solver events met. ``on_timeout(channel)`` when a command timeout
         begins; ``on_error(exc, t_s)`` when a step raises (the state is held, time goes on), else it
         propagates. ``row``: the raw outputs at the end written into that row of the Simulator's
         ``bind_rows`` buffer by the last step's call (after a step that raised, by
         ``output_vector``); -1: none."""
-        events: list = []
+        events: Sequence = ()  # a list only when two chunks both met events
         left = n if type(n) is int else int(n)
         sim, guard, dt_s, lock = self.sim, self.guard, self.dt_s, self._lock
         while left > 0:
@@ -206,7 +206,7 @@ class DeviceStepper:
             try:
                 new = sim.step(self.u_applied, dt_s, m, row if last else -1)
                 if new:
-                    events.extend(new)
+                    events = [*events, *new] if events else new
             except Exception as exc:  # noqa: BLE001 - the caller decides (the node: keep running, loudly)
                 if on_error is None:
                     raise

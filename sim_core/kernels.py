@@ -63,25 +63,29 @@ def _one_step(kind, A, w, C, gamma, x, u, P, F, h, xn, algebraic, J, refresh, ws
                 ws[6], ws[7])
 
 
-@_jit
+@nb.njit(cache=True, error_model="numpy", _nrt=False)
 def advance(kind, A, w, C, gamma, x, u, P, F, h, n_steps, algebraic, hist, flags, J, jac_every, counter, active,
-            Y, row):
+            Y, row, xn, K, xs, f0, xp, fp, LU, piv, lu_key, kap):
     """n_steps steps of h at input u, in place on x (the real-time path, one call per period).
 
     flags[k] is set for every event met during the call (cleared first; pull-in is checked once,
     at the end); on a fatal event the last finite state is kept and the loop stops. active[k]
     holds each event's state after the previous call and is updated. Returns (steps taken, the
-    bit mask of the events that rose in this call: bit k = health.EVENT_NAMES[k]).
+    bit mask of the events that rose in this call: bit k = health.EVENT_NAMES[k], whether the
+    outputs row was written and is all finite).
     J: Jacobian buffer kept across calls, refreshed by ``_jacobian_due`` (counter[0]: steps since
     the refresh, counter[1:3]: the input it saw). Y[row]: the outputs at the end, written in
     the same call when 0 <= row < len(Y) (a publish instant needs no second call; row -1: none).
-    The work buffers are allocated here: passing them in, as ten more arguments or as one tuple,
-    made a 1 kHz in-process handshake slower (measured 11.4 -> 12.1 us), though W is then
-    factorised again at each call's first step."""
+    xn, K ... kap: the caller's work buffers (``integrators._workspace``), kept across calls.
+    Compiled without the reference-counting runtime: arguments from Python then cost ~15 ns each
+    (with it, each array also gets a runtime record on entry, and every array passed to a helper
+    an atomic count: an empty call with these arguments took 0.70 us instead of 0.29 us) and the
+    function cannot allocate (the helpers that do, ``model.outputs_given_stiffness`` and
+    ``model.stiffness``, free their own temporaries). W's factorisation is reused across calls
+    under its key (J, h, gamma unchanged): the same numbers as factorising again."""
     for k in range(flags.shape[0]):
         flags[k] = 0
-    xn = np.empty_like(x)
-    ws = _workspace(x.shape[0], w.shape[0])
+    ws = (K, xs, f0, xp, fp, LU, piv, lu_key, kap)
     taken = n_steps
     for k in range(n_steps):
         refresh, since = _jacobian_due(u, counter[1:3], int(counter[0]), jac_every)
@@ -104,9 +108,11 @@ def advance(kind, A, w, C, gamma, x, u, P, F, h, n_steps, algebraic, hist, flags
         if flags[k] == 1 and active[k] == 0:
             rising |= 1 << k
         active[k] = flags[k]
+    finite = False
     if 0 <= row < Y.shape[0]:
         model.outputs_given_stiffness(x, u, P, F, Y[row], k_stiff)
-    return taken, rising
+        finite = _all_finite(Y[row])
+    return taken, rising, finite
 
 
 @nb.njit(cache=True, error_model="numpy", inline="always")

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import health, kernels, model
-from .integrators import METHODS, tableau_arrays
+from .integrators import METHODS, _workspace, tableau_arrays
 from .scene import Scene
 
 __all__ = ["Simulator", "Outputs", "HealthEvent", "outputs_from_vector"]
@@ -136,8 +136,9 @@ class Simulator:
         kind, A, w, C, gamma = self._tab
         self._args = [kind, A, w, C, gamma, self._x, self._u, self.scene.P, self.scene.F, 0.0, 1,
                       self.scene.algebraic, self._hist, self._flags, self._J, self.jac_every, self._jac_counter,
-                      self._active, self._rows, -1]
-        assert self._args[_A_ROWS] is self._rows and len(self._args) == _A_ROW + 1
+                      self._active, self._rows, -1, np.empty(self.scene.n_states),
+                      *_workspace(self.scene.n_states, w.shape[0])]  # work buffers, see kernels.advance
+        assert self._args[_A_ROWS] is self._rows and self._args[_A_ROW] == -1
         self._out_args = (self._x, self._u, self.scene.P, self.scene.F)
         self._advance = self._outputs = None  # resolved to the compiled functions at their first call
 
@@ -172,6 +173,8 @@ class Simulator:
             self._rows = np.empty((0, model.N_OUT))
         self.events: list[HealthEvent] = []
         self.safe_state = False
+        self._dt_checked = math.nan  # the last dt_s step() accepted (nan never equals one)
+        self.row_finite = False  # the last step wrote its outputs row and every value in it is finite
         self._bind()
 
     @property
@@ -206,14 +209,19 @@ class Simulator:
         when publishing). ``n_steps``: that many steps of dt_s at the same u in the same compiled
         call (the same numbers as n_steps calls; a lockstep device advances a controller period at
         once). ``row``: the raw outputs at the end written into row ``row`` of the ``bind_rows``
-        buffer by the same call (what ``output_vector`` then gives; -1 or out of range: none).
+        buffer by the same call (what ``output_vector`` then gives; -1 or out of range: none);
+        ``row_finite`` then says whether every value in it is finite (False when none was written).
         Python work per call is a few checks and one call with pre-bound arguments; the events
         are decoded only when one rose."""
-        u0, u1 = float(u[0]), float(u[1])
+        u0, u1 = u
+        if type(u0) is not float or type(u1) is not float:
+            u0, u1 = float(u0), float(u1)
         if not (math.isfinite(u0) and math.isfinite(u1)):
             raise ValueError(f"u: {[u0, u1]} is not finite (the caller must filter commands)")
-        if not (math.isfinite(dt_s) and dt_s > 0):
-            raise ValueError(f"dt_s: {dt_s!r} must be a positive number")
+        if dt_s != self._dt_checked:  # a device steps at one dt: checked once
+            if not (math.isfinite(dt_s) and dt_s > 0):
+                raise ValueError(f"dt_s: {dt_s!r} must be a positive number")
+            self._dt_checked = dt_s
         if n_steps != 1 or type(n_steps) is not int:
             n_steps = int(n_steps)
             if n_steps < 1:
@@ -229,17 +237,19 @@ class Simulator:
         args[_A_H] = h
         args[_A_N] = self.n_substeps * n_steps
         args[_A_ROW] = row if type(row) is int else int(row)
+        self.row_finite = False  # until the call returns (it may raise)
         if self._advance is None:
-            taken, rising = kernels.advance(*args)
+            taken, rising, self.row_finite = kernels.advance(*args)
             self._advance = _compiled(kernels.advance, args)
         else:
-            taken, rising = self._advance(*args)
+            taken, rising, self.row_finite = self._advance(*args)
         self.t_s += dt_s * n_steps
         if not rising:
             return ()
         events = self._rose(rising, taken, h, n_steps)
         if self.safe_state and 0 <= args[_A_ROW] < len(self._rows):
-            self.output_vector(self._rows[args[_A_ROW]])  # the safe state replaced the stepped state
+            y = self.output_vector(self._rows[args[_A_ROW]])  # the safe state replaced the stepped state
+            self.row_finite = all(map(math.isfinite, y.tolist()))
         return events
 
     def _rose(self, rising: int, taken: int, h: float, n_steps: int) -> tuple:

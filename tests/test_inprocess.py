@@ -124,6 +124,7 @@ def test_a_non_finite_instant_publishes_the_last_good_sample():
             events = real_step(u, dt_s, n_steps, row)
             if row >= 0 and dev.stepper.k + n_steps in poison:
                 dev.sim.rows[row, model.OUT_NAMES.index("stroke_m")] = np.nan
+                dev.sim.row_finite = False  # what the step reports of a row it wrote non-finite
             return events
 
         dev.sim.output_vector = output_vector

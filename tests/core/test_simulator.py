@@ -161,9 +161,12 @@ def test_a_step_writing_its_row_equals_a_step_then_output_vector(scene_name, sol
         ev_a, ev_b = a.step(u, h, 1 + k % 3, row=k), b.step(u, h, 1 + k % 3)
         assert [e.name for e in ev_a] == [e.name for e in ev_b]
         np.testing.assert_array_equal(rows[k], b.output_vector())
+        assert a.row_finite == bool(np.isfinite(rows[k]).all())
     assert a.safe_state == b.safe_state and (scene_name != "mass_dashpot" or a.safe_state)
     a.step((0.0, 0.0), h, 1, row=-1)
+    assert not a.row_finite  # no row written
     a.step((0.0, 0.0), h, 1, row=len(rows))  # out of range: no row written, nothing raised
+    assert not a.row_finite
     assert not np.isnan(rows).any()
 
 
