@@ -65,7 +65,7 @@ def _one_step(kind, A, w, C, gamma, x, u, P, F, h, xn, algebraic, J, refresh, ws
 
 @nb.njit(cache=True, error_model="numpy", _nrt=False)
 def advance(kind, A, w, C, gamma, x, u, P, F, h, n_steps, algebraic, hist, flags, J, jac_every, counter, active,
-            Y, row, xn, K, xs, f0, xp, fp, LU, piv, lu_key, kap):
+            Y, row, xn, K, xs, f0, xp, fp, LU, piv, lu_key, kap, out_m, dy, xq):
     """n_steps steps of h at input u, in place on x (the real-time path, one call per period).
 
     flags[k] is set for every event met during the call (cleared first; pull-in is checked once,
@@ -76,13 +76,14 @@ def advance(kind, A, w, C, gamma, x, u, P, F, h, n_steps, algebraic, hist, flags
     J: Jacobian buffer kept across calls, refreshed by ``_jacobian_due`` (counter[0]: steps since
     the refresh, counter[1:3]: the input it saw). Y[row]: the outputs at the end, written in
     the same call when 0 <= row < len(Y) (a publish instant needs no second call; row -1: none).
-    xn, K ... kap: the caller's work buffers (``integrators._workspace``), kept across calls.
-    Compiled without the reference-counting runtime: arguments from Python then cost ~15 ns each
-    (with it, each array also gets a runtime record on entry, and every array passed to a helper
-    an atomic count: an empty call with these arguments took 0.70 us instead of 0.29 us) and the
-    function cannot allocate (the helpers that do, ``model.outputs_given_stiffness`` and
-    ``model.stiffness``, free their own temporaries). W's factorisation is reused across calls
-    under its key (J, h, gamma unchanged): the same numbers as factorising again."""
+    xn, K ... kap (``integrators._workspace``), out_m [2, N_MB], dy [n], xq [n]: the caller's work
+    buffers, kept across calls. Compiled without the reference-counting runtime: arguments from
+    Python then cost ~15 ns each (with it, each array also gets a runtime record on entry, and
+    every array passed to a helper an atomic count: an empty call with these arguments took
+    0.70 us instead of 0.29 us); nothing here or in its callees allocates (a callee inherits the
+    setting: ``model.stiffness_ws`` and ``model.outputs_ws`` take buffers). W's factorisation is
+    reused across calls under its key (J, h, gamma unchanged): the same numbers as factorising
+    again."""
     for k in range(flags.shape[0]):
         flags[k] = 0
     ws = (K, xs, f0, xp, fp, LU, piv, lu_key, kap)
@@ -100,7 +101,7 @@ def advance(kind, A, w, C, gamma, x, u, P, F, h, n_steps, algebraic, hist, flags
         if flags[health.EV_UNSTABLE]:
             taken = k + 1
             break
-    k_stiff = model.stiffness(x, u, P, F)  # the pull-in check's, and the outputs' stiffness
+    k_stiff = model.stiffness_ws(x, u, P, F, xq)  # the pull-in check's, and the outputs' stiffness
     if not flags[health.EV_NON_FINITE] and health.pulled_in(k_stiff):
         flags[health.EV_PULL_IN] = 1
     rising = 0
@@ -110,7 +111,7 @@ def advance(kind, A, w, C, gamma, x, u, P, F, h, n_steps, algebraic, hist, flags
         active[k] = flags[k]
     finite = False
     if 0 <= row < Y.shape[0]:
-        model.outputs_given_stiffness(x, u, P, F, Y[row], k_stiff)
+        model.outputs_ws(x, u, P, F, Y[row], k_stiff, out_m, dy)
         finite = _all_finite(Y[row])
     return taken, rising, finite
 

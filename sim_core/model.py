@@ -459,9 +459,18 @@ def jacobian_mh(x, u, P, F, f0, mh, J, xp, fp):
 def stiffness(x, u, P, F):
     """Quasi-static tangent stiffness -dF/dd [N/m] of membranes + load at the held input u
     (central difference of ``static_force``); <= 0 is electromechanical pull-in."""
+    return stiffness_ws(x, u, P, F, np.empty(x.shape[0]))
+
+
+@_jit_no_nrt
+def stiffness_ws(x, u, P, F, xp):
+    """``stiffness`` with a work buffer xp [n] of the caller's: it allocates nothing, so a kernel
+    compiled without the reference-counting runtime can call it (a callee is compiled with its
+    caller's runtime setting, and an allocation there fails to compile)."""
     i_d = F[F_I_D]
     hstep = 1e-7
-    xp = x.copy()
+    for q in range(x.shape[0]):
+        xp[q] = x[q]
     xp[i_d] = x[i_d] + hstep
     fp = static_force(xp, u, P, F, 0.0)
     xp[i_d] = x[i_d] - hstep
@@ -472,16 +481,14 @@ def stiffness(x, u, P, F):
 @_jit
 def outputs(x, u, P, F, y):
     """Observables and power flows at (x, u) into y[N_OUT] (names in OUT_NAMES)."""
-    outputs_given_stiffness(x, u, P, F, y, stiffness(x, u, P, F))
+    outputs_ws(x, u, P, F, y, stiffness(x, u, P, F), np.empty((2, N_MB)), np.empty(x.shape[0]))
 
 
-@_jit
-def outputs_given_stiffness(x, u, P, F, y, k_stiff):
+@_jit_no_nrt
+def outputs_ws(x, u, P, F, y, k_stiff, out_m, dx):
     """``outputs`` with the quasi-static stiffness already known (``stiffness(x, u, P, F)``, the
-    most costly output: a caller that has just computed it, the real-time step's pull-in check,
-    does not compute it twice)."""
-    out_m = np.empty((2, N_MB))
-    dx = np.empty(x.shape[0])
+    most costly output: the real-time step's pull-in check has just computed it) and work buffers
+    of the caller's (out_m [2, N_MB], dx [n]): it allocates nothing (see ``stiffness_ws``)."""
     rhs(x, u, P, F, dx)
     d = x[F[F_I_D]]
     v = x[F[F_I_V]] if F[F_I_V] >= 0 else dx[F[F_I_D]]

@@ -137,7 +137,8 @@ class Simulator:
         self._args = [kind, A, w, C, gamma, self._x, self._u, self.scene.P, self.scene.F, 0.0, 1,
                       self.scene.algebraic, self._hist, self._flags, self._J, self.jac_every, self._jac_counter,
                       self._active, self._rows, -1, np.empty(self.scene.n_states),
-                      *_workspace(self.scene.n_states, w.shape[0])]  # work buffers, see kernels.advance
+                      *_workspace(self.scene.n_states, w.shape[0]), np.empty((2, model.N_MB)),
+                      np.empty(self.scene.n_states), np.empty(self.scene.n_states)]  # work buffers, see kernels.advance
         assert self._args[_A_ROWS] is self._rows and self._args[_A_ROW] == -1
         self._out_args = (self._x, self._u, self.scene.P, self.scene.F)
         self._advance = self._outputs = None  # resolved to the compiled functions at their first call
