@@ -61,6 +61,9 @@ def publish_device(namespace: str, rate_hz: float, duration_s: float, with_clock
     from msg_defs import interface as api
     from msg_defs.qos import qos_for
 
+    from dcdea_ros.fastdds import apply_profile
+
+    apply_profile()  # as sim_node does (dcdea_ros.fastdds)
     rclpy.init()
     node = rclpy.create_node("bench_device", namespace=namespace)
     pubs = []  # (publisher, message, setter)

@@ -65,6 +65,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.subscription import Subscription
 
 from dcdea_ros.bag_io import DEFAULT_CHUNK_INTERVAL_S, STORAGES, BagWriteError, BagWriter, rclpy_message_class
+from dcdea_ros.fastdds import last_decision
 from dcdea_ros.ros_params import accept_integers_for_doubles, warn_unmatched_params_file_keys
 from dcdea_ros.shutdown import init_ros, stop_requested
 from msg_defs import interface as api
@@ -255,6 +256,8 @@ class Recorder(Node):
         self.writer.open()  # raises BagWriteError with the path and the OS error
         self.get_logger().info(f"recording to {self.writer.path} ({storage}, "
                                f"chunk interval {self.writer.chunk_interval_s:g} s)")
+        if last_decision():
+            self.get_logger().info(f"transport: {last_decision()}")
 
         self._pending: dict[str, api.TopicSpec | None] = {}
         if topics:

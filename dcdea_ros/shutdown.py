@@ -143,7 +143,8 @@ def spin_until_shutdown(executor, poll_s: float = SHUTDOWN_POLL_S) -> None:
 
 
 def init_ros(prog: str, argv: list[str], **kwargs) -> bool:
-    """Install the stop rule, then rclpy.init without rclpy's signal handlers; False (after a
+    """Install the stop rule, point Fast DDS at our profile (``dcdea_ros.fastdds``), then
+    rclpy.init without rclpy's signal handlers; False (after a
     one-line message on stderr) for bad ROS arguments. ``-h`` / ``--help`` for a node program:
     its help, then SystemExit(0) before anything starts (so ``python -m dcdea_ros.recorder
     --help`` is right too, not only the console script)."""
@@ -156,6 +157,9 @@ def init_ros(prog: str, argv: list[str], **kwargs) -> bool:
         print(program_help(prog))
         raise SystemExit(0)
     install_stop_handlers()
+    from dcdea_ros.fastdds import apply_profile
+
+    apply_profile()  # before the participant exists (dcdea_ros.fastdds)
     kwargs["signal_handler_options"] = SignalHandlerOptions.NO
     try:
         rclpy.init(args=argv, **kwargs)

@@ -35,6 +35,7 @@ from sim_core.simulator import Simulator
 from dcdea_ros.command_intake import CommandIntake
 from dcdea_ros.command_rules import CommandGuard, InputRules, Verdict
 from dcdea_ros.diagnostics import COMMAND_TYPE, DiagnosticsReporter
+from dcdea_ros.fastdds import last_decision
 from dcdea_ros.inprocess import state_index
 from dcdea_ros.lockstep import HANDSHAKE, STOPPED, DeviceStepper, LockstepGate, ZeroRepeat
 from dcdea_ros.pacing import Pacer, name_os_thread
@@ -219,6 +220,8 @@ class SimNode(Node):
             f"{self.cfg['control_rate_hz']:g} Hz control, {self.cfg['publish_rate_hz']:g} Hz publish, "
             f"rtf {self.cfg['real_time_factor']:g}, publish_clock={self.cfg['publish_clock']}, "
             f"lockstep={self.cfg['lockstep']}" + (f", overrides {overrides}" if overrides else ""))
+        if last_decision():
+            self.get_logger().info(f"transport: {last_decision()}")
 
     def _warm_up(self) -> None:
         """Compile the kernels and build one set of messages before the clock lock starts."""

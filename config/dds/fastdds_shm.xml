@@ -1,0 +1,41 @@
+<?xml version="1.0" encoding="UTF-8" ?>
+<!--
+  dcdea_ros: the Fast DDS participant profile our programs use when Fast DDS is on its defaults
+  (dcdea_ros/fastdds.py decides; DCDEA_FASTDDS_PROFILE=off keeps Fast DDS's own defaults).
+
+  The same transports as Fast DDS's builtin default (shared memory + UDPv4), with a larger
+  shared-memory segment (the sender's buffer pool, default 512 KiB) and a longer listening-port
+  queue (the receiver's, default 512 descriptors). With the defaults, one recorder taking two
+  devices at 1 kHz on every topic (~29 k msg/s) lost 0.1 % of the samples in 3 runs of 10 (the
+  buffers or port slots ran out during a burst, and the repair came too late for the writers'
+  keep-last history); with both sides on this profile, 0 lost in 19 runs of 19. Measured:
+  docs/RECORDING.md (recorder benchmark).
+
+  For programs of your own (a C++ controller, another recorder) on the same machine:
+    export FASTDDS_DEFAULT_PROFILES_FILE=<prefix>/share/dcdea_ros/config/dds/fastdds_shm.xml
+-->
+<dds xmlns="http://www.eprosima.com">
+  <profiles>
+    <transport_descriptors>
+      <transport_descriptor>
+        <transport_id>dcdea_shm</transport_id>
+        <type>SHM</type>
+        <segment_size>8388608</segment_size>
+        <port_queue_capacity>8192</port_queue_capacity>
+      </transport_descriptor>
+      <transport_descriptor>
+        <transport_id>dcdea_udpv4</transport_id>
+        <type>UDPv4</type>
+      </transport_descriptor>
+    </transport_descriptors>
+    <participant profile_name="dcdea_ros_participant" is_default_profile="true">
+      <rtps>
+        <userTransports>
+          <transport_id>dcdea_shm</transport_id>
+          <transport_id>dcdea_udpv4</transport_id>
+        </userTransports>
+        <useBuiltinTransports>false</useBuiltinTransports>
+      </rtps>
+    </participant>
+  </profiles>
+</dds>
