@@ -6,10 +6,10 @@
   The same transports as Fast DDS's builtin default (shared memory + UDPv4), with a larger
   shared-memory segment (the sender's buffer pool, default 512 KiB) and a longer listening-port
   queue (the receiver's, default 512 descriptors). With the defaults, one recorder taking two
-  devices at 1 kHz on every topic (~29 k msg/s) lost 0.1 % of the samples in 3 runs of 10 (the
-  buffers or port slots ran out during a burst, and the repair came too late for the writers'
-  keep-last history); with both sides on this profile, 0 lost in 19 runs of 19. Measured:
-  docs/RECORDING.md (recorder benchmark).
+  devices at 1 kHz on every topic (~29 k msg/s) lost samples in 6 runs of 16 on an idle 2-core
+  machine (up to 0.7 %: the buffers or port slots ran out during a burst, and the repair came too
+  late for the writers' keep-last history); with both sides on this profile, 0 lost in 28 runs of
+  28. Either change alone did not help. Measured: docs/RECORDING.md (recorder benchmark).
 
   For programs of your own (a C++ controller, another recorder) on the same machine:
     export FASTDDS_DEFAULT_PROFILES_FILE=<prefix>/share/dcdea_ros/config/dds/fastdds_shm.xml
