@@ -114,6 +114,19 @@ _BRINGUP = """
 `ros2 run dcdea_ros bringup [--duration-s 4]` (console script `dcdea_bringup`): sim_node +
 controller_node (+ a summary listener) in one process and one executor on built-in defaults
 (leg_energy_recovery); prints what was published.
+
+## Transport (Fast DDS)
+
+Every program above starts Fast DDS with `config/dds/fastdds_shm.xml` (the default transports,
+shared memory + UDPv4, with an 8 MiB shared-memory segment and an 8192-slot port queue) when Fast
+DDS is on its defaults: so a recorder keeps up with two devices at 1 kHz (docs/RECORDING.md). It is
+not applied over a profile of yours (`FASTDDS_DEFAULT_PROFILES_FILE`,
+`FASTRTPS_DEFAULT_PROFILES_FILE`, `./DEFAULT_FASTDDS_PROFILES.xml`), another RMW, a ROS
+discovery setting rmw_fastrtps implements with its own transports (`ROS_LOCALHOST_ONLY=1`,
+`ROS_AUTOMATIC_DISCOVERY_RANGE` other than `SUBNET`, `ROS_DISCOVERY_SERVER`, `ROS_STATIC_PEERS`),
+or with under 256 MiB free in `/dev/shm`. `DCDEA_FASTDDS_PROFILE=off` keeps Fast DDS's defaults,
+`DCDEA_FASTDDS_PROFILE=/path.xml` uses another file; sim_node and the recorder log which
+(`transport: ...`).
 """
 
 
