@@ -8,7 +8,8 @@
    (``controller_node`` on ``/clock``, the Python driver of ``dcdea_ros.testing`` over DDS, the
    same driver in-process, ``transport="inprocess"``) x handshake rate (100 Hz, 1 kHz) x recorder
    on (essential topics) / off. Real-time factor = simulated seconds / wall seconds from the first
-   handshake; its ratio to the floor; CPU microseconds per handshake of each process.
+   handshake; its ratio to the floor; CPU microseconds per handshake of each process. In-process
+   without a bag: the median of IN_PROCESS_REPEATS runs after a warm-up (rtf_min, rtf_max).
 2. Bag writing without DDS: ``BagWriter`` raw throughput (std_msgs/Float64, mcap / sqlite3,
    with and without fsync) and ``write_offline_bag`` of the leg scene (the device's topics at
    250 Hz), messages/s, MB/s and bytes per simulated second.
@@ -23,6 +24,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import os
 import platform
 import shutil
@@ -138,6 +140,10 @@ def bench_floor(n: int) -> dict[str, Any]:
             "floor_rtf_100hz": 10.0 / p50, "floor_rtf_1khz": 1.0 / p50, "load_avg_1m": os.getloadavg()[0]}
 
 
+#: in-process cases without a bag: timed runs after a warm-up, the median reported (rtf_min / rtf_max:
+#: the spread); a case with a bag (~1 s of wall time) and the DDS cases run once
+IN_PROCESS_REPEATS = 5
+
 LOOP_CASES = [(driver, rate, rec) for driver in ("controller_node", "python driver (DDS)", "in-process")
               for rate in (100.0, 1000.0) for rec in (True, False)]
 
@@ -157,18 +163,29 @@ def bench_lockstep(sim_s: float, tmp: Path, floor: dict[str, Any] | None = None,
         transport = "inprocess" if who == "in-process" else "dds"
         dev = VirtualDevice("leg_energy_recovery", controller_rate_hz=rate, publish_rate_hz=rate, bag=bag,
                             transport=transport, record="essential" if recorder else "off")
+        spread = (math.nan, math.nan)
         with dev:
             if who == "controller_node":
                 dev.attach_controller(preset="leg_energy_recovery")
             else:
                 dev.drive(PRESETS["leg_energy_recovery"])
-            run = dev.run(sim_s)
+            if transport == "dds" or recorder:
+                run = dev.run(sim_s)
+            else:
+                # in-process without a bag, sim_s at 1 kHz is ~50 ms of wall time: one such window
+                # on a shared VM measures its neighbours as much as the loop. So a 1 s warm-up,
+                # then IN_PROCESS_REPEATS runs of sim_s each (each from rest); the median is reported
+                dev.run(1.0)
+                runs = sorted((dev.run(sim_s) for _ in range(IN_PROCESS_REPEATS)), key=lambda r: r.wall_s)
+                run = runs[len(runs) // 2]
+                spread = (sim_s / runs[-1].wall_s, sim_s / runs[0].wall_s)
         handshakes = sim_s * rate
         rtf = (sim_s - 1.0 / rate) / run.wall_s if transport == "dds" else sim_s / run.wall_s
         floor_rtf = (floor or {}).get("floor_rtf_100hz" if rate == 100.0 else "floor_rtf_1khz", float("nan"))
         row = {
             "driver": who, "handshake_hz": rate, "recorder": "on" if recorder else "off", "sim_s": sim_s,
             "wall_s": run.wall_s, "rtf": rtf, "rtf_over_floor": rtf / floor_rtf if floor_rtf else float("nan"),
+            "rtf_min": spread[0], "rtf_max": spread[1],
             "lockstep_timeouts": run.stats.get("lockstep_timeouts", float("nan")),
             "bag_msgs": bag_summary(bag)["messages"] if recorder and bag.exists() else 0,
             "bag_missing_states": run.bag_missing, "load_avg_1m": os.getloadavg()[0],
