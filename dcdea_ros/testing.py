@@ -366,10 +366,7 @@ class VirtualDevice:
 
         ``state`` is the handshake's ``dcdea/state`` sample as a :class:`StateSample` (a read-only
         mapping ``label -> float``; ``dict(state)`` for a dict of your own), on either transport."""
-        if hasattr(law, "evaluator") and callable(law.evaluator):  # a sim_core Waveform: its bound evaluator
-            value = law.evaluator()
-            self._driver = lambda t, _state: value(t)
-        elif hasattr(law, "value") and callable(law.value):
+        if hasattr(law, "value") and callable(law.value):
             waveform = law
             self._driver = lambda t, _state: tuple(waveform.value(t))
         elif callable(law):

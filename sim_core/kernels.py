@@ -190,6 +190,88 @@ BATCH_NAMES = (
 )
 
 
+# The last-cycle metrics of BATCH_NAMES, accumulated sample by sample on the batch's grid: one
+# definition for the fixed-step batch (below) and the adaptive one (adaptive.cycle_metrics).
+# acc: the running state between samples, float [N_ACC]:
+_ACC_PW, _ACC_PREC, _ACC_PL, _ACC_PASSIVE, _ACC_ES_MIN, _ACC_ES_MAX, _ACC_EK_MIN, _ACC_EK_MAX = range(8)
+N_ACC = 8
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def metrics_start(res, acc):
+    """res (BATCH_NAMES) and acc before the first sample."""
+    for k in range(res.shape[0]):
+        res[k] = 0.0
+    res[5] = -1e9
+    res[6] = 1e9
+    acc[_ACC_PW] = 0.0
+    acc[_ACC_PREC] = 0.0
+    acc[_ACC_PL] = 0.0
+    acc[_ACC_PASSIVE] = 0.0
+    acc[_ACC_ES_MIN] = 1e30
+    acc[_ACC_ES_MAX] = -1e30
+    acc[_ACC_EK_MIN] = 1e30
+    acc[_ACC_EK_MAX] = -1e30
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def metrics_sample(x, u, P, F, y, res, acc, integrate, h, edge, u_left, y_left, check_finite):
+    """One grid sample at state x under input u (y, y_left: work [N_OUT]). ``integrate``: close
+    the trapezoid of width h from the previous sample; ``edge``: the input switched at this sample,
+    so that interval ends on its left limit (same state, input u_left), else E_in would count
+    h * Phi^2 / (2 R_s) per edge never drawn. ``check_finite``: a non-finite output sets NaN
+    metrics and returns False before anything is accumulated."""
+    model.cycle_observables(x, u, P, F, y)
+    if check_finite and not _all_finite(y):
+        for k in range(res.shape[0]):
+            res[k] = np.nan
+        res[10] = 0.0
+        return False
+    p_top = u[0] * y[model.O_CURRENT_TOP_A]
+    p_bot = u[1] * y[model.O_CURRENT_BOTTOM_A]
+    pw = max(p_top, 0.0) + max(p_bot, 0.0)
+    prec = p_top + p_bot
+    pl = y[model.O_P_LOAD_W]
+    passive = u[0] == 0.0 and u[1] == 0.0
+    if integrate:
+        pw_end, prec_end = pw, prec
+        if edge:
+            model.cycle_observables(x, u_left, P, F, y_left)
+            lt = u_left[0] * y_left[model.O_CURRENT_TOP_A]
+            lb = u_left[1] * y_left[model.O_CURRENT_BOTTOM_A]
+            pw_end = max(lt, 0.0) + max(lb, 0.0)
+            prec_end = lt + lb
+        res[0] += 0.5 * h * (pl + acc[_ACC_PL])
+        res[1] += 0.5 * h * (pw_end + acc[_ACC_PW])
+        res[2] += 0.5 * h * (prec_end + acc[_ACC_PREC])
+        if passive and acc[_ACC_PASSIVE] != 0.0:
+            res[3] += 0.5 * h * (pl + acc[_ACC_PL])
+    acc[_ACC_PW] = pw
+    acc[_ACC_PREC] = prec
+    acc[_ACC_PL] = pl
+    acc[_ACC_PASSIVE] = 1.0 if passive else 0.0
+    d = y[model.O_STROKE_M]
+    res[5] = max(res[5], d)
+    res[6] = min(res[6], d)
+    es = y[model.O_STRAIN_ENERGY_J]
+    ek = y[model.O_KINETIC_ENERGY_J]
+    acc[_ACC_ES_MIN] = min(acc[_ACC_ES_MIN], es)
+    acc[_ACC_ES_MAX] = max(acc[_ACC_ES_MAX], es)
+    acc[_ACC_EK_MIN] = min(acc[_ACC_EK_MIN], ek)
+    acc[_ACC_EK_MAX] = max(acc[_ACC_EK_MAX], ek)
+    res[9] = max(res[9], abs(y[model.O_CURRENT_TOP_A]), abs(y[model.O_CURRENT_BOTTOM_A]))
+    return True
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def metrics_finish(res, acc, stable):
+    """The swings, and res[10] = stable."""
+    res[4] = res[5] - res[6]
+    res[7] = acc[_ACC_ES_MAX] - acc[_ACC_ES_MIN]
+    res[8] = acc[_ACC_EK_MAX] - acc[_ACC_EK_MIN]
+    res[10] = stable
+
+
 @_jit
 def _cycle_metrics(kind, A, w, C, gamma, x0, P, F, wp, n_cycles, steps_per_cycle, algebraic, res, jac_every):
     h = 1.0 / (wp[2] * steps_per_cycle)
@@ -202,66 +284,20 @@ def _cycle_metrics(kind, A, w, C, gamma, x0, P, F, wp, n_cycles, steps_per_cycle
     u = np.empty(2)
     y = np.zeros(model.N_OUT)  # cycle_observables fills the entries read below, the rest stay 0
     y_left = np.zeros(model.N_OUT)
-    u_held = np.zeros(2)
+    u_held = np.zeros(2)  # the input of the step that ended at this sample
     hist = np.zeros(health.HIST_SIZE)
     flags = np.zeros(health.N_EVENTS, dtype=np.int64)
-    for k in range(res.shape[0]):
-        res[k] = 0.0
-    res[5] = -1e9
-    res[6] = 1e9
-    res[7] = 0.0
-    es_min = 1e30
-    es_max = -1e30
-    ek_min = 1e30
-    ek_max = -1e30
+    acc = np.empty(N_ACC)
+    metrics_start(res, acc)
     first = (n_cycles - 1) * steps_per_cycle
     total = n_cycles * steps_per_cycle
-    prev_pw = 0.0
-    prev_prec = 0.0
-    prev_pl = 0.0
-    prev_passive = False
     for n in range(total + 1):
         t = n * h
         wave_value(wp, t, u)
-        if n >= first:
-            model.cycle_observables(x, u, P, F, y)
-            if not _all_finite(y):
-                for k in range(res.shape[0]):
-                    res[k] = np.nan
-                res[10] = 0.0
+        if n >= first:  # trapezoid over [t - h, t] (from the second sample), which ran on u_held
+            edge = u[0] != u_held[0] or u[1] != u_held[1]
+            if not metrics_sample(x, u, P, F, y, res, acc, n > first, h, edge, u_held, y_left, True):
                 return
-            p_top = u[0] * y[model.O_CURRENT_TOP_A]
-            p_bot = u[1] * y[model.O_CURRENT_BOTTOM_A]
-            pw = max(p_top, 0.0) + max(p_bot, 0.0)
-            prec = p_top + p_bot
-            pl = y[model.O_P_LOAD_W]
-            passive = u[0] == 0.0 and u[1] == 0.0
-            if n > first:  # trapezoid over [t - h, t], which ran on the held input u_held
-                pw_end, prec_end = pw, prec
-                if u[0] != u_held[0] or u[1] != u_held[1]:
-                    # the input switched at t: the interval ends on its left limit (same state,
-                    # previous input), else E_in counts h * Phi^2 / (2 R_s) per edge never drawn
-                    model.cycle_observables(x, u_held, P, F, y_left)
-                    lt = u_held[0] * y_left[model.O_CURRENT_TOP_A]
-                    lb = u_held[1] * y_left[model.O_CURRENT_BOTTOM_A]
-                    pw_end = max(lt, 0.0) + max(lb, 0.0)
-                    prec_end = lt + lb
-                res[0] += 0.5 * h * (pl + prev_pl)
-                res[1] += 0.5 * h * (pw_end + prev_pw)
-                res[2] += 0.5 * h * (prec_end + prev_prec)
-                if passive and prev_passive:
-                    res[3] += 0.5 * h * (pl + prev_pl)
-            prev_pw, prev_prec, prev_pl, prev_passive = pw, prec, pl, passive
-            d = y[model.O_STROKE_M]
-            res[5] = max(res[5], d)
-            res[6] = min(res[6], d)
-            es = y[model.O_STRAIN_ENERGY_J]
-            ek = y[model.O_KINETIC_ENERGY_J]
-            es_min = min(es_min, es)
-            es_max = max(es_max, es)
-            ek_min = min(ek_min, ek)
-            ek_max = max(ek_max, ek)
-            res[9] = max(res[9], abs(y[model.O_CURRENT_TOP_A]), abs(y[model.O_CURRENT_BOTTOM_A]))
         if n == total:
             break
         refresh, since = _jacobian_due(u, u_prev, since, jac_every)
@@ -276,10 +312,7 @@ def _cycle_metrics(kind, A, w, C, gamma, x0, P, F, wp, n_cycles, steps_per_cycle
             return
         for q in range(x.shape[0]):
             x[q] = xn[q]
-    res[4] = res[5] - res[6]
-    res[7] = es_max - es_min
-    res[8] = ek_max - ek_min
-    res[10] = 0.0 if flags[health.EV_UNSTABLE] else 1.0
+    metrics_finish(res, acc, 0.0 if flags[health.EV_UNSTABLE] else 1.0)
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")

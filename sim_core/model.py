@@ -176,6 +176,12 @@ def _capacitance(lam1, cos_t, H, P, F):
 
 
 @_jit_inline
+def _leak_area(cos_t, P):
+    """Eq (16): the lateral area of the cone [m^2], through which the leakage current flows."""
+    return math.pi * (P[P_B] * P[P_B] - P[P_A] * P[P_A]) / cos_t
+
+
+@_jit_inline
 def membrane(k, x, u, P, F, v):
     """Membrane k (0 top, 1 bottom) at state x, velocity v: a ``Membrane`` (MEMBRANE_FIELDS):
     force_up, lam1, dlam, sin_t, cos_t, H, phi (across the membrane), E, sigma (total), sigma_visc,
@@ -199,7 +205,7 @@ def membrane(k, x, u, P, F, v):
         sigma += s_visc
     i_leak = 0.0
     if F[F_ELECTRICAL] == ElectricalKind.RC_LEAK:
-        area = math.pi * (P[P_B] * P[P_B] - P[P_A] * P[P_A]) / cos_t  # eq (16), lateral cone area
+        area = _leak_area(cos_t, P)
         i_leak = P[P_GAMMA] * E * math.exp(E / P[P_EB]) * area  # eq (15)
     force = 2.0 * math.pi * P[P_R_EFF] * H * sigma * sin_t  # eq (7) (r_eff = a) or virtual work
     return Membrane((-force if k == 0 else force), lam1, dlam, sin_t, cos_t, H, phi, E, sigma, s_visc, lam_e, C,
@@ -253,13 +259,20 @@ def static_force(x, u, P, F, v):
 
 
 @_jit_inline
-def _force_per_velocity(k, m, P, F):
-    """d(force_up)/dv of membrane k (Membrane m): its eta2 dashpot's share of eq (6)'s damping,
-    from eq (9)'s last term sigma_visc = eta2 lam1_dot / lam1 = eta2 dlam v / lam1 [N s/m]."""
+def _dashpot_per_velocity(k, H, sin_t, dlam, lam1, P, F):
+    """d(force_up)/dv of membrane k from its (H, sin_t, dlam, lam1): its eta2 dashpot's share of
+    eq (6)'s damping, from eq (9)'s last term sigma_visc = eta2 lam1_dot / lam1 = eta2 dlam v / lam1
+    [N s/m]."""
     if F[F_MATERIAL] == MaterialKind.ELASTIC:
         return 0.0
-    g = 2.0 * math.pi * P[P_R_EFF] * m.H * m.sin_t * P[P_ETA2] * m.dlam / m.lam1
+    g = 2.0 * math.pi * P[P_R_EFF] * H * sin_t * P[P_ETA2] * dlam / lam1
     return -g if k == 0 else g
+
+
+@_jit_inline
+def _force_per_velocity(k, m, P, F):
+    """``_dashpot_per_velocity`` of membrane k (Membrane m)."""
+    return _dashpot_per_velocity(k, m.H, m.sin_t, m.dlam, m.lam1, P, F)
 
 
 @_jit_inline
@@ -403,12 +416,8 @@ def _jacobian(x, u, P, F, f0, J, xp, fp, mh, from_mh):
     dload = _load(d, v + 1.0, P, F).force_n - ld.force_n
     f0_ = _jacobian_fields(0, x, u, P, F, v, mh, from_mh)
     f1_ = _jacobian_fields(1, x, u, P, F, v, mh, from_mh)
-    fpv = 0.0
-    if F[F_MATERIAL] != MaterialKind.ELASTIC:  # _force_per_velocity of each membrane
-        for k in range(2):
-            lam1, m_E, m_H, sin_t, dlam, lam_e, m_C, cos_t = f0_ if k == 0 else f1_
-            g = 2.0 * math.pi * P[P_R_EFF] * m_H * sin_t * P[P_ETA2] * dlam / lam1
-            fpv += -g if k == 0 else g
+    fpv = (_dashpot_per_velocity(0, f0_[2], f0_[3], f0_[4], f0_[0], P, F)  # (H, sin_t, dlam, lam1)
+           + _dashpot_per_velocity(1, f1_[2], f1_[3], f1_[4], f1_[0], P, F))
     J[iv, iv] = (fpv + dload - 2.0 * ld.half_dm_dd * v) / mass
     for k in range(2):
         ixi = F[F_I_XI_TOP + k]
@@ -435,7 +444,7 @@ def _jacobian(x, u, P, F, f0, J, xp, fp, mh, from_mh):
             J[iv, iq] = dforce * (-2.0 * P[P_EPS] * m_E * dE) / mass
             di_leak = 0.0
             if F[F_ELECTRICAL] == ElectricalKind.RC_LEAK:
-                area = math.pi * (P[P_B] * P[P_B] - P[P_A] * P[P_A]) / cos_t
+                area = _leak_area(cos_t, P)
                 di_leak = P[P_GAMMA] * area * math.exp(m_E / P[P_EB]) * (1.0 + m_E / P[P_EB]) * dE
             J[iq, iq] = -1.0 / (m_C * P[P_RS]) - di_leak
     return 1
@@ -478,6 +487,12 @@ def stiffness_ws(x, u, P, F, xp):
     return -(fp - fmn) / (2.0 * hstep)
 
 
+@_jit_inline
+def _membrane_volume(P):
+    """Eq (24): the membrane volume [m^3] of the strain energy (eq 22)."""
+    return math.pi * (P[P_B] ** 2 - P[P_A] ** 2) * P[P_H0] / P[P_LAM_P] ** 2
+
+
 @_jit
 def outputs(x, u, P, F, y):
     """Observables and power flows at (x, u) into y[N_OUT] (names in OUT_NAMES)."""
@@ -494,7 +509,7 @@ def outputs_ws(x, u, P, F, y, k_stiff, out_m, dx):
     v = x[F[F_I_V]] if F[F_I_V] >= 0 else dx[F[F_I_D]]
     fm = membrane_forces_v(x, u, P, F, out_m, v)
     ld = _load(d, v, P, F)
-    vol = math.pi * (P[P_B] ** 2 - P[P_A] ** 2) * P[P_H0] / P[P_LAM_P] ** 2  # eq (24)
+    vol = _membrane_volume(P)
     kappa = 2.0 * P[P_R_EFF] / (P[P_A] + P[P_B])  # eq 7 force / virtual-work force
     es = 0.0
     emx = 0.0
@@ -574,7 +589,7 @@ def cycle_observables(x, u, P, F, y):
     flows and the stiffness that the batch does not sum (a third of the cost of ``outputs``)."""
     d = x[F[F_I_D]]
     v = x[F[F_I_V]] if F[F_INERTIA] == InertiaKind.DYNAMIC else quasi_static_velocity(x, u, P, F)
-    vol = math.pi * (P[P_B] ** 2 - P[P_A] ** 2) * P[P_H0] / P[P_LAM_P] ** 2  # eq (24)
+    vol = _membrane_volume(P)
     es = 0.0
     for k in range(2):
         m = membrane(k, x, u, P, F, v)

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import health, kernels, model
+from ._dispatch import compiled_overload
 from .integrators import METHODS, _workspace, tableau_arrays
 from .scene import Scene
 
@@ -82,18 +83,6 @@ _DETAIL = {
     "step_size_collapse": "the adaptive error control drove the step size below its floor",
     "unstable": "the step is outside the method's stability region on a decaying mode, and the solution grows",
 }
-
-
-def _compiled(dispatcher, args):
-    """The compiled function of ``dispatcher`` for the types of ``args``, called directly: a
-    per-call saving of the dispatcher's type resolution (~0.5 us for the 18 arguments of
-    ``kernels.advance``). The simulator binds arguments of fixed types (its own arrays; h a float,
-    the step count an int), so the resolution can be done once; the dispatcher itself when the
-    overload cannot be found (numba's ``Dispatcher.get_overload``)."""
-    try:
-        return dispatcher.get_overload(tuple(dispatcher.typeof_pyval(a) for a in args))
-    except (AttributeError, KeyError, TypeError, ValueError):
-        return dispatcher
 
 
 # positions in the argument list of kernels.advance that Simulator.step sets (see Simulator._bind)
@@ -241,7 +230,7 @@ class Simulator:
         self.row_finite = False  # until the call returns (it may raise)
         if self._advance is None:
             taken, rising, self.row_finite = kernels.advance(*args)
-            self._advance = _compiled(kernels.advance, args)
+            self._advance = compiled_overload(kernels.advance, args)
         else:
             taken, rising, self.row_finite = self._advance(*args)
         self.t_s += dt_s * n_steps
@@ -284,7 +273,7 @@ class Simulator:
             _check_out(out)
         if self._outputs is None:
             model.outputs(*self._out_args, y)
-            self._outputs = _compiled(model.outputs, (*self._out_args, y))
+            self._outputs = compiled_overload(model.outputs, (*self._out_args, y))
         else:
             self._outputs(*self._out_args, y)
         return y.copy() if out is None else out

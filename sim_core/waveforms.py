@@ -17,13 +17,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable
 from enum import IntEnum
 
 import numba as nb
 import numpy as np
 
-__all__ = ["Waveform", "square_pair", "sine_pair", "constant_pair", "PRESETS", "wave_value", "EDGE_EPS",
+from ._dispatch import compiled_overload
+
+__all__ = ["Waveform", "square_pair", "sine_pair", "constant_pair", "PRESETS", "wave_value", "wave_pair", "EDGE_EPS",
            "WaveKind", "KINDS", "DRIVE_SCHEMA", "drive_specs", "drive_fields", "drive_from_dict",
            "apply_drive_overrides"]
 
@@ -85,34 +86,17 @@ class Waveform:
                          self.phase_top, self.phase_bottom, bottom], dtype=float)
 
     def value(self, t_s: float) -> tuple[float, float]:
-        # the packed array is built once per (frozen) waveform: a Python driver evaluates value()
-        # at every control step; ``packed`` itself still returns a fresh array for callers to own
-        wp = self.__dict__.get("_packed_once")
-        if wp is None:
+        # the packed array and the compiled wave_pair for its types are bound once per (frozen)
+        # waveform: a Python driver evaluates value() at every handshake (1.0 -> ~0.3 us a call);
+        # ``packed`` itself still returns a fresh array for callers to own
+        bound = self.__dict__.get("_bound_value")
+        if bound is None:
             wp = self.packed
-            object.__setattr__(self, "_packed_once", wp)
-        out = np.empty(2)
-        wave_value(wp, float(t_s), out)
-        return float(out[0]), float(out[1])
-
-    def evaluator(self) -> Callable[[float], tuple[float, float]]:
-        """``value`` as a function of its own: the packed array, an output buffer and the compiled
-        ``wave_value`` for their types bound once (a driver evaluating the waveform at every
-        handshake saves about half of ``value``'s cost). Not for sharing between threads (one
-        buffer)."""
-        wp, out = self.packed, np.empty(2)
-        wave_value(wp, 0.0, out)  # compiled (or loaded from the cache) for these types
-        try:
-            fn = wave_value.get_overload((wave_value.typeof_pyval(wp), nb.float64, wave_value.typeof_pyval(out)))
-        except (AttributeError, KeyError, TypeError, ValueError):
-            fn = wave_value
-
-        def value(t_s: float) -> tuple[float, float]:
-            fn(wp, float(t_s), out)
-            top, bottom = out.tolist()
-            return top, bottom
-
-        return value
+            wave_pair(wp, 0.0)  # compiled (or loaded from the cache) for these types
+            bound = (wp, compiled_overload(wave_pair, (wp, 0.0)))
+            object.__setattr__(self, "_bound_value", bound)
+        wp, fn = bound
+        return fn(wp, float(t_s))  # a tuple of Python floats; no buffer, so safe from several threads
 
     def edges(self, t0: float, t1: float) -> list[float]:
         """Switching instants in (t0, t1) (square only; a sine has none)."""
@@ -157,6 +141,15 @@ def wave_value(wp, t, out):
     else:
         out[0] = 0.5 * A * (1.0 + s)
         out[1] = 0.5 * wp[7] * (1.0 - s)
+
+
+@nb.njit(cache=True, error_model="numpy")
+def wave_pair(wp, t):
+    """``wave_value`` as a tuple (top, bottom) [V]: what ``Waveform.value`` calls from Python (the
+    buffer is allocated in compiled code, where it costs a fraction of a NumPy array's)."""
+    out = np.empty(2)
+    wave_value(wp, t, out)
+    return out[0], out[1]
 
 
 def square_pair(amplitude_v, frequency_hz, duty_ratio_top=0.5, duty_ratio_bottom=0.5, phase_top=0.0,
