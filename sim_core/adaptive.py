@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from . import health, model
+from . import health, kernels, model
 from .integrators import _workspace, pivot_rows, tableau_arrays
 from .layout import MODEL_JIT
 from .waveforms import wave_value
@@ -618,14 +618,8 @@ def cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, wp, n_cycles, s
     first = (n_cycles - 1) * steps_per_cycle
     total = n_cycles * steps_per_cycle
     t_end = total * hg
-    for k in range(res.shape[0]):
-        res[k] = 0.0
-    res[5] = -1e9
-    res[6] = 1e9
-    es_min = 1e30
-    es_max = -1e30
-    ek_min = 1e30
-    ek_max = -1e30
+    metrics = np.empty(kernels.N_ACC)  # the running state of kernels.metrics_sample
+    kernels.metrics_start(res, metrics)
     ws = _workspace(n, s)
     K = ws[0]
     xs = ws[1]
@@ -655,10 +649,6 @@ def cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, wp, n_cycles, s
     sine = int(wp[0]) == 1 or int(wp[0]) == 2
     dt_ft = 1e-6 / f  # the forward difference of the input in time
     j_grid = first
-    prev_pw = 0.0
-    prev_prec = 0.0
-    prev_pl = 0.0
-    prev_passive = False
     h = min(1e-4, hg)
     t = 0.0
     seg_start = True
@@ -694,12 +684,8 @@ def cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, wp, n_cycles, s
                     for q in range(n):
                         f_t[q] = (f_t[q] - f_x[q]) / dt_ft
                 have_j = True
-            if sine:
-                _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, xs, J, LU, piv, xp, fp,
-                          wp, t, alpha, gam_i, f_t, u_st, bord, dinv)
-            else:
-                _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, xs, J, LU, piv, xp, fp,
-                          held, t, alpha, gam_i, f_t, u_st, bord, dinv)
+            _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, xs, J, LU, piv, xp, fp,
+                      wp if sine else held, t, alpha, gam_i, f_t, u_st, bord, dinv)
             acc = 0.0
             for q in range(n):
                 sc = atol[q] + rtol * max(abs(x[q]), abs(x_new[q]))
@@ -744,38 +730,11 @@ def cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, wp, n_cycles, s
                     ug = u_st
                 else:
                     ug = u_prev  # the square's level over this step
-                model.cycle_observables(xo, ug, P, F, y)
-                p_top = ug[0] * y[model.O_CURRENT_TOP_A]
-                p_bot = ug[1] * y[model.O_CURRENT_BOTTOM_A]
-                pw = max(p_top, 0.0) + max(p_bot, 0.0)
-                prec = p_top + p_bot
-                pl = y[model.O_P_LOAD_W]
-                passive = ug[0] == 0.0 and ug[1] == 0.0
-                if j_grid > first:
-                    pw_end, prec_end = pw, prec
-                    if (not sine and seg_start and theta == 0.0
-                            and (ug[0] != u_seg_prev[0] or ug[1] != u_seg_prev[1])):
-                        model.cycle_observables(xo, u_seg_prev, P, F, y_left)  # the interval ends on its left limit
-                        lt = u_seg_prev[0] * y_left[model.O_CURRENT_TOP_A]
-                        lb = u_seg_prev[1] * y_left[model.O_CURRENT_BOTTOM_A]
-                        pw_end = max(lt, 0.0) + max(lb, 0.0)
-                        prec_end = lt + lb
-                    res[0] += 0.5 * hg * (pl + prev_pl)
-                    res[1] += 0.5 * hg * (pw_end + prev_pw)
-                    res[2] += 0.5 * hg * (prec_end + prev_prec)
-                    if passive and prev_passive:
-                        res[3] += 0.5 * hg * (pl + prev_pl)
-                prev_pw, prev_prec, prev_pl, prev_passive = pw, prec, pl, passive
-                d = y[model.O_STROKE_M]
-                res[5] = max(res[5], d)
-                res[6] = min(res[6], d)
-                es = y[model.O_STRAIN_ENERGY_J]
-                ek = y[model.O_KINETIC_ENERGY_J]
-                es_min = min(es_min, es)
-                es_max = max(es_max, es)
-                ek_min = min(ek_min, ek)
-                ek_max = max(ek_max, ek)
-                res[9] = max(res[9], abs(y[model.O_CURRENT_TOP_A]), abs(y[model.O_CURRENT_BOTTOM_A]))
+                # a square's edge at a segment start: the interval ends on its left limit
+                edge = (not sine and seg_start and theta == 0.0
+                        and (ug[0] != u_seg_prev[0] or ug[1] != u_seg_prev[1]))
+                kernels.metrics_sample(xo, ug, P, F, y, res, metrics, j_grid > first, hg, edge, u_seg_prev, y_left,
+                                       False)
                 j_grid += 1
             seg_start = False
             for q in range(n):
@@ -788,10 +747,7 @@ def cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, wp, n_cycles, s
                 break
         u_seg_prev[0] = u_prev[0]
         u_seg_prev[1] = u_prev[1]
-    res[4] = res[5] - res[6]
-    res[7] = es_max - es_min
-    res[8] = ek_max - ek_min
-    res[10] = 1.0
+    kernels.metrics_finish(res, metrics, 1.0)
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
