@@ -200,3 +200,36 @@ def test_a_waveform_value_is_the_compiled_wave_value_exactly(wave):
         ref = np.empty(2)
         wave_value(wp, float(t), ref)
         assert got == (ref[0], ref[1]) and all(type(v) is float for v in got)
+
+
+_COLD_STEP = """
+import numpy as np
+from sim_core.scene import load_scene
+from sim_core.simulator import Simulator
+sim = Simulator(load_scene("leg_energy_recovery"))
+sim.step((1000.0, 0.0), 1e-3)  # the step kernel compiled first: before any outputs function
+rows = np.zeros((1, sim.output_vector().size))
+sim.bind_rows(rows)
+sim.step((1000.0, 0.0), 1e-3, 1, 0)
+assert np.array_equal(rows[0], sim.output_vector())
+print("ok")
+"""
+
+
+def test_the_step_kernel_compiles_on_an_empty_cache_before_anything_else(tmp_path):
+    """``kernels.advance`` is compiled without the reference-counting runtime and its callees
+    inherit that: one that allocates fails to compile, but only when the kernel is the first to
+    compile it (a warm cache, or a callee compiled earlier by another path, hides it). So: a
+    fresh process, an empty numba cache, the step first."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    env = dict(os.environ, DCDEA_NUMBA_CACHE=str(tmp_path / "numba"),
+               PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env.pop("NUMBA_CACHE_DIR", None)  # it would take precedence over DCDEA_NUMBA_CACHE
+    done = subprocess.run([sys.executable, "-c", _COLD_STEP], capture_output=True, text=True, env=env,
+                          timeout=600, cwd=tmp_path)
+    assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr[-3000:]
