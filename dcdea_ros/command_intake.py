@@ -55,8 +55,10 @@ class CommandIntake:
         self._wake = GuardCondition(None, None, node.context)  # stop() wakes a waiting take()
         self._ws = None
 
-    def subscribe(self, msg_type, topic: str, qos):
-        sub = self._node.create_subscription(msg_type, topic, _never_called, qos, callback_group=self.group)
+    def subscribe(self, msg_type, topic: str, qos, raw: bool = False):
+        """A subscription whose messages ``take`` delivers (``raw``: as CDR bytes, see msg_defs.wire)."""
+        sub = self._node.create_subscription(msg_type, topic, _never_called, qos, callback_group=self.group,
+                                             raw=raw)
         self.subscriptions.append(sub)
         # a keep-last-1 reader holds one sample at most: one take empties it (no failed take after it)
         self._single.append(qos.history == HistoryPolicy.KEEP_LAST and qos.depth == 1)

@@ -40,9 +40,11 @@ from typing import Any
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64
 
+from msg_defs import wire
 from msg_defs.convert import ns_from_stamp
 from msg_defs.interface import CHANNELS, topic
 from msg_defs.qos import qos_for
@@ -147,7 +149,7 @@ class ControllerNode(Node):
         self.add_post_set_parameters_callback(self._on_params_set)
         self._pubs = [self.create_publisher(Float64, topic(f"{ch}_voltage_cmd").name,
                                             qos_for(topic(f"{ch}_voltage_cmd"))) for ch in CHANNELS]
-        self._msgs = [Float64(), Float64()]  # refilled per publish (rclpy serialises at publish)
+        self._clock_msg = ClockMsg()  # what the time source is fed, refilled per /clock
         # orders a parameter change (executor thread) against an answer (the /clock thread);
         # re-entrant: a preset's set_parameters re-enters the callbacks on the same thread
         self._lock = threading.RLock()
@@ -168,7 +170,8 @@ class ControllerNode(Node):
         if self._sim_time:
             self._drop_time_source_subscription()
             self._clock_intake = CommandIntake(self, self._on_clock_taken)
-            self._clock_sub = self._clock_intake.subscribe(ClockMsg, topic("clock").name, qos_for(topic("clock")))
+            self._clock_sub = self._clock_intake.subscribe(ClockMsg, topic("clock").name, qos_for(topic("clock")),
+                                                           raw=True)
             self._timer = None
         else:
             self._steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -207,11 +210,16 @@ class ControllerNode(Node):
             if not self._clock_stop.is_set() and self.context.ok():
                 self.get_logger().fatal("/clock thread failed:\n" + traceback.format_exc())
 
-    def _on_clock_taken(self, _index: int, msg: ClockMsg, _info: dict) -> None:
+    def _on_clock_taken(self, _index: int, data: bytes, _info: dict) -> None:
+        """A /clock taken as CDR bytes (msg_defs.wire; rclpy reads an encoding it does not know)."""
+        stamp_ns, msg = clock_stamp_ns(data)
         with self._lock:
-            self._on_clock(msg)  # the answer first: it is what the simulator waits for
+            self._on_clock_ns(stamp_ns)  # the answer first: it is what the simulator waits for
         ts = self._fed_time_source
         if ts is not None and ts.ros_time_is_active and ts._clock_sub is None:
+            if msg is None:
+                msg = self._clock_msg
+                msg.clock.sec, msg.clock.nanosec = divmod(stamp_ns, 1_000_000_000)
             ts.clock_callback(msg)  # what rclpy's own subscription did: the node clock follows /clock
 
     def _stop_clock_thread(self) -> None:
@@ -330,8 +338,7 @@ class ControllerNode(Node):
             self._start_wall_timer()  # edge mode: the new values at once, the cycle restarts now
 
     # ------------------------------------------------------------ ticks
-    def _on_clock(self, msg: ClockMsg) -> None:
-        stamp_ns = ns_from_stamp(msg.clock)
+    def _on_clock_ns(self, stamp_ns: int) -> None:
         self._tick(stamp_ns // self._period_ns, stamp_ns)
 
     def _on_timer(self) -> None:
@@ -381,13 +388,24 @@ class ControllerNode(Node):
         self.published += 1
 
     def _publish_pair(self, top: float, bottom: float) -> None:
-        for pub, msg, v in zip(self._pubs, self._msgs, (top, bottom)):
-            msg.data = float(v)
-            pub.publish(msg)
+        """Both commands, as CDR bytes (msg_defs.wire)."""
+        top_pub, bottom_pub = self._pubs
+        top_pub.publish(wire.float64_bytes(top))
+        bottom_pub.publish(wire.float64_bytes(bottom))
 
     @property
     def finished(self) -> bool:
         return self._finished
+
+
+def clock_stamp_ns(data: bytes) -> tuple[int, ClockMsg | None]:
+    """The stamp of a /clock taken as CDR bytes, and the message when rclpy had to read it (an
+    encoding msg_defs.wire does not read), else None."""
+    stamp_ns = wire.read_clock_ns(data)
+    if stamp_ns is not None:
+        return stamp_ns, None
+    msg = deserialize_message(data, ClockMsg)
+    return ns_from_stamp(msg.clock), msg
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -24,7 +24,7 @@ from rclpy.node import Node
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
-from msg_defs import convert
+from msg_defs import convert, wire
 from msg_defs.interface import CHANNELS, SCALAR_OUTPUTS, STATE_FIELDS, service, topic
 from msg_defs.qos import qos_for
 from sim_core import model, solvers
@@ -179,8 +179,8 @@ class SimNode(Node):
         self.stats = self.reporter.stats  # counters for diagnostics
         self._last_good_row: tuple[float, ...] | None = None
         self._row: tuple[float, ...] | None = None  # the row of the current publish instant
-        self._out_msgs = convert.OutputMessages(self.scene.has_leg, self.cfg["joint_prefix"],
-                                                self.cfg["frame_prefix"])
+        # the outputs go out as CDR bytes (msg_defs.wire: no per-message conversion by rclpy)
+        self._out_wire = wire.OutputWire(self.scene.has_leg, self.cfg["joint_prefix"], self.cfg["frame_prefix"])
         self._labels = [label for label, _ in STATE_FIELDS]
         self._gather = operator.itemgetter(*state_index(self.scene.has_leg).tolist())  # row from [t, u, 0, *y]
         self._y = np.empty(model.N_OUT)
@@ -201,13 +201,12 @@ class SimNode(Node):
                                                qos_for(topic("diagnostics")))
         self._clock_pub = (self.create_publisher(Clock, topic("clock").name, qos_for(topic("clock")))
                            if self.cfg["publish_clock"] else None)
-        self._clock_msg = convert.clock_message(0)
         self._zero_repeat = ZeroRepeat(self._matched_at_t0, self._publish_clock) if self._clock_pub else None
         self._cmd_topics = [topic(f"{ch}_voltage_cmd") for ch in CHANNELS]
         # lockstep: the stepping thread takes the commands itself (dcdea_ros.command_intake), else the executor
         self._intake = CommandIntake(self, self._on_command) if self.cfg["lockstep"] else None
         self._subs = [
-            self._intake.subscribe(Float64, t.name, qos_for(t)) if self._intake is not None else
+            self._intake.subscribe(Float64, t.name, qos_for(t), raw=True) if self._intake is not None else
             self.create_subscription(Float64, t.name, (lambda msg, info, i=i: self._on_command(i, msg, info)),
                                      qos_for(t))
             for i, t in enumerate(self._cmd_topics)
@@ -287,8 +286,8 @@ class SimNode(Node):
         except Exception:  # noqa: BLE001 - a bug here must not take the device down
             self._throttle("error", "command_callback", "command handling failed:\n" + traceback.format_exc())
 
-    def _take_command(self, index: int, msg: Float64, info) -> None:
-        raw = convert.command_value(msg)
+    def _take_command(self, index: int, msg: Float64 | bytes, info) -> None:
+        raw = _command_value(msg)
         # publication sequence numbers tell how many commands were sent (keep-last-1 drops the
         # rest in the middleware); a jump back or a huge jump is another publisher: count 1
         psn = (info or {}).get("publication_sequence_number")
@@ -482,11 +481,8 @@ class SimNode(Node):
         return True
 
     def _publish_clock(self) -> None:
-        """/clock for the current step, refilling one message (rclpy serialises at publish)."""
-        sec, nsec = divmod(self._stamp_ns(self.stepper.k), 1_000_000_000)
-        self._clock_msg.clock.sec = sec
-        self._clock_msg.clock.nanosec = nsec
-        self._clock_pub.publish(self._clock_msg)
+        """/clock for the current step, as CDR bytes (msg_defs.wire)."""
+        self._clock_pub.publish(wire.clock_bytes(self._stamp_ns(self.stepper.k)))
 
     def _tick_clock(self) -> None:
         """The instant of the current step: mark the lockstep gate at a handshake step, then publish
@@ -600,7 +596,7 @@ class SimNode(Node):
         elif self._row is None:
             return
         keys = self._pub_keys[start:stop]
-        msgs = self._out_msgs.fill_row(self._row, self._stamp_ns(self.stepper.k), keys)
+        msgs = self._out_wire.fill_row(self._row, self._stamp_ns(self.stepper.k), keys)
         for key, pub in zip(keys, self._pub_list[start:stop]):
             pub.publish(msgs[key])
         if stop is None:
@@ -643,6 +639,19 @@ class SimNode(Node):
         reports = self.diagnostics_reports()
         stamp = self._stamp_ns(self.stepper.k) if self.cfg["publish_clock"] else self.get_clock().now().nanoseconds
         self._diag_pub.publish(convert.diagnostic_array(stamp, reports))
+
+
+def _command_value(msg: Float64 | bytes) -> float:
+    """The raw commanded value (may be non-finite) of a command taken as a message or as CDR bytes
+    (the lockstep intake takes bytes: msg_defs.wire reads little-endian CDR, rclpy anything else)."""
+    if isinstance(msg, bytes):
+        value = wire.read_float64(msg)
+        if value is not None:
+            return value
+        from rclpy.serialization import deserialize_message
+
+        msg = deserialize_message(msg, Float64)
+    return convert.command_value(msg)
 
 
 def _node_name(namespace: str, name: str) -> str:
