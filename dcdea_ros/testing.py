@@ -489,6 +489,7 @@ class VirtualDevice:
         from std_msgs.msg import Float64, Float64MultiArray
 
         from msg_defs import interface as api
+        from msg_defs import wire
         from msg_defs.qos import qos_for
 
         state_topic = api.absolute_name("/", api.topic("state").name)
@@ -545,12 +546,17 @@ class VirtualDevice:
                 """A sample's reception time (system clock, ns) on this process's perf_counter."""
                 return time.perf_counter() - (time.time_ns() - info["received_timestamp"]) * 1e-9
 
-            def on_batched(msg: Float64MultiArray, info: dict) -> None:
-                t_ns = int(round(msg.data[0] * 1e9))
+            def on_batched(raw: bytes, info: dict) -> None:
+                data = wire.read_float64_array(raw)  # taken as CDR bytes: no message object per sample
+                if data is None:
+                    from rclpy.serialization import deserialize_message
+
+                    data = tuple(deserialize_message(raw, Float64MultiArray).data)
+                t_ns = int(round(data[0] * 1e9))
                 if t_ns > 0 and not started:
                     started.append(perf_at(info))
                     cpu_at_start.update(_cpu_seconds(self._procs))
-                seen[t_ns] = tuple(msg.data)
+                seen[t_ns] = data
                 if t_ns >= end_ns and not ended:
                     ended.append(perf_at(info))
                     done.set()
@@ -559,7 +565,7 @@ class VirtualDevice:
                 if batch is not None:
                     # deep: the batches must never lose a sample (10 s of 1 kHz samples)
                     batch.subscribe(Float64MultiArray, state_topic,
-                                    QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE))
+                                    QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE), raw=True)
                     return
                 node.create_subscription(Float64MultiArray, state_topic, on_state,
                                          QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
