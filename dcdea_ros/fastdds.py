@@ -1,13 +1,16 @@
-"""The Fast DDS profile of our programs: a larger shared-memory segment and port queue.
+"""The Fast DDS profile of our programs: a larger shared-memory segment and port queue, and a
+10 ms NACK suppression on the data writers.
 
 With Fast DDS's defaults (a 512 KiB segment per sending participant, 512 descriptors per
 listening port), a recorder taking two devices at 1 kHz on every topic lost about 0.1 % of the
 samples in some runs: a burst ran out of buffers or port slots, and the reliable repair came after
 the writers' keep-last history had moved on. ``config/dds/fastdds_shm.xml`` keeps Fast DDS's
 default transports (shared memory + UDPv4) with an 8 MiB segment and an 8192-slot port queue
-(measured in docs/RECORDING.md). Both ends need it, so every program of the package applies it
-before ``rclpy.init``: sim_node, controller_node and the recorder (``shutdown.init_ros``) and the
-benchmark's synthetic devices.
+(measured in docs/RECORDING.md). Its default DataWriter profile sets a 10 ms NACK suppression
+(Fast DDS's default 0 wakes the writer's event thread once per sample and remote reliable reader,
+a third of a publish's CPU; see the comment in the XML). Both ends need the transport part, so
+every program of the package applies it before ``rclpy.init``: sim_node, controller_node and the
+recorder (``shutdown.init_ros``) and the benchmark's synthetic devices.
 
 ``apply_profile`` sets ``FASTDDS_DEFAULT_PROFILES_FILE`` for this process only when Fast DDS would
 otherwise run on its defaults; it never overrides a user's choice:
@@ -41,7 +44,7 @@ FASTDDS_RMWS = ("", "rmw_fastrtps_cpp", "rmw_fastrtps_dynamic_cpp")
 USER_PROFILE_VARS = ("FASTDDS_DEFAULT_PROFILES_FILE", "FASTRTPS_DEFAULT_PROFILES_FILE")
 USER_PROFILE_FILES = ("DEFAULT_FASTDDS_PROFILES.xml", "DEFAULT_FASTRTPS_PROFILES.xml")
 
-DESCRIPTION = "8 MiB shared-memory segment, 8192-slot port queue"
+DESCRIPTION = "8 MiB shared-memory segment, 8192-slot port queue, 10 ms NACK suppression"
 
 _decision: list[str] = []
 

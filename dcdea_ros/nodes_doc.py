@@ -118,8 +118,10 @@ controller_node (+ a summary listener) in one process and one executor on built-
 ## Transport (Fast DDS)
 
 Every program above starts Fast DDS with `config/dds/fastdds_shm.xml` (the default transports,
-shared memory + UDPv4, with an 8 MiB shared-memory segment and an 8192-slot port queue) when Fast
-DDS is on its defaults: so a recorder keeps up with two devices at 1 kHz (docs/RECORDING.md). It is
+shared memory + UDPv4, with an 8 MiB shared-memory segment and an 8192-slot port queue; data
+writers with a 10 ms NACK suppression) when Fast DDS is on its defaults: so a recorder keeps up
+with two devices at 1 kHz, and a publish no longer wakes the writer's event thread per sample and
+reader (docs/RECORDING.md). It is
 not applied over a profile of yours (`FASTDDS_DEFAULT_PROFILES_FILE`,
 `FASTRTPS_DEFAULT_PROFILES_FILE`, `./DEFAULT_FASTDDS_PROFILES.xml`), another RMW, a ROS
 discovery setting rmw_fastrtps implements with its own transports (`ROS_LOCALHOST_ONLY=1`,

@@ -86,6 +86,16 @@ def test_the_profile_keeps_the_default_transports_with_a_larger_segment_and_queu
     assert (ROOT / "config" / "dds" / fastdds.PROFILE_NAME).is_file()  # installed with config/ (setup.py)
 
 
+def test_the_default_data_writer_suppresses_nacks_for_10_ms():
+    ns = {"d": "http://www.eprosima.com"}
+    root = ET.parse(fastdds.profile_path()).getroot()
+    writers = [w for w in root.iterfind(".//d:data_writer", ns) if w.get("is_default_profile") == "true"]
+    assert len(writers) == 1
+    duration = writers[0].find("d:times/d:nack_supression_duration", ns)
+    assert int(duration.findtext("d:sec", namespaces=ns)) == 0
+    assert int(duration.findtext("d:nanosec", namespaces=ns)) == 10_000_000
+
+
 @pytest.mark.ros
 @pytest.mark.parametrize("profile", ["ours", "off"])
 def test_sim_node_and_recorder_run_and_talk_with_and_without_the_profile(profile, tmp_path):
@@ -112,3 +122,5 @@ def test_sim_node_and_recorder_run_and_talk_with_and_without_the_profile(profile
             assert sim.stop(signal.SIGINT, timeout_s=30) == 0, "\n".join(sim.lines[-20:])
     counts = bag_io.bag_summary(bag)["topics"]
     assert counts.get("/dcdea/state", 0) > 50, counts
+    for proc in (sim, rec):  # Fast DDS parsed the whole profile (an unknown element drops the file)
+        assert "XMLPARSER" not in proc.output, proc.output

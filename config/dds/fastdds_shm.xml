@@ -11,6 +11,15 @@
   late for the writers' keep-last history); with both sides on this profile, 0 lost in 28 runs of
   28. Either change alone did not help. Measured: docs/RECORDING.md (recorder benchmark).
 
+  The default DataWriter profile sets a 10 ms NACK suppression (Fast DDS's default is 0). With 0,
+  every sample a reliable writer sends to a remote reader arms that reader's suppression timer,
+  which expires at once: one wake-up of the writer's event thread per sample and reader (~15-20 us
+  of CPU on the 2-core VM, a third of the publish). With 10 ms the timer is armed at most once per
+  10 ms. What it changes: a NACK for a sample sent less than 10 ms earlier is ignored (the sample
+  may still be in flight) and the repair waits for the next heartbeat; at 1 kHz that is well
+  inside the keep-last 1000 history of the outputs. Measured: docs/RECORDING.md (lockstep bench:
+  controller_node + recorder at 1 kHz, +15-30 % in 4 pairs; two devices recorded, 0 lost).
+
   For programs of your own (a C++ controller, another recorder) on the same machine:
     export FASTDDS_DEFAULT_PROFILES_FILE=<prefix>/share/dcdea_ros/config/dds/fastdds_shm.xml
 -->
@@ -37,5 +46,13 @@
         <useBuiltinTransports>false</useBuiltinTransports>
       </rtps>
     </participant>
+    <data_writer profile_name="dcdea_ros_data_writer" is_default_profile="true">
+      <times>
+        <nack_supression_duration>
+          <sec>0</sec>
+          <nanosec>10000000</nanosec>
+        </nack_supression_duration>
+      </times>
+    </data_writer>
   </profiles>
 </dds>
