@@ -24,6 +24,7 @@ import contextlib
 import fcntl
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -125,12 +126,16 @@ class RosProcess:
     """
 
     def __init__(self, argv: Sequence[str], domain_id: int, *, env: dict[str, str] | None = None,
-                 cwd: str | os.PathLike | None = None, preexec_fn: Callable[[], None] | None = None) -> None:
+                 cwd: str | os.PathLike | None = None, preexec_fn: Callable[[], None] | None = None,
+                 nice: int = 0) -> None:
         self.argv = list(argv)
         self.lines: list[str] = []
         self._cond = threading.Condition()
+        run = self.argv
+        if nice and shutil.which("nice"):  # every thread of the program inherits it (os.nice is per thread)
+            run = ["nice", "-n", str(int(nice)), *self.argv]
         self.proc = subprocess.Popen(
-            self.argv, env=ros_env(domain_id, env), cwd=cwd, stdout=subprocess.PIPE,
+            run, env=ros_env(domain_id, env), cwd=cwd, stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT, text=True, bufsize=1, preexec_fn=preexec_fn,
         )
         self._reader = threading.Thread(target=self._read, daemon=True)
@@ -227,6 +232,14 @@ def ros_context(domain_id: int, node_name: str = "dcdea_test") -> Iterator[Any]:
 #: What the harness records by default: ``dcdea/state`` carries every output, so the scalar
 #: topics would only multiply the recorder's load (a Python recorder takes a few thousand
 #: messages per second; beyond that the device's keep-last history drops samples).
+#: The harness's recorder runs this much nicer than the loop (``nice -n``). In lockstep the
+#: simulator and the controller are a chain (each waits for the other) and the recorder is not on
+#: it: on a 2-core machine it would otherwise take a core from the chain whenever the outputs
+#: arrive, and it catches up while the chain waits (the writers keep 1000 samples). Measured:
+#: controller_node + recorder at 1 kHz +13-19 % in 4 alternating pairs, 0 samples lost
+#: (docs/RECORDING.md).
+RECORDER_NICE = 10
+
 ESSENTIAL_TOPICS = ("state", "rod_state", "joint_states", "top_voltage_cmd", "bottom_voltage_cmd",
                     "diagnostics", "clock")
 
@@ -504,33 +517,39 @@ class VirtualDevice:
 
         with ros_context(self.domain_id, "dcdea_testing_driver") as node:
             cmd_pubs: list[Any] = []
-            first: list[Float64MultiArray] = []  # state(0): answered once the recorder is matched
+            first: list[tuple[float, ...]] = []  # state(0): answered once the recorder is matched
 
             positions = _state_positions()
 
-            cmd_msgs = (Float64(), Float64())  # refilled (rclpy serialises at publish)
+            def state_row(raw: bytes) -> tuple[float, ...]:
+                """A dcdea/state taken as CDR bytes (msg_defs.wire; rclpy reads what wire does not)."""
+                row = wire.read_float64_array(raw)
+                if row is None:
+                    from rclpy.serialization import deserialize_message
 
-            def respond(msg: Float64MultiArray) -> None:
-                top, bottom = self._driver(msg.data[0], StateSample(msg.data, positions))
-                cmd_msgs[0].data = float(top)
-                cmd_msgs[1].data = float(bottom)
-                cmd_pubs[0].publish(cmd_msgs[0])
-                cmd_pubs[1].publish(cmd_msgs[1])
+                    row = tuple(deserialize_message(raw, Float64MultiArray).data)
+                return row
 
-            def on_state(msg: Float64MultiArray) -> None:
-                t_ns = int(round(msg.data[0] * 1e9))
+            def respond(row: tuple[float, ...]) -> None:
+                top, bottom = self._driver(row[0], StateSample(row, positions))
+                cmd_pubs[0].publish(wire.float64_bytes(float(top)))  # CDR bytes: no message conversion
+                cmd_pubs[1].publish(wire.float64_bytes(float(bottom)))
+
+            def on_state(raw: bytes) -> None:
+                row = state_row(raw)
+                t_ns = int(round(row[0] * 1e9))
                 if t_ns > 0 and not started:
                     started.append(time.perf_counter())
                     cpu_at_start.update(_cpu_seconds(self._procs))  # after every start-up
-                seen[t_ns] = tuple(msg.data)
+                seen[t_ns] = row
                 if t_ns >= end_ns:
                     done.set()
                     return
                 if self._driver is not None and t_ns % handshake_ns == 0:
                     if t_ns == 0:
-                        first.append(msg)
+                        first.append(row)
                     else:
-                        respond(msg)
+                        respond(row)
 
             # With a controller program nothing here answers a sample: they are taken in batches
             # (every spin of the wait below, 10 ms) from a node no executor runs, instead of one
@@ -568,7 +587,7 @@ class VirtualDevice:
                                     QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE), raw=True)
                     return
                 node.create_subscription(Float64MultiArray, state_topic, on_state,
-                                         QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+                                         QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE), raw=True)
 
             if self._driver is not None:
                 subscribe_state()  # (unrecorded: no /clock at all, nobody would read it)
@@ -578,7 +597,7 @@ class VirtualDevice:
                 rec = RosProcess.python_module(
                     "dcdea_ros.recorder", self.domain_id, "--ros-args",
                     *_ros_args({"output": str(self.bag), "storage": self.storage, "use_sim_time": True,
-                                "namespaces": ["/"], "discover": False, **rec_topics}))
+                                "namespaces": ["/"], "discover": False, **rec_topics}), nice=RECORDER_NICE)
                 self._procs.append(rec)
             sim = RosProcess.python_module("dcdea_ros.sim_node", self.domain_id, "--ros-args", *self._sim_args())
             self._procs.append(sim)

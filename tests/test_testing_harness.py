@@ -3,6 +3,8 @@ claim tested through it (real DDS, separate processes, private domains)."""
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -228,3 +230,26 @@ def test_dds_and_inprocess_runs_of_the_same_drive_agree(tmp_path, controller_hz)
         np.testing.assert_allclose(a[key], b[key], rtol=0, atol=1e-12, err_msg=key)
     assert np.any(a["top_supply_voltage_v"] == 3000.0) and np.any(a["bottom_supply_voltage_v"] == 3000.0)
     assert a.bag_missing == 0 and b.bag_missing == 0
+
+
+def test_a_nice_ros_process_runs_every_thread_at_that_niceness(tmp_path):
+    """RosProcess(nice=10) (the harness's recorder): the program and the threads it starts (Fast
+    DDS's, in a recorder) run at nice 10 (os.nice alone would change one thread only)."""
+    import shutil
+    import sys
+
+    from dcdea_ros.testing import RECORDER_NICE, RosProcess
+
+    if shutil.which("nice") is None:
+        pytest.skip("no nice(1) on this machine")
+    assert RECORDER_NICE == 10
+    code = ("import os, threading\n"
+            "def nice_of(tid): return int(open(f'/proc/self/task/{tid}/stat').read().rsplit(')', 1)[1].split()[16])\n"
+            "t = threading.Thread(target=lambda: print('thread', nice_of(threading.get_native_id()), flush=True))\n"
+            "t.start(); t.join(); print('main', os.nice(0), flush=True)\n")
+    base = os.nice(0)
+    proc = RosProcess([sys.executable, "-c", code], 0, nice=10)
+    assert proc.wait(30) == 0, proc.output
+    assert f"thread {min(base + 10, 19)}" in proc.output and f"main {min(base + 10, 19)}" in proc.output, proc.output
+    plain = RosProcess([sys.executable, "-c", code], 0)
+    assert plain.wait(30) == 0 and f"main {base}" in plain.output, plain.output
