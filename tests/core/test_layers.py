@@ -37,3 +37,27 @@ def test_no_ros_import_statement_in_sim_core():
     pattern = re.compile(r"^\s*(import|from)\s+(rclpy|std_msgs|sensor_msgs|msg_defs|dcdea_ros)\b", re.M)
     offenders = [str(p.relative_to(ROOT)) for p in (ROOT / "sim_core").rglob("*.py") if pattern.search(p.read_text())]
     assert offenders == []
+
+
+PURE_MSG_DEFS = r'''
+import sys
+class Block:
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in {"rclpy", "std_msgs", "sensor_msgs", "rosgraph_msgs", "diagnostic_msgs",
+                                  "builtin_interfaces", "dcdea_ros", "rosbags", "mcap"}:
+            raise ImportError("blocked for the layering test: " + name)
+        return None
+sys.meta_path.insert(0, Block())
+import msg_defs.interface, msg_defs.table, msg_defs.wire
+row = [0.5] * len(msg_defs.interface.STATE_FIELDS)
+out = msg_defs.wire.OutputWire(True).fill_row(row, 10**9)
+assert msg_defs.wire.read_float64_array(out["state"]) == tuple(row)
+print("OK", sorted(out))
+'''
+
+
+def test_the_pure_parts_of_msg_defs_import_without_ros():
+    """interface, table and wire (the hot path's CDR bytes) are plain Python: tools without rclpy use them."""
+    res = subprocess.run([sys.executable, "-c", PURE_MSG_DEFS], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.startswith("OK")
