@@ -6,15 +6,24 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 
-BLOCKER = r'''
+ROS = ("rclpy", "std_msgs", "sensor_msgs", "rosgraph_msgs", "diagnostic_msgs", "builtin_interfaces", "rosbags",
+       "mcap")
+
+
+def blocking(packages: tuple[str, ...]) -> str:
+    """A script prelude that makes importing any of ``packages`` fail."""
+    return f'''
 import sys
 class Block:
     def find_spec(self, name, path=None, target=None):
-        if name.split(".")[0] in {"rclpy", "std_msgs", "sensor_msgs", "rosgraph_msgs", "diagnostic_msgs",
-                                  "msg_defs", "dcdea_ros", "rosbags", "mcap"}:
+        if name.split(".")[0] in {set(packages)!r}:
             raise ImportError("blocked for the layering test: " + name)
         return None
 sys.meta_path.insert(0, Block())
+'''
+
+
+BLOCKER = blocking((*ROS, "msg_defs", "dcdea_ros")) + r'''
 import pkgutil, importlib, sim_core
 names = [m.name for m in pkgutil.walk_packages(sim_core.__path__, "sim_core.")]
 for n in names:
@@ -39,15 +48,7 @@ def test_no_ros_import_statement_in_sim_core():
     assert offenders == []
 
 
-PURE_MSG_DEFS = r'''
-import sys
-class Block:
-    def find_spec(self, name, path=None, target=None):
-        if name.split(".")[0] in {"rclpy", "std_msgs", "sensor_msgs", "rosgraph_msgs", "diagnostic_msgs",
-                                  "builtin_interfaces", "dcdea_ros", "rosbags", "mcap"}:
-            raise ImportError("blocked for the layering test: " + name)
-        return None
-sys.meta_path.insert(0, Block())
+PURE_MSG_DEFS = blocking((*ROS, "dcdea_ros")) + r'''
 import msg_defs.interface, msg_defs.table, msg_defs.wire
 row = [0.5] * len(msg_defs.interface.STATE_FIELDS)
 out = msg_defs.wire.OutputWire(True).fill_row(row, 10**9)
