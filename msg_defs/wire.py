@@ -120,7 +120,8 @@ class _Cdr:
         return at + len(HEADER)
 
     def string(self, text: str) -> None:
-        data = text.encode("utf-8")
+        # as rclpy does (rosidl assigns a C string): a string ends at its first NUL
+        data = text.split("\x00", 1)[0].encode("utf-8")
         self.u32(len(data) + 1)
         self.buf += data + b"\x00"
 

@@ -8,7 +8,7 @@ import math
 import struct
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from dcdea_ros import bag_io, cdr
@@ -35,6 +35,7 @@ def _same(a: float, b: float) -> bool:
 @settings(max_examples=60, deadline=None)
 @given(st.booleans(), names, names, st.lists(finite, min_size=len(STATE_FIELDS), max_size=len(STATE_FIELDS)),
        st.integers(0, 2**31 * 10**9 - 1))
+@example(True, "j\x00x", "\x00", [0.0] * len(STATE_FIELDS), 0)  # rclpy ends a string at its NUL: so do we
 def test_output_bytes_are_the_output_messages(has_leg, joint_prefix, frame_prefix, row, stamp_ns):
     msgs = convert.OutputMessages(has_leg, joint_prefix, frame_prefix).fill_row(row, stamp_ns)
     byts = wire.OutputWire(has_leg, joint_prefix, frame_prefix).fill_row(row, stamp_ns)
@@ -43,9 +44,10 @@ def test_output_bytes_are_the_output_messages(has_leg, joint_prefix, frame_prefi
     for key, msg in msgs.items():
         data = byts[key]
         assert isinstance(data, bytes)
-        assert deserialize_message(data, type(msg)) == msg, key
         typename = TYPENAMES.get(key, "std_msgs/msg/Float64")
-        assert data == cdr.trim(serialize_message(msg), typename, STORE), key  # canonical
+        assert data == cdr.trim(serialize_message(msg), typename, STORE), key  # what rclpy sends, canonical
+        if "\x00" not in joint_prefix + frame_prefix:  # a CDR string ends at its first NUL (rclpy's too)
+            assert deserialize_message(data, type(msg)) == msg, key
         assert bytes(STORE.serialize_cdr(STORE.deserialize_cdr(data, typename), typename)) == data, key
 
 
