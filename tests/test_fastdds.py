@@ -124,3 +124,18 @@ def test_sim_node_and_recorder_run_and_talk_with_and_without_the_profile(profile
     assert counts.get("/dcdea/state", 0) > 50, counts
     for proc in (sim, rec):  # Fast DDS parsed the whole profile (an unknown element drops the file)
         assert "XMLPARSER" not in proc.output, proc.output
+    # sim_node publishes CDR bytes of its own (msg_defs.wire): the mcap + mcap_ros2 readers decode
+    # every message of the bag, the same number per topic as rosbags counts
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from msg_defs.interface import ROD_JOINT_NAME
+
+    decoded: dict[str, int] = {}
+    with open(next(bag.glob("*.mcap")), "rb") as f:
+        for _schema, channel, _message, msg in make_reader(f, decoder_factories=[DecoderFactory()]) \
+                .iter_decoded_messages():
+            decoded[channel.topic] = decoded.get(channel.topic, 0) + 1
+            if channel.topic == "/dcdea/rod_state":
+                assert list(msg.name) == [ROD_JOINT_NAME] and len(msg.position) == 1
+    assert decoded == {k: v for k, v in counts.items() if v}, (decoded, counts)
