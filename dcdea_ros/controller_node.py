@@ -40,12 +40,10 @@ from typing import Any
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64
 
-from msg_defs import wire
-from msg_defs.convert import ns_from_stamp
+from msg_defs import convert, wire
 from msg_defs.interface import CHANNELS, topic
 from msg_defs.qos import qos_for
 from sim_core.params import ConfigError
@@ -212,7 +210,7 @@ class ControllerNode(Node):
 
     def _on_clock_taken(self, _index: int, data: bytes, _info: dict) -> None:
         """A /clock taken as CDR bytes (msg_defs.wire; rclpy reads an encoding it does not know)."""
-        stamp_ns, msg = clock_stamp_ns(data)
+        stamp_ns, msg = convert.clock_from_cdr(data)
         with self._lock:
             self._on_clock_ns(stamp_ns)  # the answer first: it is what the simulator waits for
         ts = self._fed_time_source
@@ -396,16 +394,6 @@ class ControllerNode(Node):
     @property
     def finished(self) -> bool:
         return self._finished
-
-
-def clock_stamp_ns(data: bytes) -> tuple[int, ClockMsg | None]:
-    """The stamp of a /clock taken as CDR bytes, and the message when rclpy had to read it (an
-    encoding msg_defs.wire does not read), else None."""
-    stamp_ns = wire.read_clock_ns(data)
-    if stamp_ns is not None:
-        return stamp_ns, None
-    msg = deserialize_message(data, ClockMsg)
-    return ns_from_stamp(msg.clock), msg
 
 
 def main(argv: list[str] | None = None) -> int:

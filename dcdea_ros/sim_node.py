@@ -223,9 +223,9 @@ class SimNode(Node):
             self.get_logger().info(f"transport: {last_decision()}")
 
     def _warm_up(self) -> None:
-        """Compile the kernels and build one set of messages before the clock lock starts."""
-        out = self.sim.advance((0.0, 0.0), 1.0 / self.cfg["control_rate_hz"])
-        convert.output_messages(convert.output_values(out), 0, self.scene.has_leg)
+        """Compile (or load) the kernels before the clock lock starts; the outputs need no warm-up
+        (``msg_defs.wire`` packs prebuilt templates)."""
+        self.sim.advance((0.0, 0.0), 1.0 / self.cfg["control_rate_hz"])
         self.sim.reset()
 
     # ---------------------------------------------------------------- parameters
@@ -642,16 +642,9 @@ class SimNode(Node):
 
 
 def _command_value(msg: Float64 | bytes) -> float:
-    """The raw commanded value (may be non-finite) of a command taken as a message or as CDR bytes
-    (the lockstep intake takes bytes: msg_defs.wire reads little-endian CDR, rclpy anything else)."""
-    if isinstance(msg, bytes):
-        value = wire.read_float64(msg)
-        if value is not None:
-            return value
-        from rclpy.serialization import deserialize_message
-
-        msg = deserialize_message(msg, Float64)
-    return convert.command_value(msg)
+    """The raw commanded value (may be non-finite) of a command taken as a message (the executor's
+    subscriptions) or as CDR bytes (the lockstep intake)."""
+    return convert.command_value_from_cdr(msg) if isinstance(msg, bytes) else convert.command_value(msg)
 
 
 def _node_name(namespace: str, name: str) -> str:

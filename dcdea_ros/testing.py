@@ -501,8 +501,8 @@ class VirtualDevice:
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from std_msgs.msg import Float64, Float64MultiArray
 
+        from msg_defs import convert, wire
         from msg_defs import interface as api
-        from msg_defs import wire
         from msg_defs.qos import qos_for
 
         state_topic = api.absolute_name("/", api.topic("state").name)
@@ -521,22 +521,13 @@ class VirtualDevice:
 
             positions = _state_positions()
 
-            def state_row(raw: bytes) -> tuple[float, ...]:
-                """A dcdea/state taken as CDR bytes (msg_defs.wire; rclpy reads what wire does not)."""
-                row = wire.read_float64_array(raw)
-                if row is None:
-                    from rclpy.serialization import deserialize_message
-
-                    row = tuple(deserialize_message(raw, Float64MultiArray).data)
-                return row
-
             def respond(row: tuple[float, ...]) -> None:
                 top, bottom = self._driver(row[0], StateSample(row, positions))
                 cmd_pubs[0].publish(wire.float64_bytes(float(top)))  # CDR bytes: no message conversion
                 cmd_pubs[1].publish(wire.float64_bytes(float(bottom)))
 
             def on_state(raw: bytes) -> None:
-                row = state_row(raw)
+                row = convert.state_row_from_cdr(raw)  # taken as CDR bytes: no message object per sample
                 t_ns = int(round(row[0] * 1e9))
                 if t_ns > 0 and not started:
                     started.append(time.perf_counter())
@@ -566,11 +557,7 @@ class VirtualDevice:
                 return time.perf_counter() - (time.time_ns() - info["received_timestamp"]) * 1e-9
 
             def on_batched(raw: bytes, info: dict) -> None:
-                data = wire.read_float64_array(raw)  # taken as CDR bytes: no message object per sample
-                if data is None:
-                    from rclpy.serialization import deserialize_message
-
-                    data = tuple(deserialize_message(raw, Float64MultiArray).data)
+                data = convert.state_row_from_cdr(raw)
                 t_ns = int(round(data[0] * 1e9))
                 if t_ns > 0 and not started:
                     started.append(perf_at(info))

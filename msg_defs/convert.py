@@ -19,6 +19,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, Header, MultiArrayDimension
 
+from msg_defs import wire
 from msg_defs.interface import (  # noqa: F401 - output_values, non_finite_fields, SCALAR_LABELS: re-exported
     BASE_FRAME_ID,
     KNEE_JOINT_NAME,
@@ -45,6 +46,9 @@ __all__ = [
     "clock_message",
     "diagnostic_array",
     "command_value",
+    "command_value_from_cdr",
+    "clock_from_cdr",
+    "state_row_from_cdr",
 ]
 
 OK, WARN, ERROR, STALE = 0, 1, 2, 3  # DiagnosticStatus levels (bytes on the wire)
@@ -185,3 +189,34 @@ def diagnostic_array(stamp_ns: int, reports: list[StatusReport]) -> DiagnosticAr
 def command_value(msg: Float64) -> float:
     """The raw commanded value of a ``std_msgs/Float64`` voltage command (may be non-finite)."""
     return float(msg.data)
+
+
+# Messages taken raw (CDR bytes): ``msg_defs.wire`` reads the little-endian CDR every rmw of ROS 2
+# sends; anything else (big-endian, XCDR2) is read by rclpy, so nothing is lost.
+
+def _deserialized(data: bytes, msg_type: type) -> Any:
+    from rclpy.serialization import deserialize_message
+
+    return deserialize_message(data, msg_type)
+
+
+def command_value_from_cdr(data: bytes) -> float:
+    """``command_value`` of a voltage command taken as CDR bytes."""
+    value = wire.read_float64(data)
+    return value if value is not None else command_value(_deserialized(data, Float64))
+
+
+def clock_from_cdr(data: bytes) -> tuple[int, Clock | None]:
+    """The stamp [ns] of a ``/clock`` taken as CDR bytes, and the message when rclpy had to read
+    it (else None: no message object was built)."""
+    stamp_ns = wire.read_clock_ns(data)
+    if stamp_ns is not None:
+        return stamp_ns, None
+    msg = _deserialized(data, Clock)
+    return ns_from_stamp(msg.clock), msg
+
+
+def state_row_from_cdr(data: bytes) -> tuple[float, ...]:
+    """The values of a ``dcdea/state`` (``Float64MultiArray``) taken as CDR bytes."""
+    row = wire.read_float64_array(data)
+    return row if row is not None else tuple(_deserialized(data, Float64MultiArray).data)

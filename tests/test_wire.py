@@ -90,8 +90,9 @@ def test_readers_return_none_for_what_they_do_not_read(data):
 
 def test_the_nodes_fall_back_to_rclpy_for_an_encoding_wire_does_not_read():
     """A big-endian command or /clock (another vendor's DDS) is read by rclpy, not lost."""
-    from dcdea_ros.controller_node import clock_stamp_ns
     from dcdea_ros.sim_node import _command_value
+
+    clock_stamp_ns = convert.clock_from_cdr  # what controller_node calls on a /clock taken raw
 
     big = b"\x00\x00\x00\x00" + struct.pack(">d", -2.5)
     assert wire.read_float64(big) is None
