@@ -930,9 +930,10 @@ def offline_messages(outputs: Any, *, has_leg: bool, joint_prefix: str = "",
                      store=None) -> list[tuple[str, Any]]:
     """``[(topic key, rosbags message)]`` the live device publishes for one ``Outputs``.
 
-    The rclpy-free twin of ``msg_defs.convert.output_messages`` (so ``dcdea simulate --bag``
-    works without ROS); a test checks that both give the same CDR bytes.  Stamped with
-    ``Outputs.t_s``.
+    The rclpy-free twin of ``msg_defs.convert.output_messages`` as rosbags objects (for a reader
+    of your own); a test checks that both give the same CDR bytes.  Stamped with ``Outputs.t_s``.
+    The bag writers here (``write_offline_bag``, the in-process device) write the same bytes
+    straight from ``msg_defs.wire``.
     """
     from msg_defs import interface as api
     from msg_defs.interface import STATE_FIELDS
@@ -979,10 +980,11 @@ def write_offline_bag(path: str | os.PathLike, scene: Any, outputs_series: Itera
     DDS nor any ROS package (rosbags only), and runs as fast as the core.  Returns the message count per topic.
     """
     from msg_defs import interface as api
+    from msg_defs import wire
 
     has_leg = bool(getattr(scene, "has_leg", False))
-    store = typestore()
-    T = store.types
+    out_wire = wire.OutputWire(has_leg, joint_prefix)  # the bytes sim_node publishes (canonical)
+    labels = [label for label, _ in api.STATE_FIELDS]
     keys = [s.key for s in api.SCALAR_OUTPUTS] + ["rod_state", "state"] + (["joint_states"] if has_leg else [])
     with BagWriter(path, storage=storage, chunk_interval_s=chunk_interval_s) as bag:
         names = {}
@@ -995,11 +997,11 @@ def write_offline_bag(path: str | os.PathLike, scene: Any, outputs_series: Itera
         for out in outputs_series:
             t_ns = int(round(out.t_s * 1e9))
             if with_clock:
-                sec, nsec = divmod(t_ns, 1_000_000_000)
-                bag.write(names["clock"], t_ns,
-                          T["rosgraph_msgs/msg/Clock"](clock=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec)))
-            for key, msg in offline_messages(out, has_leg=has_leg, joint_prefix=joint_prefix, store=store):
-                bag.write(names[key], t_ns, msg)
+                bag.write_raw(names["clock"], t_ns, wire.clock_bytes(t_ns), checked=True)
+            values = api.output_values(out)
+            data = out_wire.fill_row([values[label] for label in labels], t_ns, keys)
+            for key in keys:
+                bag.write_raw(names[key], t_ns, data[key], checked=True)
         return bag.counts()
 
 

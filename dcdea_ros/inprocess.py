@@ -12,7 +12,6 @@ uses it; a bag, when asked, is written with ``dcdea_ros.bag_io``'s writer.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from pathlib import Path
@@ -21,6 +20,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from msg_defs import interface as api
+from msg_defs import wire
 from sim_core import model
 from sim_core.scene import load_scene
 from sim_core.simulator import Simulator, outputs_from_vector
@@ -126,6 +126,7 @@ class InProcessDevice:
         self.stepper = DeviceStepper(self.sim, self.guard, self.dt_ns)
         self._labels = [label for label, _ in api.STATE_FIELDS]
         self._state_index = state_index(self.scene.has_leg)
+        self._state_list = self._state_index.tolist()  # the same, as a list (the bag row gather)
         # label -> position in [t, u_top, u_bottom, 0, *model outputs] (what a StateSample reads)
         self._positions = {label: int(j) for label, j in zip(self._labels, self._state_index)}
         self._last_good: tuple[float, ...] | None = None  # [t, u_top, u_bottom, 0, *outputs]
@@ -191,6 +192,7 @@ class InProcessDevice:
         top_guard, bottom_guard = self.guard.channels
         dt_ns, dt_s, period, every, positions = (self.dt_ns, stepper.dt_s, self.period_steps, self.publish_every,
                                                  self._positions)
+        state_list = self._state_list
         handshakes = 0
         for _ in range(_LOOP_CHUNK):
             k = stepper.k
@@ -211,8 +213,8 @@ class InProcessDevice:
                     else:
                         z = (k * dt_s, *u, 0.0, *Y[i].tolist())
                         last_good = z if self._good(z) else self._last_good_before(i, Y, ks, us)
-                    if writer is not None and last_good is not None:
-                        writer.outputs(sim.outputs(), last_good[0], t_ns)
+                    if writer is not None and last_good is not None:  # the sample published now
+                        writer.outputs([last_good[j] for j in state_list], t_ns)
             if t_ns >= end_ns:
                 return last_good, handshakes, True, False
             if handshake:
@@ -272,13 +274,12 @@ class InProcessDevice:
 
 class _BagOut:
     """The topics the recorder would have recorded, written with ``dcdea_ros.bag_io.BagWriter``,
-    logged at simulated time."""
+    logged at simulated time: the CDR bytes sim_node publishes (``msg_defs.wire``), canonical as
+    the recorder writes them."""
 
     def __init__(self, path, storage: str, scene, record: Sequence[str]) -> None:
-        from dcdea_ros.bag_io import BagWriter, typestore
+        from dcdea_ros.bag_io import BagWriter
 
-        self._store = typestore()
-        self._has_leg = scene.has_leg
         keys = [k for k in record if k != "diagnostics" and (k != "joint_states" or scene.has_leg)]
         self._writer = BagWriter(path, storage=storage).open()
         self._names = {}
@@ -286,27 +287,23 @@ class _BagOut:
             spec = api.topic(key)
             self._names[key] = api.absolute_name("/", spec.name)
             self._writer.add_topic(self._names[key], spec.type_name)  # no offered QoS: nothing was offered
-        T = self._store.types
-        self._f64 = T["std_msgs/msg/Float64"]
-        self._clock_t, self._time_t = T["rosgraph_msgs/msg/Clock"], T["builtin_interfaces/msg/Time"]
+        self._wire = wire.OutputWire(scene.has_leg)
+        self._out_keys = [k for k in self._wire.keys if k in self._names]
 
     def clock(self, t_ns: int) -> None:
         if "clock" in self._names:
-            sec, nsec = divmod(t_ns, 1_000_000_000)
-            self._writer.write(self._names["clock"], t_ns, self._clock_t(clock=self._time_t(sec=sec, nanosec=nsec)))
+            self._writer.write_raw(self._names["clock"], t_ns, wire.clock_bytes(t_ns), checked=True)
 
-    def outputs(self, out, t_s: float, t_ns: int) -> None:
-        from dcdea_ros.bag_io import offline_messages
-
-        out = dataclasses.replace(out, t_s=t_s)
-        for key, msg in offline_messages(out, has_leg=self._has_leg, store=self._store):
-            if key in self._names:
-                self._writer.write(self._names[key], t_ns, msg)
+    def outputs(self, row: Sequence[float], t_ns: int) -> None:
+        """The outputs of ``row`` (``STATE_FIELDS`` order), stamped at its own time, logged at t_ns."""
+        data = self._wire.fill_row(row, int(round(row[0] * 1e9)), self._out_keys)
+        for key in self._out_keys:
+            self._writer.write_raw(self._names[key], t_ns, data[key], checked=True)
 
     def commands(self, t_ns: int, top: float, bottom: float) -> None:
         for key, v in (("top_voltage_cmd", top), ("bottom_voltage_cmd", bottom)):
             if key in self._names:
-                self._writer.write(self._names[key], t_ns, self._f64(data=v))
+                self._writer.write_raw(self._names[key], t_ns, wire.float64_bytes(v), checked=True)
 
     def close(self) -> dict[str, int]:
         counts = self._writer.counts()
