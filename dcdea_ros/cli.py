@@ -263,36 +263,69 @@ def _cmd_simulate(args) -> int:
 
 def _simulate_instrumented(args, scene) -> int:
     """``dcdea simulate`` of a scene with an instrument or faults (dcdea_ros.offline): the measured
-    columns, then ``<column>_true``."""
+    columns, then ``<column>_true``; the bag (``--bag``): the measured rows at the bag's publish
+    instants (a subset of the CSV's rows), as sim_node publishes them, and the true ones on
+    dcdea/truth."""
     from sim_core import solvers
-    from sim_core.output_paths import OutputError, atomic_file, check_file
+    from sim_core.output_paths import (OutputError, atomic_file, check_file, check_new_dir, missing_parents,
+                                       remove_new_tree)
     from sim_core.params import ConfigError
 
-    from dcdea_ros.offline import simulate_instrumented
+    from dcdea_ros.offline import bag_samples, simulate_instrumented
 
     if args.solver not in solvers.names(realtime=True):
         return _err(f"--solver {args.solver}: an instrument or faults step the device, which needs a real-time "
                     f"method ({', '.join(solvers.names(realtime=True))})")
-    if args.bag:
-        return _err("--bag: not written for a scene with an instrument or faults (use --csv, or the in-process "
-                    "device's bag: dcdea_ros.testing.virtual_device(..., transport='inprocess', bag=...))")
     names = simulate_column_names(scene)[1:]
     try:
         if args.csv:
             rows = int(round(args.duration_s / args.dt_s)) // args.record_every + 1
             check_file("--csv", args.csv, rows * 2 * len(names) * CSV_BYTES_PER_VALUE)
+        if args.bag:
+            check_new_dir("--bag", args.bag)
+    except OutputError as exc:
+        return _err(str(exc))
+    bag_writer = None
+    if args.bag:
+        try:
+            from dcdea_ros.bag_io import write_device_bag as bag_writer
+        except ImportError as exc:
+            return _err(f"--bag needs the bag helpers (dcdea_ros.bag_io and rosbags): {exc}")
+    try:
         run = simulate_instrumented(scene, names, args.solver, args.dt_s, args.duration_s, args.record_every)
     except (ConfigError, OutputError) as exc:
         return _err(str(exc))
     cols = run.columns
-    if args.csv:
-        try:
+
+    def write_bag():
+        if bag_writer is None:
+            return None
+        # the live device's 250 Hz on the CSV's rows (as the ideal bag: _bag_outputs)
+        stride = max(1, int(round(BAG_PUBLISH_PERIOD_S / (args.dt_s * args.record_every))))
+        return bag_writer(args.bag, scene, bag_samples(run, stride * args.record_every), run.dt_ns,
+                          storage=args.bag_storage)
+
+    created = missing_parents(Path(args.bag)) if args.bag else []
+    try:
+        if args.csv:
             with atomic_file(args.csv) as fh:
                 w = csv.writer(fh)
                 w.writerow(list(cols))
                 _write_csv_rows(w, cols)
-        except OSError as exc:
-            return _err(f"writing {args.csv}: {exc}")
+                counts = write_bag()
+        else:
+            counts = write_bag()
+    except Exception as exc:  # nothing half-written: the CSV's temporary file is gone, the new bag removed
+        if args.bag:
+            remove_new_tree(args.bag, created)
+        if isinstance(exc, OSError):
+            return _err(f"writing {' and '.join(o for o in (args.csv, args.bag) if o)}: {exc}")
+        if isinstance(exc, (ValueError, RuntimeError)):  # a bag writer's one-line error
+            return _err(str(exc))
+        raise
+    if counts is not None:
+        print(f"bag {args.bag}: {sum(counts.values())} messages on {len(counts)} topics (the measured values; "
+              "the true ones on dcdea/truth)")
     d = cols["stroke_m_true"]
     status = "stable" if run.stable else "UNSTABLE"
     events = ", ".join(f"{n}@{t:.3f}s" for n, t in run.events.items()) or "none"

@@ -6,7 +6,8 @@ rosbags and the independent ``mcap`` reader. By job:
 
 - :mod:`~dcdea_ros.bag_io.codec`: the typestore, canonical CDR of raw DDS bytes, QoS records;
 - :mod:`~dcdea_ros.bag_io.writing`: :class:`BagWriter` (bounded-loss flushing: the chunk
-  interval; the MCAP fast path; metadata.yaml) and :func:`write_offline_bag`;
+  interval; the MCAP fast path; metadata.yaml), :func:`write_offline_bag` and :func:`write_device_bag`
+  (an instrument's measured rows, dropouts and dcdea/truth);
 - :mod:`~dcdea_ros.bag_io.reading`: :func:`read_series`, :func:`read_messages`, :func:`bag_summary`;
 - :mod:`~dcdea_ros.bag_io.recovery`: the streamed MCAP record reader and :func:`recover_bag`.
 
@@ -19,11 +20,12 @@ from dcdea_ros.bag_io.codec import (canonical_cdr, from_rclpy, qos_from_rclpy, q
 from dcdea_ros.bag_io.reading import BagSeries, TopicSeries, bag_summary, read_messages, read_series
 from dcdea_ros.bag_io.recovery import MCAP_MAGIC, RECOVER_BATCH, recover_bag
 from dcdea_ros.bag_io.writing import (DEFAULT_CHUNK_INTERVAL_S, DEFAULT_CHUNK_SIZE_BYTES, ROS_DISTRO, STORAGES,
-                                      BagWriteError, BagWriter, write_offline_bag)
+                                      BagWriteError, BagWriter, write_device_bag,
+                                      write_offline_bag)
 
 __all__ = [
     "BagWriteError", "BagWriter", "DEFAULT_CHUNK_INTERVAL_S", "DEFAULT_CHUNK_SIZE_BYTES", "ROS_DISTRO", "STORAGES",
     "TopicSeries", "BagSeries", "typestore", "ros_type_name", "from_rclpy", "canonical_cdr", "reencoded",
     "rclpy_message_class", "qos_from_rclpy", "qos_from_spec", "read_messages", "read_series", "recover_bag",
-    "bag_summary", "write_offline_bag", "MCAP_MAGIC", "RECOVER_BATCH",
+    "bag_summary", "write_device_bag", "write_offline_bag", "MCAP_MAGIC", "RECOVER_BATCH",
 ]

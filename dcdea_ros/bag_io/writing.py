@@ -38,7 +38,7 @@ from dcdea_ros import cdr
 from dcdea_ros.bag_io.codec import from_rclpy, qos_from_rclpy, qos_from_spec, reencoded, ros_type_name, typestore
 
 __all__ = ["BagWriteError", "BagWriter", "DEFAULT_CHUNK_INTERVAL_S", "DEFAULT_CHUNK_SIZE_BYTES", "ROS_DISTRO",
-           "STORAGES", "write_offline_bag", "write_metadata"]
+           "STORAGES", "write_device_bag", "write_offline_bag", "write_metadata"]
 
 #: Default wall-clock interval between chunk flushes [s]; bounds what a SIGKILL can lose.
 DEFAULT_CHUNK_INTERVAL_S = 1.0
@@ -447,6 +447,23 @@ def _dump_yaml(data: dict) -> str:
 
 
 
+def _offline_topics(bag: BagWriter, scene: Any, namespace: str, with_clock: bool, truth: bool) -> tuple[list, dict]:
+    """Register the live device's output topics (then /clock, then dcdea/truth) in ``bag``: (the
+    output topic keys, topic key -> topic name)."""
+    from msg_defs import interface as api
+
+    has_leg = bool(getattr(scene, "has_leg", False))
+    keys = [s.key for s in api.SCALAR_OUTPUTS] + ["rod_state", "state"] + (["joint_states"] if has_leg else [])
+    names = {}
+    for key in keys + (["clock"] if with_clock else []) + (["truth"] if truth else []):
+        spec = api.topic(key)
+        names[key] = api.absolute_name(namespace, spec.name)
+        bag.add_topic(names[key], spec.type_name, qos_from_spec(spec.qos))
+    if getattr(scene, "name", None):
+        bag.set_custom_data("dcdea_ros.scene", str(scene.name))
+    return keys, names
+
+
 def write_offline_bag(path: str | os.PathLike, scene: Any, outputs_series: Iterable[Any], *,
                       storage: str = "mcap", namespace: str = "", with_clock: bool = True,
                       joint_prefix: str = "",
@@ -462,18 +479,10 @@ def write_offline_bag(path: str | os.PathLike, scene: Any, outputs_series: Itera
     from msg_defs import interface as api
     from msg_defs import wire
 
-    has_leg = bool(getattr(scene, "has_leg", False))
-    out_wire = wire.OutputWire(has_leg, joint_prefix)  # the bytes sim_node publishes (canonical)
+    out_wire = wire.OutputWire(bool(getattr(scene, "has_leg", False)), joint_prefix)  # sim_node's bytes
     labels = [label for label, _ in api.STATE_FIELDS]
-    keys = [s.key for s in api.SCALAR_OUTPUTS] + ["rod_state", "state"] + (["joint_states"] if has_leg else [])
     with BagWriter(path, storage=storage, chunk_interval_s=chunk_interval_s) as bag:
-        names = {}
-        for key in keys + (["clock"] if with_clock else []):
-            spec = api.topic(key)
-            names[key] = api.absolute_name(namespace, spec.name)
-            bag.add_topic(names[key], spec.type_name, qos_from_spec(spec.qos))
-        if getattr(scene, "name", None):
-            bag.set_custom_data("dcdea_ros.scene", str(scene.name))
+        keys, names = _offline_topics(bag, scene, namespace, with_clock, truth=False)
         for out in outputs_series:
             t_ns = int(round(out.t_s * 1e9))
             if with_clock:
@@ -484,3 +493,35 @@ def write_offline_bag(path: str | os.PathLike, scene: Any, outputs_series: Itera
                 bag.write_raw(names[key], t_ns, data[key], checked=True)
         return bag.counts()
 
+
+def write_device_bag(path: str | os.PathLike, scene: Any, samples: Iterable[Any], dt_ns: int, *,
+                     storage: str = "mcap", namespace: str = "", with_clock: bool = True, truth: bool = True,
+                     joint_prefix: str = "", chunk_interval_s: float = DEFAULT_CHUNK_INTERVAL_S) -> dict[str, int]:
+    """Write the device's reads (an instrument or faults: ``dcdea_ros.offline.DeviceSample``, each
+    with ``k``, the measured ``row``, the ``truth`` row and the ``dropped`` labels) as sim_node
+    publishes them, at simulated time ``k * dt_ns``: every output topic with the measured value
+    (stamped ``row[0]``), none of the topics that carry a dropped-out signal (``dcdea/state``
+    stays, NaN for it), ``/clock`` when ``with_clock``, and with ``truth`` the true row on
+    ``dcdea/truth`` (``dcdea/state``'s layout, after the outputs, as sim_node's
+    ``publish_truth:=true``).  The topics and QoS are :func:`write_offline_bag`'s (plus
+    dcdea/truth).  Returns the message count per topic."""
+    from msg_defs import wire
+
+    from dcdea_ros.device import topics_without
+
+    out_wire = wire.OutputWire(bool(getattr(scene, "has_leg", False)), joint_prefix)
+    with BagWriter(path, storage=storage, chunk_interval_s=chunk_interval_s) as bag:
+        keys, names = _offline_topics(bag, scene, namespace, with_clock, truth)
+        for s in samples:
+            t_ns = int(s.k) * int(dt_ns)
+            if with_clock:
+                bag.write_raw(names["clock"], t_ns, wire.clock_bytes(t_ns), checked=True)
+            sent = topics_without(keys, s.dropped) if s.dropped else keys
+            stamp_ns = int(round(s.row[0] * 1e9))
+            data = out_wire.fill_row(s.row, stamp_ns, sent)
+            for key in sent:
+                bag.write_raw(names[key], t_ns, data[key], checked=True)
+            if truth:
+                bag.write_raw(names["truth"], t_ns, out_wire.fill_row(s.truth, stamp_ns, ("state",))["state"],
+                              checked=True)
+        return bag.counts()
