@@ -260,11 +260,17 @@ class DeviceRun(dict):
     the simulator can observe: the harness starts it with ``lockstep_wait_for_subscribers`` = 2
     (the recorder and the harness's own ``dcdea/state`` readers), so state(0) and /clock(0) are
     published only once both are matched and the bag is complete from t=0.
+
+    ``truth`` is ``{label: np.ndarray}`` of the true values at the same instants, beside the measured
+    ones (docs/INSTRUMENT.md; the same values without an instrument): in-process always; over DDS
+    when sim_node publishes them (``sim_params={"publish_truth": True}``: the harness then reads
+    ``dcdea/truth``), else None. ``truth_missing`` counts instants whose true row did not arrive
+    (NaN in ``truth``; 0 unless a reader missed it).
     """
 
     bag: Path
-    truth: dict | None  # in-process: the true values beside the measured ones (the same without an
-    # instrument, docs/INSTRUMENT.md); over DDS: None
+    truth: dict | None
+    truth_missing: int
     wall_s: float  # wall time from the first handshake (the first state after t=0) to the end of the run
     bag_missing: int
     stats: dict
@@ -514,6 +520,7 @@ class VirtualDevice:
             from dcdea_ros.command_intake import CommandIntake
 
             batch_node = None if self._driver is not None else Node("dcdea_testing_samples", context=node.context)
+            truth = _TruthReader(node.context) if self._publishes_truth() else None  # before sim_node starts
             batch = CommandIntake(batch_node, lambda _i, msg, info: on_batched(msg, info)) if batch_node else None
             ended: list[float] = []
 
@@ -572,7 +579,9 @@ class VirtualDevice:
                 return all(f"recorder: matched {n}" in out for n in names)
 
             readers = 1 if rec is None else 2  # of our commands: the simulator's (and the recorder's)
-            _spin_until(node, lambda: node.count_publishers(state_topic) >= 1 and recorder_matched(sim_topics),
+            # (and our dcdea/truth reader the simulator's writer: state(0) and truth(0) go out together)
+            _spin_until(node, lambda: node.count_publishers(state_topic) >= 1 and recorder_matched(sim_topics)
+                        and (truth is None or truth.matched()),
                         self.startup_timeout_s, "the recorder to match the simulator's outputs", self._procs)
             cmd_names = [api.absolute_name("/", s.name) for s in cmd_specs]
             if self._driver is not None:
@@ -595,6 +604,8 @@ class VirtualDevice:
                 subscribe_state()
             wall_start = time.perf_counter()
             finished = done.is_set if batch is None else (lambda: batch.take(0.0) >= 0 and done.is_set())
+            if truth is not None:
+                finished = truth.draining(finished)
             _spin_until(node, finished, max(60.0, duration_s * 600.0), f"simulated time {duration_s:g} s",
                         self._procs)
             self.last_wall_s = (ended[0] if ended else time.perf_counter()) - (started[0] if started else wall_start)
@@ -603,24 +614,36 @@ class VirtualDevice:
                 batch_node.destroy_node()
             cpu1 = _cpu_seconds(self._procs)
             self.last_cpu_s = {k: round(cpu1[k] - cpu_at_start.get(k, 0.0), 3) for k in cpu1}
+            if truth is not None:  # the true row of the last instant follows its state
+                truth.wait_for(max((k for k in seen if k <= end_ns), default=0), 10.0)
+                truth.close()
             if rec is not None:  # the niced recorder may lag: the samples it has not taken yet die with the writers
                 _wait_until_idle(rec)
             sim.stop(signal.SIGINT)
             if self._driver is None:
                 self._procs[-1].stop(signal.SIGINT)
         if rec is None:
-            return self._unrecorded(duration_s, seen, labels)
-        rc = rec.stop(signal.SIGINT)
-        if rc != 0:
-            raise RuntimeError(f"recorder failed ({rc}):\n{rec.output}")
-        return self._read(duration_s, seen, labels)
+            run = self._unrecorded(duration_s, seen, labels)
+        else:
+            rc = rec.stop(signal.SIGINT)
+            if rc != 0:
+                raise RuntimeError(f"recorder failed ({rc}):\n{rec.output}")
+            run = self._read(duration_s, seen, labels)
+        if truth is not None:
+            run.truth, run.truth_missing = truth.columns(sorted(k for k in seen if k <= end_ns), labels)
+        return run
+
+    def _publishes_truth(self) -> bool:
+        """sim_node runs with ``publish_truth`` (``sim_params`` or ``overrides``, as ``_sim_args``)."""
+        value = {**self.overrides, **self.sim_params}.get("publish_truth", False)
+        return value is True or (isinstance(value, str) and value.strip().lower() == "true")
 
     def _unrecorded(self, duration_s: float, seen: dict[int, tuple[float, ...]], labels: list[str]) -> DeviceRun:
         """The samples received, without a bag (``record="off"`` or in-process without ``bag``)."""
         end_ns = int(round(duration_s * 1e9))
         keys = sorted(k for k in seen if k <= end_ns)
         run = DeviceRun({label: _column(seen, keys, i) for i, label in enumerate(labels)})
-        run.bag, run.bag_missing, run.stats, run.truth = None, 0, {}, None
+        run.bag, run.bag_missing, run.stats, run.truth, run.truth_missing = None, 0, {}, None, 0
         run.wall_s = getattr(self, "last_wall_s", float("nan"))
         run.cpu_s = dict(getattr(self, "last_cpu_s", {}))
         return run
@@ -659,6 +682,7 @@ class VirtualDevice:
             run.wall_s = result.wall_s
         keep = result.t_ns <= int(round(duration_s * 1e9))
         run.truth = {label: result.truth[keep, i] for i, label in enumerate(labels)}
+        run.truth_missing = 0
         run.stats = {"lockstep_handshakes": float(result.handshakes), "lockstep_timeouts": 0.0,
                      "achieved_real_time_factor": duration_s / result.wall_s if result.wall_s > 0 else math.inf,
                      "simulator_calls": float(result.calls)}
@@ -688,12 +712,76 @@ class VirtualDevice:
                         raise AssertionError(f"bag {self.bag}: state at t={t:.6f} s differs from what was published")
                     in_bag.add(k)
         run.bag = self.bag
-        run.truth = None  # over DDS: sim_params={"publish_truth": True} publishes it on dcdea/truth
+        run.truth, run.truth_missing = None, 0  # over DDS: filled by run() from dcdea/truth when published
         run.wall_s = getattr(self, "last_wall_s", float("nan"))
         run.bag_missing = sum(1 for k in keys if k not in in_bag)
         run.stats = _lockstep_stats(series.get("/diagnostics"))
         run.cpu_s = dict(getattr(self, "last_cpu_s", {}))
         return run
+
+
+class _TruthReader:
+    """The harness's reader of ``dcdea/truth`` (sim_node's ``publish_truth``), only when it is
+    published: a subscription on a node of its own that no executor runs
+    (``dcdea_ros.command_intake.CommandIntake``), its samples taken in batches (every 20 ms of the
+    run's wait, and at the end), so the lockstep chain pays no executor wake-up per sample.
+    Keyed by the true row's own time (the instant it was published at; a row repeated by the
+    last-good rule keeps its earlier time, and its later instants count as missing)."""
+
+    def __init__(self, context) -> None:
+        from rclpy.node import Node
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from std_msgs.msg import Float64MultiArray
+
+        from dcdea_ros.command_intake import CommandIntake
+        from msg_defs import interface as api
+
+        self.rows: dict[int, tuple[float, ...]] = {}
+        self._node = Node("dcdea_testing_truth", context=context, start_parameter_services=False)
+        self._intake = CommandIntake(self._node, self._on_truth)
+        # deep: nothing may be lost between two batches (10 s of 1 kHz samples)
+        self._sub = self._intake.subscribe(Float64MultiArray, api.absolute_name("/", api.topic("truth").name),
+                                           QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE), raw=True)
+        self._next = 0.0
+
+    def _on_truth(self, _index: int, raw: bytes, _info) -> None:
+        from msg_defs import convert
+
+        row = convert.state_row_from_cdr(raw)
+        self.rows[int(round(row[0] * 1e9))] = row
+
+    def matched(self) -> bool:
+        """The simulator's dcdea/truth writer is matched (on this reader's side)."""
+        return self._sub.get_publisher_count() >= 1
+
+    def draining(self, predicate: Callable[[], bool]) -> Callable[[], bool]:
+        """``predicate``, taking the waiting samples at most every 20 ms (wall) on the way."""
+        def check() -> bool:
+            now = time.monotonic()
+            if now >= self._next:
+                self._next = now + 0.02
+                self._intake.take(0.0)
+            return predicate()
+        return check
+
+    def wait_for(self, t_ns: int, timeout_s: float) -> None:
+        """Take samples until the true row of ``t_ns`` has arrived (at most ``timeout_s``)."""
+        deadline = time.monotonic() + timeout_s
+        self._intake.take(0.0)
+        while t_ns not in self.rows and time.monotonic() < deadline:
+            self._intake.take(0.05)
+
+    def columns(self, keys: Sequence[int], labels: Sequence[str]) -> tuple[dict, int]:
+        """``({label: array over keys}, instants without a true row)``; NaN where one is missing."""
+        import numpy as np
+
+        nan = (math.nan,) * len(labels)
+        data = np.array([self.rows.get(k, nan) for k in keys], dtype=float).reshape(len(keys), len(labels))
+        return {label: data[:, i] for i, label in enumerate(labels)}, sum(1 for k in keys if k not in self.rows)
+
+    def close(self) -> None:
+        self._intake.close()
+        self._node.destroy_node()
 
 
 def _same_row(a: Sequence[float], b: Sequence[float]) -> bool:

@@ -33,7 +33,8 @@ def scene_file(tmp_path_factory):
     path = tmp_path_factory.mktemp("scene") / "faulty.yaml"
     path.write_text((config_dir() / "scenes" / "mass_dashpot.yaml").read_text() + (
         "faults:\n"
-        f"  - {{kind: sensor_dropout, signal: stroke, start_s: {DROPOUT[0]}, duration_s: {DROPOUT[1] - DROPOUT[0]}}}\n"))
+        f"  - {{kind: sensor_dropout, signal: stroke, start_s: {DROPOUT[0]}, "
+        f"duration_s: {DROPOUT[1] - DROPOUT[0]}}}\n"))
     return path
 
 
