@@ -256,13 +256,15 @@ class Device:
         self.delay_steps = self.instrument.delay_steps(self.dt_ns * 1e-9)
         ideal_port = scene.params.fidelity.electrical == "ideal"
         self._rs = None if ideal_port else float(scene.P[model.P_RS])
-        self.amplifier = (Amplifier(self.instrument, self.dt_ns * 1e-9, self._rs)
+        self.amplifier = (Amplifier(self.instrument, self.dt_ns * 1e-9, self._rs, safe=self.sim)
                           if self.instrument.has_amplifier else None)
         self.sensors = Sensors(self.instrument, self.last_good.labels)
         self.truth: tuple[float, ...] | None = None  # the true row of the last read
         self.dropped: tuple[str, ...] = ()  # the dcdea/state labels dropped out at the last read
         self.lost_commands = [0, 0]  # commands ignored by command_loss, per channel
-        self._shown: tuple[float, float] | None = None  # the amplifier's outputs of the last step
+        # the amplifier's outputs of the last step (None: stepper.u_applied; the amplifier alone: its list
+        # ``shown``, see _configure)
+        self._shown: tuple[float, float] | list[float] | None = None
         self._current_fix = (0.0, 0.0)  # supply current minus the model's current (membrane breakdown)
         self._broken: set[int] = set()  # channels whose membrane has broken down (as of the last step)
         self._fault_events: list = []
@@ -379,8 +381,20 @@ class Device:
         """The stepper's hooks for what is configured (none for the ideal instrument without faults:
         the chunked stepping of the ideal device)."""
         self.measuring = not self.instrument.ideal or self.faults.configured
-        per_step = self.amplifier is not None or self.faults.configured
-        self.stepper.supply = self._supply if per_step else None
+        amp = self.amplifier
+        per_step = amp is not None or self.faults.configured
+        if (amp is not None and not self.faults.configured and not amp.needs_membrane
+                and self._current_fix == (0.0, 0.0)):
+            # the amplifier alone (slew, bandwidth): its own method is the hook (one call per step);
+            # what the supplies show is its ``shown`` (the same values _supply would keep)
+            if self._shown is not amp.shown:
+                amp.shown[:] = self.stepper.u_applied if self._shown is None else self._shown
+                self._shown = amp.shown
+            self.stepper.supply = amp.outputs
+        else:
+            if amp is not None and self._shown is amp.shown:
+                self._shown = (amp.shown[0], amp.shown[1])  # _supply keeps its own from here on
+            self.stepper.supply = self._supply if per_step else None
         if not per_step:
             self._shown, self._current_fix = None, (0.0, 0.0)
         if self.delay_steps > 0 and self._ring is None:
@@ -405,14 +419,9 @@ class Device:
         command rules): the amplifier, a trip (0 V), a membrane breakdown (below)."""
         faults = self.faults
         amp, sim = self.amplifier, self.sim
-        if not faults.configured and not amp.needs_membrane:  # the amplifier alone (slew, bandwidth)
-            self._current_fix = (0.0, 0.0)
-            if sim.safe_state:
-                amp.hold(0, 0.0)
-                amp.hold(1, 0.0)
-                self._shown = (0.0, 0.0)
-            else:
-                self._shown = amp.outputs(u0, u1)
+        if not faults.configured and not amp.needs_membrane:  # the amplifier alone (slew, bandwidth), after
+            self._current_fix = (0.0, 0.0)                     # a breakdown's current fix (see _configure)
+            self._shown = amp.outputs(u0, u1)  # 0 V in the safe state
             return self._shown
         active = faults.update(t_s) if faults.configured else ()
         need_membrane = (amp is not None and amp.needs_membrane) or (

@@ -134,11 +134,12 @@ class InProcessDevice:
         read-only mapping over the row, as the DDS driver gets)."""
         end_ns = int(round(float(duration_s) * 1e9))
         stepper, every = self.stepper, self.publish_every
-        meas = None
-        if self.device.measuring:
+        meas, measuring = None, self.device.measuring
+        if measuring:
             if not self._fast_instrument() or bag is not None:  # faults, a delay between publish instants, a bag
                 return self._run_measured(driver, end_ns, bag, storage, record)
-            meas = _Measurement(self)
+            if self.device.instrument.alters_samples:  # else (the amplifier alone) measured = true
+                meas = _Measurement(self, self._publish_count(stepper.k, end_ns))
         # publish instants up to the first at/after the end
         cap = max(0, -(-end_ns // self.dt_ns) - stepper.k) // every + 2
         Y = np.empty((cap, model.N_OUT))  # the raw outputs of every publish instant
@@ -158,16 +159,25 @@ class InProcessDevice:
                 last_good, n, done, filled = self._loop(driver, end_ns, Y, ks, us, last_good, events, writer,
                                                         filled, meas)
                 handshakes += n
+        except BaseException:
+            if meas is not None:
+                meas.abandon()  # the noise stream as if only the samples given out had been drawn
+            raise
         finally:
             counts = writer.close() if writer is not None else None
             self.sim.bind_rows(None)
             if meas is not None:
                 self.device._configure()  # the stepper's hooks back
         t_ns_rows, rows = self._published(ks, us, Y[:len(ks)])
-        if meas is not None:
+        if measuring:
             if len(rows) != len(ks):
                 raise RuntimeError("non-finite outputs before any good sample")  # no noise row to give them
-            measured = meas.finish(rows)
+            if meas is not None:
+                measured = meas.finish(rows)
+            else:  # what Device.read would measure: the true rows (the sensors' last row kept as it keeps it)
+                measured = rows.copy()
+                if len(rows):
+                    self.device.sensors.previous = tuple(rows[-1].tolist())
             return InProcessResult(t_ns_rows, measured, handshakes, time.perf_counter() - wall0, stepper.calls,
                                    events, counts, rows)
         return InProcessResult(t_ns_rows, rows, handshakes, time.perf_counter() - wall0, stepper.calls, events,
@@ -223,6 +233,16 @@ class InProcessDevice:
                                handshakes, time.perf_counter() - wall0, self.stepper.calls, events, counts,
                                np.array(truth, dtype=float).reshape(-1, n))
 
+    def _publish_count(self, k0: int, end_ns: int) -> int:
+        """The publish instants ``run`` visits from step ``k0`` to ``end_ns``: ``k0`` (when it is one), then
+        every ``publish_every``-th step up to the first at or after the end."""
+        every = self.publish_every
+        k_end = -(-end_ns // self.dt_ns)  # the first step at or after the end
+        if k0 >= k_end:
+            return 1 if k0 % every == 0 else 0
+        first = -(-k0 // every) * every
+        return (-(-k_end // every) * every - first) // every + 1
+
     def _fast_instrument(self) -> bool:
         """The instrument without faults, its delay a whole number of publish instants that are all
         handshakes (or no delay): the lean loop with ``_Measurement`` gives what ``Device.read``
@@ -246,6 +266,7 @@ class InProcessDevice:
         dt_ns, dt_s, period, every, positions = (self.dt_ns, stepper.dt_s, self.period_steps, self.publish_every,
                                                  self._positions)
         state_list = self._state_list
+        pub_append = meas.pub.append if meas is not None and meas.delay else None  # the delay line
         handshakes = 0
         for _ in range(_LOOP_CHUNK):
             k = stepper.k
@@ -269,16 +290,20 @@ class InProcessDevice:
                         last_good = z if good else self._last_good_before(i, Y, ks, us)
                     if writer is not None and last_good is not None:  # the sample published now
                         writer.outputs([last_good[j] for j in state_list], t_ns)
-                    if meas is not None and meas.delay:
-                        meas.published(last_good)
+                    if pub_append is not None:
+                        pub_append(last_good)
             if t_ns >= end_ns:
                 return last_good, handshakes, True, False
             if handshake:
                 if last_good is None:
                     raise RuntimeError(f"non-finite outputs at t={k * dt_s:.6f} s before any good sample")
                 t_s = k * dt_s
-                sample = last_good if meas is None else meas.sample(len(ks) - 1, last_good)
-                top, bottom = driver(last_good[0], StateSample(sample, positions))
+                t_pub = last_good[0]
+                if meas is None:
+                    state = StateSample(last_good, positions)
+                else:
+                    state = _MeasuredSample(meas, len(ks) - 1, last_good, t_pub)
+                top, bottom = driver(t_pub, state)
                 top, bottom = float(top), float(bottom)
                 top_guard.submit(top, t_s)
                 bottom_guard.submit(bottom, t_s)
@@ -327,48 +352,45 @@ class InProcessDevice:
 
 class _Measurement:
     """The instrument's sensors in the lean loop (``Device.read``'s measurement, bit for bit): the
-    driver's sample at publish instant i is a view of the true sample of instant i - delay (rows of
-    this run, else the previous run's) plus noise row i of the device's ``Sensors``, the stroke
-    quantised; the measured rows of the run are made at the end from the published true rows."""
+    driver's sample at publish instant i (``_MeasuredSample``) is a view of the true sample of
+    instant i - delay (rows of this run, else the previous run's) plus noise row i of the device's
+    ``Sensors``, the stroke quantised; the measured rows of the run are made at the end from the
+    published true rows.
 
-    def __init__(self, dev: "InProcessDevice") -> None:
+    The noise rows of all ``n`` publish instants of the run are drawn at its start, in one call
+    (``Sensors.noise_rows``: the rows ``n`` single draws would give, in the same order); a run
+    that raises gives back the rows of the instants it did not reach (``abandon``), so the stream
+    is where per-sample draws would have left it."""
+
+    def __init__(self, dev: "InProcessDevice", n: int) -> None:
         self.dev, device = dev, dev.device
         self.sensors = device.sensors
         self.delay = device.delay_steps // dev.publish_every
         inst = device.instrument
-        pos = dev._positions
+        pos = self.positions = dev._positions
         sigma = {"stroke": inst.stroke_noise_m, "current": inst.current_noise_a, "voltage": inst.voltage_noise_v}
         self.noisy = [(j, label, sigma[group]) for j, (group, label) in enumerate(SENSED) if sigma[group] > 0]
         self.add = {pos[label]: (j, s) for j, label, s in self.noisy}  # z position -> (noise column, sigma)
         self.stroke_z, self.resolution = pos["stroke_m"], inst.stroke_resolution_m
-        self.noise: list[np.ndarray] = []  # noise row i of publish instant i of this run
+        self.n = n
+        self.taken = 0  # noise rows given out in driver samples (what per-sample draws would have drawn)
+        self._stream = self.sensors.noise_state() if self.noisy else None
+        self.noise = self.sensors.noise_rows(n) if self.noisy else None  # row i: publish instant i of this run
         self.pub: list = list(getattr(dev, "_fast_carry", ()))  # true samples (z layout), oldest first
         self.first = len(self.pub)
 
-    def published(self, sample) -> None:
-        self.pub.append(sample)
-
-    def _noise_row(self, i: int) -> np.ndarray:
-        noise = self.noise
-        while len(noise) <= i:
-            noise.append(self.sensors.next_noise())
-        return noise[i]
-
-    def sample(self, i: int, current) -> "_MeasuredView":
-        """The measured sample of publish instant ``i`` of this run (``current``: its true sample)."""
-        if self.delay:
-            j = self.first + i - self.delay
-            src = self.pub[j] if j >= 0 else self.pub[0]
-        else:
-            src = current
-        return _MeasuredView(src, current[0], self._noise_row(i) if self.noisy else None, self)
+    def abandon(self) -> None:
+        """The run stopped early: the noise stream back to ``taken`` rows drawn."""
+        if self._stream is not None:
+            self.sensors.set_noise_state(self._stream)
+            self.sensors.noise_rows(self.taken)
 
     def finish(self, truth: np.ndarray) -> np.ndarray:
         """The measured rows (STATE_FIELDS order) of the run's published true rows."""
         dev, n = self.dev, len(truth)
-        if n and self.noisy:
-            self._noise_row(n - 1)
-            noise = np.array(self.noise[:n])
+        if n != self.n:
+            raise RuntimeError(f"{n} publish instants, {self.n} noise rows drawn")  # _publish_count is wrong
+        noise = self.noise
         carry = getattr(dev, "_fast_carry_rows", None)
         if carry is None:
             carry = np.repeat(truth[:1], self.delay, axis=0)
@@ -392,25 +414,42 @@ class _Measurement:
         return out
 
 
-class _MeasuredView:
-    """A measured sample in the ``[t, u_top, u_bottom, 0, *outputs]`` layout, read when asked for."""
+class _MeasuredSample(StateSample):
+    """The driver's measured sample of publish instant ``i`` (a ``StateSample``, read when asked
+    for): the true sample ``delay`` instants earlier (``current``: this instant's), stamped
+    ``t_s``, plus noise row ``i``, the stroke quantised. One object per handshake, as the ideal
+    loop's ``StateSample``."""
 
-    __slots__ = ("_src", "_t", "_n", "_m")
+    __slots__ = ("_cur", "_t", "_i", "_m")
 
-    def __init__(self, src, t_s: float, noise, meas: _Measurement) -> None:
-        self._src, self._t, self._n, self._m = src, t_s, noise, meas
+    def __init__(self, meas: _Measurement, i: int, current, t_s: float) -> None:
+        # what a handshake pays is this (the delay line and the noise are looked up when a value is read)
+        self._m, self._i, self._cur, self._t = meas, i, current, t_s
+        meas.taken = i + 1
 
-    def __getitem__(self, j):
+    def __getitem__(self, label: str) -> float:
+        m = self._m
+        j = m.positions[label]
         if j == 0:
             return self._t
-        v = self._src[j]
-        m = self._m
-        if self._n is not None and j in m.add:
-            col, sigma = m.add[j]
-            v += sigma * float(self._n[col])
+        delay = m.delay
+        if delay:
+            k = m.first + self._i - delay
+            v = (m.pub[k] if k >= 0 else m.pub[0])[j]
+        else:
+            v = self._cur[j]
+        add = m.add.get(j)
+        if add is not None:
+            v += add[1] * m.noise.item(self._i, add[0])
         if j == m.stroke_z and m.resolution > 0:
             v = math.floor(v / m.resolution + 0.5) * m.resolution
         return v
+
+    def __iter__(self):
+        return iter(self._m.positions)
+
+    def __len__(self) -> int:
+        return len(self._m.positions)
 
 
 class _BagOut:

@@ -102,6 +102,11 @@ class Instrument:
         return bool(self.stroke_noise_m or self.current_noise_a or self.voltage_noise_v)
 
     @property
+    def alters_samples(self) -> bool:
+        """Noise, quantisation or a delay: a measured sample differs from the true one."""
+        return self.has_noise or bool(self.stroke_resolution_m or self.sensor_delay_s)
+
+    @property
     def ideal(self) -> bool:
         """No amplifier limit, no noise, no quantisation, no delay (the seed then changes nothing)."""
         return dataclasses.replace(self, seed=0) == Instrument()
@@ -151,11 +156,16 @@ class Amplifier:
     """Both channels' HV amplifier (the module docstring's three steps), one output per control step.
 
     ``output(ch, u, v_membrane)``: the output held over the next step for the command ``u`` [V]
-    (``v_membrane``: Q/C at the step start [V], used by the current limit only); ``v`` the outputs."""
+    (``v_membrane``: Q/C at the step start [V], used by the current limit only); ``v`` the outputs.
+    ``outputs(u0, u1)``: both channels at once without the current limit (the device's per-step
+    supply hook); ``shown`` the outputs it gave last (a list, updated in place; a reset of ``v``
+    leaves it: it is what the last step was held at). ``safe``: anything with a ``safe_state``
+    flag (the device's ``Simulator``); while it is set ``outputs`` gives and holds 0 V."""
 
-    __slots__ = ("a", "max_step_v", "max_drop_v", "needs_membrane", "v")
+    __slots__ = ("a", "max_step_v", "max_drop_v", "needs_membrane", "v", "shown", "safe")
 
-    def __init__(self, instrument: Instrument, dt_s: float, series_resistance_ohm: float | None) -> None:
+    def __init__(self, instrument: Instrument, dt_s: float, series_resistance_ohm: float | None,
+                 safe=None) -> None:
         f = instrument.amplifier_bandwidth_hz
         self.a = math.exp(-2.0 * math.pi * f * dt_s) if f > 0 else 0.0
         slew = instrument.amplifier_slew_v_per_s
@@ -167,6 +177,8 @@ class Amplifier:
         self.max_drop_v = limit * series_resistance_ohm if limit > 0 else math.inf
         self.needs_membrane = limit > 0
         self.v = [0.0, 0.0]
+        self.shown = [0.0, 0.0]
+        self.safe = safe
 
     def output(self, ch: int, u: float, v_membrane: float = 0.0) -> float:
         prev = self.v[ch]
@@ -186,10 +198,17 @@ class Amplifier:
         self.v[ch] = v
         return v
 
-    def outputs(self, u0: float, u1: float) -> tuple[float, float]:
+    def outputs(self, u0: float, u1: float, t_s: float = 0.0) -> tuple[float, float]:
         """Both channels' ``output`` without the current limit (slew and bandwidth only: the same
-        arithmetic, one call)."""
-        v, a, step = self.v, self.a, self.max_step_v
+        arithmetic, one call; 0 V while ``safe`` is in its safe state). ``t_s`` is not used (the
+        signature of the stepper's supply hook, ``DeviceStepper.supply``, so that the device hands
+        this method to the stepper as it is: one Python call per step)."""
+        v, shown = self.v, self.shown
+        safe = self.safe
+        if safe is not None and safe.safe_state:
+            v[0] = v[1] = shown[0] = shown[1] = 0.0
+            return 0.0, 0.0
+        a, step = self.a, self.max_step_v
         p0, p1 = v
         w0 = a * p0 + (1.0 - a) * u0 if a else u0
         w1 = a * p1 + (1.0 - a) * u1 if a else u1
@@ -205,7 +224,8 @@ class Amplifier:
             w0 = 0.0
         if w1 < 0.0:
             w1 = 0.0
-        v[0], v[1] = w0, w1
+        v[0] = shown[0] = w0
+        v[1] = shown[1] = w1
         return w0, w1
 
     def hold(self, ch: int, v: float) -> None:
@@ -233,7 +253,8 @@ class Sensors:
         self._stuck: dict[int, float] = {}
 
     def noise_rows(self, n: int) -> np.ndarray:
-        """The next ``n`` rows of standard normal draws (7 per published sample)."""
+        """The next ``n`` rows of standard normal draws (7 per published sample): the rows ``n``
+        calls of ``next_noise`` would give, in one array (the same blocks, copied out)."""
         out = np.empty((n, len(SENSED)))
         filled = 0
         while filled < n:
@@ -245,6 +266,14 @@ class Sensors:
             self._next += take
             filled += take
         return out
+
+    def noise_state(self) -> tuple:
+        """Where the noise stream is (for ``set_noise_state``: rows taken ahead and not used given back)."""
+        return self._rng.bit_generator.state, self._block, self._next
+
+    def set_noise_state(self, state: tuple) -> None:
+        """Back to a ``noise_state``: the next row drawn is the one that was next then."""
+        self._rng.bit_generator.state, self._block, self._next = state
 
     def next_noise(self) -> np.ndarray:
         """The next row of standard normal draws (a view into the current block)."""
