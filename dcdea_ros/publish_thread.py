@@ -24,8 +24,15 @@ delivery falls behind, the oldest instant waiting is dropped and counted (``drop
 stepping thread.
 
 sim_node uses it only with ``DCDEA_PUBLISH_THREAD=1`` (free-running): with it on,
-tests/ros/test_bad_input.py missed output rows in some runs (a value held 0.3 s never seen), a
-cause not found yet; off, the outputs go out from the stepping thread as before.
+tests/ros/test_bad_input.py missed output rows in some runs. The cause is the GIL-releasing path
+(measured under load, three busy loops beside the test on the 2 cores): with that path never
+taken, 10 of 10 runs passed; with it forced from the start, 2 of 7 failed (one reader's last rows
+were those of t = 0.012-0.062 s, received after rows of later seconds); with the switch as
+below, 1 of 10 failed (after the switch the test's reader got no row for 35 s of simulated time
+while the sender published 44 706 instants, 0 dropped, 0 errors). Why a publish made through
+``rcl_publish_serialized_message`` without the GIL loses or reorders a live reader's samples
+while the same call with the GIL held does not is not found (the other threads' rcl calls then
+run concurrently with it). Off, the outputs go out from the stepping thread as before.
 
 The ctypes call uses rclpy internals (``Publisher.handle.pointer``, the ``rcl_publisher_t``
 address, and librcl's C API, tested with rclpy 9.1.2 of ROS 2 Kilted); this module is the one

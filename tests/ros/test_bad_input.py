@@ -58,7 +58,9 @@ def test_bad_input_rules(launch, graph):
     graph.spin_until(lambda: diag_count("top", "rejected_non_finite") == 3, 30, "3 rejections in diagnostics")
     t_mark = log.t()
     graph.spin_for_sim_time(log, t_mark + 0.05)
-    assert all(r["top_supply_voltage_v"] == 2000.0 for r in log.rows if r["t_s"] > t_mark - 0.05)
+    off = [(r["t_s"], r["top_supply_voltage_v"]) for r in log.rows
+           if r["t_s"] > t_mark - 0.05 and r["top_supply_voltage_v"] != 2000.0]
+    assert not off, f"t_mark {t_mark}: {off[:10]} ({len(off)} rows)"
 
     # clamping, with the live limit rclpy enforces
     graph.publish(top, -100.0)
@@ -99,7 +101,12 @@ def test_bad_input_rules(launch, graph):
             i += 1
         time.sleep(0.001)
     graph.publish(bottom, 1234.0)
-    graph.spin_until(lambda: log.last("bottom_supply_voltage_v") == 1234.0, 30, "the last flood value applied")
+    try:
+        graph.spin_until(lambda: log.last("bottom_supply_voltage_v") == 1234.0, 30, "the last flood value applied")
+    except AssertionError as exc:
+        tail = [(r["t_s"], r["bottom_supply_voltage_v"]) for r in log.rows[-5:]]
+        raise AssertionError(f"{exc}: {len(log.rows)} rows, the last {tail}; {diag_status(diag, ': simulator')}; "
+                             f"{diag_status(diag, ': bottom command')}") from None
     graph.spin_until(lambda: (diag_count("bottom", "floods") or 0) >= 1, 30,
                      f"the flood in diagnostics ({i} sent; {diag_status(diag, ': bottom command')})")
     assert i > 9000, f"the flood only reached {i} messages"
