@@ -137,7 +137,7 @@ def run(args) -> dict[str, Any]:
                     "-p", "diagnostics_rate_hz:=1.0", "-p", f"scene:={args.scene}"]
         for p in args.sim_param:
             sim_args += ["-p", p]
-        sim_env = dict(extra_env, **({"DCDEA_PUBLISH_THREAD": "1"} if args.publish_thread == "on" else {}),
+        sim_env = dict(extra_env, DCDEA_PUBLISH_THREAD="1" if args.publish_thread == "on" else "0",
                        **dict(kv.split("=", 1) for kv in args.sim_env))
         sim = RosProcess.python_module("dcdea_ros.sim_node", d, *sim_args, env=sim_env)
         victim = None
@@ -257,7 +257,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="our Fast DDS profile (on, when Fast DDS is on its defaults) or Fast DDS's defaults")
     ap.add_argument("--sim-param", action="append", default=[], metavar="NAME:=VALUE")
     ap.add_argument("--publish-thread", choices=("on", "off"), default="on",
-                    help="sim_node publishes from a sending thread (DCDEA_PUBLISH_THREAD=1) or its stepping thread")
+                    help="sim_node publishes from a sending thread (the default) or its stepping thread "
+                         "(DCDEA_PUBLISH_THREAD=0)")
     ap.add_argument("--sim-env", action="append", default=[], metavar="NAME=VALUE",
                     help="an environment variable of sim_node only (repeatable)")
     ap.add_argument("--min-steps-fraction", type=float, default=0.99)

@@ -69,11 +69,12 @@ below (type, unit, default, range) without starting ROS.
   and timeouts, stamp epoch). The simulator entry is WARN when a free-running loop does not keep
   its schedule (under 99 % of its steps, or over 5 % of them a period late, in a report's window;
   docs/REALTIME.md). `dcdea/reset_statistics` zeroes the timing statistics (e.g. after start-up).
-* **Publishing.** The stepping thread publishes. With `DCDEA_PUBLISH_THREAD=1` in its environment
-  a free-running node publishes its outputs and `/clock` from a sending thread of its own
-  (`dcdea_publish`): a slow or killed reader then never holds up the stepping; when delivery falls
-  behind, the oldest publish instant waiting is dropped and counted (`publish_instants_dropped`).
-  Opt-in for now (docs/REALTIME.md, "A dead reader").
+* **Publishing.** A free-running node publishes its outputs and `/clock` from a sending thread of
+  its own (`dcdea_publish`): a slow or killed reader then never holds up the stepping; when
+  delivery falls behind, the oldest publish instant waiting is dropped and counted
+  (`publish_instants_dropped`). `DCDEA_PUBLISH_THREAD=0` in its environment publishes from the
+  stepping thread instead; in lockstep the stepping thread always publishes (docs/REALTIME.md,
+  "A dead reader").
 * **Real-time priority.** `realtime_priority` > 0 runs the stepping thread under SCHED_FIFO
   (needs CAP_SYS_NICE); the executor thread stays at normal priority.
 * **Shutdown.** SIGINT or SIGTERM, any number of them at any moment (start-up, stepping,

@@ -23,16 +23,18 @@ paid with the GIL held per episode. The queue is bounded (``max_pending`` instan
 delivery falls behind, the oldest instant waiting is dropped and counted (``dropped``), never the
 stepping thread.
 
-sim_node uses it only with ``DCDEA_PUBLISH_THREAD=1`` (free-running): with it on,
-tests/ros/test_bad_input.py missed output rows in some runs. The cause is the GIL-releasing path
-(measured under load, three busy loops beside the test on the 2 cores): with that path never
-taken, 10 of 10 runs passed; with it forced from the start, 2 of 7 failed (one reader's last rows
-were those of t = 0.012-0.062 s, received after rows of later seconds); with the switch as
-below, 1 of 10 failed (after the switch the test's reader got no row for 35 s of simulated time
-while the sender published 44 706 instants, 0 dropped, 0 errors). Why a publish made through
-``rcl_publish_serialized_message`` without the GIL loses or reorders a live reader's samples
-while the same call with the GIL held does not is not found (the other threads' rcl calls then
-run concurrently with it). Off, the outputs go out from the stepping thread as before.
+sim_node uses it free-running by default (``DCDEA_PUBLISH_THREAD=0`` publishes from the
+stepping thread instead) and publishes only through rclpy's ``publish``: the switch to the
+GIL-releasing path below is off unless ``DCDEA_PUBLISH_GIL_FREE=1``. That path is what made
+tests/ros/test_bad_input.py miss output rows (measured under load, three busy loops beside the
+test on the 2 cores): with it never taken, 10 of 10 runs passed; forced from the start, 2 of 7
+failed (one reader's last rows were those of t = 0.012-0.062 s, received after rows of later
+seconds); with the switch, 1 of 10 failed (after the switch the test's reader got no row for 35 s
+of simulated time while the sender published 44 706 instants, 0 dropped, 0 errors). Why a publish
+made through ``rcl_publish_serialized_message`` without the GIL loses or reorders a live reader's
+samples while the same call with the GIL held does not is not found (the node's other rcl calls
+then run concurrently with it). Without it, a dead reader still costs the stepping thread nothing
+it cannot catch up (bench_dead_reader, docs/REALTIME.md): the sending thread is slow, not the steps.
 
 The ctypes call uses rclpy internals (``Publisher.handle.pointer``, the ``rcl_publisher_t``
 address, and librcl's C API, tested with rclpy 9.1.2 of ROS 2 Kilted); this module is the one
@@ -50,7 +52,7 @@ from typing import Any, Callable, Sequence
 
 __all__ = ["OutputSender", "publish_raw_releasing_gil", "MAX_PENDING", "DIAG_MAX_PENDING", "QUEUE_S",
            "sender_queue_instants", "SLOW_PUBLISH_S", "SLOW_COUNT", "SLOW_WINDOW_S", "SLOW_GRACE_S", "SLOW_HOLD_S",
-           "ENV_VAR", "publish_thread_enabled"]
+           "ENV_VAR", "GIL_FREE_ENV_VAR", "publish_thread_enabled", "gil_free_enabled"]
 
 #: A publish slower than this is slow [s] (healthy: ~10 us); SLOW_COUNT of one publisher within
 #: SLOW_WINDOW_S switch the sending thread to the GIL-releasing path (a VM stall delays one publish,
@@ -115,15 +117,25 @@ def publish_raw_releasing_gil(publisher, data: bytes) -> None:
         raise RuntimeError(f"rcl_publish_serialized_message on {publisher.topic_name}: rcl error {ret}")
 
 
-#: The environment variable that turns the sending thread on in sim_node (``1``); off by default.
+#: The environment variable that turns sim_node's sending thread off (``0``); on by default (free-running).
 ENV_VAR = "DCDEA_PUBLISH_THREAD"
+#: The environment variable that lets the sending thread switch to the GIL-releasing path (``1``); off by
+#: default (the module docstring says why).
+GIL_FREE_ENV_VAR = "DCDEA_PUBLISH_GIL_FREE"
 
 
 def publish_thread_enabled(environ=None) -> bool:
-    """Whether sim_node publishes from a sending thread (``DCDEA_PUBLISH_THREAD=1``)."""
+    """Whether sim_node publishes from a sending thread (free-running): yes unless ``DCDEA_PUBLISH_THREAD=0``."""
     import os
 
-    return (os.environ if environ is None else environ).get(ENV_VAR, "").strip() == "1"
+    return (os.environ if environ is None else environ).get(ENV_VAR, "").strip() != "0"
+
+
+def gil_free_enabled(environ=None) -> bool:
+    """Whether sim_node's sending thread may switch to the GIL-releasing path (``DCDEA_PUBLISH_GIL_FREE=1``)."""
+    import os
+
+    return (os.environ if environ is None else environ).get(GIL_FREE_ENV_VAR, "").strip() == "1"
 
 
 def _rclpy_publish(publisher, data: bytes) -> None:
@@ -131,12 +143,14 @@ def _rclpy_publish(publisher, data: bytes) -> None:
 
 
 class OutputSender:
-    """A thread that publishes what ``submit`` hands it, in order; bounded, never blocking the caller."""
+    """A thread that publishes what ``submit`` hands it, in order; bounded, never blocking the caller.
+    ``gil_free``: whether repeated slow publishes switch it to ``publish_releasing_gil`` (else they are
+    only counted)."""
 
     def __init__(self, max_pending: int = MAX_PENDING, name: str = "dcdea_publish", on_error=None,
                  publish: Callable[[Any, bytes], None] | None = None,
                  publish_releasing_gil: Callable[[Any, bytes], None] | None = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, gil_free: bool = True) -> None:
         if max_pending < 1:
             raise ValueError(f"max_pending: {max_pending!r} must be >= 1")
         self.max_pending = int(max_pending)
@@ -144,6 +158,7 @@ class OutputSender:
         self._publish_gil_free = publish_releasing_gil if publish_releasing_gil is not None \
             else publish_raw_releasing_gil
         self._clock = clock
+        self._gil_free = bool(gil_free)
         self._gil_free_until = -math.inf
         self.slow_publishes = 0  # publishes that took longer than SLOW_PUBLISH_S (GIL held)
         self._slow_times: dict[int, collections.deque] = {}  # per publisher (id): its last slow publishes
@@ -204,7 +219,7 @@ class OutputSender:
                         self.slow_publishes += 1
                         slow = self._slow_times.setdefault(id(pub), collections.deque(maxlen=SLOW_COUNT))
                         slow.append(t1)
-                        if len(slow) == SLOW_COUNT and t1 - slow[0] <= SLOW_WINDOW_S:
+                        if self._gil_free and len(slow) == SLOW_COUNT and t1 - slow[0] <= SLOW_WINDOW_S:
                             self._gil_free_until = t1 + SLOW_HOLD_S
                             self.gil_free_episodes += 1
                             slow.clear()

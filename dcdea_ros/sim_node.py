@@ -37,7 +37,7 @@ from dcdea_ros.diagnostics import COMMAND_TYPE, DiagnosticsReporter
 from dcdea_ros.fastdds import last_decision
 from dcdea_ros.lockstep import HANDSHAKE, STOPPED, LockstepGate, ZeroRepeat
 from dcdea_ros.pacing import Pacer, name_os_thread
-from dcdea_ros.publish_thread import OutputSender, publish_thread_enabled, sender_queue_instants
+from dcdea_ros.publish_thread import OutputSender, gil_free_enabled, publish_thread_enabled, sender_queue_instants
 from dcdea_ros.shutdown import run_node
 from dcdea_ros.sim_protocol import PLAYING
 from dcdea_ros.ros_params import choices_validator, declare_model_params, declare_node_params, unknown_overrides
@@ -156,11 +156,11 @@ class SimNode(Node):
         self._clock_pub = (self.create_publisher(Clock, topic("clock").name, qos_for(topic("clock")))
                            if self.cfg["publish_clock"] else None)
         self._zero_repeat = ZeroRepeat(self._matched_at_t0, self._publish_clock) if self._clock_pub else None
-        # free-running with DCDEA_PUBLISH_THREAD=1: the outputs and /clock go out from a thread of their own,
+        # free-running (unless DCDEA_PUBLISH_THREAD=0): the outputs and /clock go out from a thread of their own,
         # so that a slow or dead reader never holds up the clock-locked stepping (dcdea_ros.publish_thread;
-        # off by default: tests/ros/test_bad_input.py then misses output rows in some runs, cause not found yet)
+        # through rclpy's publish only unless DCDEA_PUBLISH_GIL_FREE=1: that path lost live readers' rows)
         self._sender = OutputSender(sender_queue_instants(self.cfg["control_rate_hz"]),
-                                    on_error=self._on_publish_error) \
+                                    on_error=self._on_publish_error, gil_free=gil_free_enabled()) \
             if publish_thread_enabled() and not self.cfg["lockstep"] else None
         # the diagnostics (1 Hz by default) stay on the stepping thread: through a sending thread of their
         # own, tests/ros/test_bad_input.py lost track of the reports (cause not found yet; see the report)

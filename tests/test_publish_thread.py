@@ -152,3 +152,35 @@ def test_repeated_slow_publishes_of_one_writer_switch_to_the_gil_releasing_path(
     sender.close(5.0)
     assert sender.gil_free_episodes == 1
     assert via[-3:] == [("rclpy", b"slow"), ("ctypes", b"ok"), ("ctypes", b"ok")]
+
+
+def test_without_gil_free_slow_publishes_are_counted_and_stay_on_rclpy():
+    """sim_node's sender (``gil_free=False`` unless DCDEA_PUBLISH_GIL_FREE=1): the same slow pattern
+    that switches the sender above is only counted; every publish goes through rclpy's publish."""
+    from dcdea_ros import publish_thread as pt
+
+    clock = [0.0]
+    via: list[str] = []
+
+    def publish(pub, data):
+        via.append("rclpy")
+        clock[0] += 0.01 if data == b"slow" else 1e-5
+
+    sender = OutputSender(publish=publish, publish_releasing_gil=lambda pub, data: via.append("ctypes"),
+                          clock=lambda: clock[0], gil_free=False)
+    sender.submit([("a", b"ok")])
+    clock[0] += pt.SLOW_GRACE_S + 1
+    for _ in range(2 * pt.SLOW_COUNT):
+        sender.submit([("a", b"slow")])
+    sender.submit([("a", b"ok")])
+    sender.close(5.0)
+    assert sender.slow_publishes == 2 * pt.SLOW_COUNT and sender.gil_free_episodes == 0
+    assert set(via) == {"rclpy"} and len(via) == 2 * pt.SLOW_COUNT + 2
+
+
+def test_the_environment_switches():
+    from dcdea_ros.publish_thread import gil_free_enabled, publish_thread_enabled
+
+    assert publish_thread_enabled({}) and publish_thread_enabled({"DCDEA_PUBLISH_THREAD": "1"})
+    assert not publish_thread_enabled({"DCDEA_PUBLISH_THREAD": "0"})
+    assert not gil_free_enabled({}) and gil_free_enabled({"DCDEA_PUBLISH_GIL_FREE": "1"})

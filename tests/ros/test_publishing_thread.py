@@ -44,13 +44,23 @@ def test_free_running_outputs_go_out_from_their_own_thread(launch, graph, monkey
 
 
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc")
-def test_by_default_and_in_lockstep_the_stepping_thread_publishes(launch, graph, monkeypatch):
+def test_by_default_free_running_has_a_sending_thread_lockstep_and_the_opt_out_do_not(launch, graph, monkeypatch):
     monkeypatch.delenv("DCDEA_PUBLISH_THREAD", raising=False)
-    free = launch("dcdea_ros.sim_node", "-p", "scene:=bare", name="free")
+    monkeypatch.delenv("DCDEA_PUBLISH_GIL_FREE", raising=False)
+    free = launch("dcdea_ros.sim_node", "-p", "scene:=bare", "-p", "diagnostics_rate_hz:=5.0", name="free")
     log = graph.state_log()
+    diag = graph.diagnostics()
     graph.wait_for_device(log)
-    assert "dcdea_publish" not in _threads(free.proc.pid)
+    assert "dcdea_publish" in _threads(free.proc.pid)
+    graph.spin_until(lambda: diag_status(diag, ": simulator"), 60, "diagnostics")
+    assert diag_status(diag, ": simulator")[2].get("publish_gil_free_episodes") == "0"
     assert free.stop(signal.SIGINT) == 0, free.output()
+    monkeypatch.setenv("DCDEA_PUBLISH_THREAD", "0")
+    off = launch("dcdea_ros.sim_node", "-p", "scene:=bare", name="off")
+    log1 = graph.state_log()
+    graph.wait_for_device(log1)
+    assert "dcdea_publish" not in _threads(off.proc.pid)
+    assert off.stop(signal.SIGINT) == 0, off.output()
     monkeypatch.setenv("DCDEA_PUBLISH_THREAD", "1")
     sim = launch("dcdea_ros.sim_node", "-p", "scene:=bare", "-p", "lockstep:=true",
                  "-p", "lockstep_wait_for_controller:=false", "-p", "lockstep_timeout_s:=0.01")
