@@ -38,7 +38,17 @@ def _err(msg: str) -> int:
     return 2
 
 
+def _bag_writer(name: str):
+    """``dcdea_ros.bag_io.<name>``, or the exit code of the error line when the bag helpers cannot be imported."""
+    try:
+        from dcdea_ros import bag_io
+    except ImportError as exc:
+        return _err(f"--bag needs the bag helpers (dcdea_ros.bag_io and rosbags): {exc}")
+    return getattr(bag_io, name)
+
+
 # ------------------------------------------------------------------------------------ study
+
 
 def _cmd_study(args) -> int:
     from sim_core import studies
@@ -203,12 +213,9 @@ def _cmd_simulate(args) -> int:
             check_new_dir("--bag", args.bag)
     except OutputError as exc:
         return _err(str(exc))
-    bag_writer = None
-    if args.bag:
-        try:
-            from dcdea_ros.bag_io import write_offline_bag as bag_writer
-        except ImportError as exc:
-            return _err(f"--bag needs the bag helpers (dcdea_ros.bag_io and rosbags): {exc}")
+    bag_writer = _bag_writer("write_offline_bag") if args.bag else None
+    if isinstance(bag_writer, int):
+        return bag_writer
     stats = _Streamed()
     bar = _bar(args, n_steps, scene.name)
 
@@ -285,12 +292,9 @@ def _simulate_instrumented(args, scene) -> int:
             check_new_dir("--bag", args.bag)
     except OutputError as exc:
         return _err(str(exc))
-    bag_writer = None
-    if args.bag:
-        try:
-            from dcdea_ros.bag_io import write_device_bag as bag_writer
-        except ImportError as exc:
-            return _err(f"--bag needs the bag helpers (dcdea_ros.bag_io and rosbags): {exc}")
+    bag_writer = _bag_writer("write_device_bag") if args.bag else None
+    if isinstance(bag_writer, int):
+        return bag_writer
     try:
         run = simulate_instrumented(scene, names, args.solver, args.dt_s, args.duration_s, args.record_every)
     except (ConfigError, OutputError) as exc:
