@@ -14,6 +14,7 @@ written with ``dcdea_ros.bag_io``'s writer.
 
 from __future__ import annotations
 
+import collections
 import math
 import time
 from pathlib import Path
@@ -376,8 +377,9 @@ class _Measurement:
         self.taken = 0  # noise rows given out in driver samples (what per-sample draws would have drawn)
         self._stream = self.sensors.noise_state() if self.noisy else None
         self.noise = self.sensors.noise_rows(n) if self.noisy else None  # row i: publish instant i of this run
-        self.pub: list = list(getattr(dev, "_fast_carry", ()))  # true samples (z layout), oldest first
-        self.first = len(self.pub)
+        # the delay line: the true samples (z layout) of the last delay + 1 handshakes, oldest first (bounded:
+        # a list of every sample of a run kept the collector busy, +30 % CPU per handshake at 20 s runs)
+        self.pub: collections.deque = collections.deque(getattr(dev, "_fast_carry", ()), maxlen=self.delay + 1)
 
     def abandon(self) -> None:
         """The run stopped early: the noise stream back to ``taken`` rows drawn."""
@@ -404,7 +406,7 @@ class _Measurement:
             col = at["stroke_m"]
             out[:, col] = np.floor(out[:, col] / self.resolution + 0.5) * self.resolution
         if self.delay:  # the next run publishes this run's last instant again: the delay line before it
-            dev._fast_carry = self.pub[-self.delay - 1:-1]
+            dev._fast_carry = list(self.pub)[:-1]
             dev._fast_carry_rows = src[-self.delay - 1:-1]
         device = dev.device
         if n:
@@ -420,11 +422,13 @@ class _MeasuredSample(StateSample):
     ``t_s``, plus noise row ``i``, the stroke quantised. One object per handshake, as the ideal
     loop's ``StateSample``."""
 
-    __slots__ = ("_cur", "_t", "_i", "_m")
+    __slots__ = ("_src", "_t", "_i", "_m")
 
     def __init__(self, meas: _Measurement, i: int, current, t_s: float) -> None:
-        # what a handshake pays is this (the delay line and the noise are looked up when a value is read)
-        self._m, self._i, self._cur, self._t = meas, i, current, t_s
+        # what a handshake pays is this (the noise is looked up when a value is read). The delay line's
+        # oldest sample is the one ``delay`` handshakes before this (or the first, early in a first run)
+        self._m, self._i, self._t = meas, i, t_s
+        self._src = meas.pub[0] if meas.delay else current
         meas.taken = i + 1
 
     def __getitem__(self, label: str) -> float:
@@ -432,12 +436,7 @@ class _MeasuredSample(StateSample):
         j = m.positions[label]
         if j == 0:
             return self._t
-        delay = m.delay
-        if delay:
-            k = m.first + self._i - delay
-            v = (m.pub[k] if k >= 0 else m.pub[0])[j]
-        else:
-            v = self._cur[j]
+        v = self._src[j]
         add = m.add.get(j)
         if add is not None:
             v += add[1] * m.noise.item(self._i, add[0])
