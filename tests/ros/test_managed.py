@@ -21,12 +21,23 @@ class Lifecycle:
         self.get = graph.node.create_client(GetState, f"{node}/get_state")
         graph.spin_until(lambda: self.change.service_is_ready() and self.get.service_is_ready(), 60,
                          "the lifecycle services")
+        # service_is_ready says the request reaches the node; the node's answer can still be lost while
+        # its response writer has not matched our reader yet (a fresh-clone CI run waited 30 s for the
+        # first get_state). A get_state (no side effect) again every 5 s until one is answered
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                self.state(timeout_s=5.0)
+                break
+            except AssertionError:
+                if time.monotonic() > deadline:
+                    raise
 
-    def state(self) -> str:
+    def state(self, timeout_s: float = 30.0) -> str:
         from lifecycle_msgs.srv import GetState
 
         fut = self.get.call_async(GetState.Request())
-        self.graph.spin_until(fut.done, 30, "get_state")
+        self.graph.spin_until(fut.done, timeout_s, "get_state")
         return fut.result().current_state.label
 
     def set(self, transition_id: int) -> bool:
