@@ -617,11 +617,16 @@ class VirtualDevice:
             if truth is not None:  # the true row of the last instant follows its state
                 truth.wait_for(max((k for k in seen if k <= end_ns), default=0), 10.0)
                 truth.close()
+            if self._driver is None:
+                # the controller first: the simulator then holds at its next handshake (for
+                # lockstep_timeout_s), so the recorder below catches up on a finite history. Stopped
+                # after it, the controller kept the lockstep chain going while the recorder caught up:
+                # 30 s more of simulated time, and a recorder that lagged 1000 samples of a topic
+                # behind lost the oldest (a fresh-clone CI run: 57 dcdea/state samples at t = 21 s)
+                self._procs[-1].stop(signal.SIGINT)
             if rec is not None:  # the niced recorder may lag: the samples it has not taken yet die with the writers
                 _wait_until_idle(rec)
             sim.stop(signal.SIGINT)
-            if self._driver is None:
-                self._procs[-1].stop(signal.SIGINT)
         if rec is None:
             run = self._unrecorded(duration_s, seen, labels)
         else:

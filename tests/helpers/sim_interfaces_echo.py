@@ -7,7 +7,7 @@ import sys
 
 import rclpy
 from rclpy.action import ActionServer
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from simulation_interfaces.action import SimulateSteps
@@ -47,7 +47,7 @@ def main() -> int:
     executor.add_node(node)
     try:
         executor.spin()
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):  # SIGINT in spin: rclpy's handler shuts the context
         pass
     finally:
         node.destroy_node()
