@@ -30,6 +30,7 @@ not an event); the Rosenbrock ones are A-stable (``ros3p``) or L-stable (``rodas
 from __future__ import annotations
 
 import math
+import dataclasses as _dc
 from dataclasses import dataclass
 
 import numba as nb
@@ -40,16 +41,24 @@ from .integrators import _workspace, pivot_rows, tableau_arrays
 from .layout import MODEL_JIT, MethodKind
 from .waveforms import KIND_CONSTANT, KIND_SINE_HALF, KIND_SINE_OFFSET, KIND_SQUARE, wave_value
 
-__all__ = ["AdaptiveMethod", "ADAPTIVE_METHODS", "adaptive_arrays", "integrate", "held_inputs", "H_MIN_REL",
-           "STATS_NAMES", "N_STATS"]
+__all__ = ["AdaptiveMethod", "ADAPTIVE_METHODS", "adaptive_arrays", "integrate", "integrate_switching",
+           "held_inputs", "H_MIN_REL", "STATS_NAMES", "N_STATS"]
 
 SAMPLE_STRIDE = 4  # batch: in the sampled cycle a step spans at most this many grid intervals
 H_MIN_REL = 1e-12  # step-size floor relative to max(|t|, segment length); below it: step_size_collapse
 
 # ``integrate``'s stats[N_STATS] (``runs.Run.stats`` takes its keys from these names)
-STATS_NAMES = ("accepted", "rejected", "nfev", "njev", "h_min", "h_max")
+STATS_NAMES = ("accepted", "rejected", "nfev", "njev", "h_min", "h_max", "explicit")
 N_STATS = len(STATS_NAMES)
-ST_ACCEPTED, ST_REJECTED, ST_NFEV, ST_NJEV, ST_H_MIN, ST_H_MAX = range(N_STATS)
+ST_ACCEPTED, ST_REJECTED, ST_NFEV, ST_NJEV, ST_H_MIN, ST_H_MAX, ST_EXPLICIT = range(N_STATS)
+
+# A switching method (``AdaptiveMethod.partner``, issue 19; as LSODA switches Adams/BDF): the explicit
+# partner takes an attempt when h times the Jacobian's spectral radius rho is at most SW_GO (from a
+# Rosenbrock stretch) and keeps it while h rho <= SW_CAP (its step is capped there, inside DP5's real-axis
+# limit of 3.3); rho is refreshed every SW_RHO_EVERY accepted explicit steps and at every segment start.
+SW_GO = 1.0
+SW_CAP = 1.5
+SW_RHO_EVERY = 4
 
 
 @dataclass(frozen=True)
@@ -69,6 +78,8 @@ class AdaptiveMethod:
     fsal: bool = False  # explicit: the last stage is f(x+)
     l_stable: bool = False
     description: str = ""
+    partner: str = ""  # a switching method: the explicit pair it hands non-stiff stretches to (SW_GO)
+    partner_tol: float = 1.0  # the partner's tolerances are these times the run's
 
 
 _S3 = math.sqrt(3.0)
@@ -139,6 +150,12 @@ ADAPTIVE_METHODS = {
         l_stable=True, description="RODAS4 of Hairer & Wanner (1996), 4(3), stiffly accurate, L-stable",
     ),
 }
+# rodas4 where the step is stiffness-bound, dp54 where h rho(J) is inside DP5's region (SW_GO, SW_CAP);
+# dp54 at 3x the tolerances: at one rtol its stroke error is ~ 5x below rodas4's (issue 19, SOLVERS.md)
+ADAPTIVE_METHODS["rodas4dp54"] = _dc.replace(
+    ADAPTIVE_METHODS["rodas4"], name="rodas4dp54", partner="dp54", partner_tol=3.0,
+    description=f"rodas4 switching to dp54 where h rho(J) <= {SW_GO:g} (back when h rho > {SW_CAP:g}); "
+                "L-stable where stiff")
 
 
 def adaptive_arrays(method: AdaptiveMethod):
@@ -365,6 +382,40 @@ def _schur_solve(J, bord, dinv, s00, s01, s10, s11, b, out):
 
 
 @_jit_inline
+def _spectral_radius(J, bord):
+    """An estimate of max |lambda(J)| for the switching test: for a bordered-diagonal J (``_find_border``)
+    the larger of the border's 2 x 2 block's eigenvalue moduli and the other states' diagonal entries
+    (their coupling through the border moves the eigenvalues little when the modes are apart, as the rod
+    mode and the RC / Maxwell ones are); else the infinity norm of J (an upper bound)."""
+    n = J.shape[0]
+    if bord[0] == 1:
+        b0 = bord[1]
+        b1 = bord[2]
+        a = J[b0, b0]
+        b = J[b0, b1]
+        c = J[b1, b0]
+        d = J[b1, b1]
+        half = 0.5 * (a + d)
+        disc = half * half - (a * d - b * c)
+        if disc >= 0.0:
+            r = math.sqrt(disc)
+            rho = max(abs(half + r), abs(half - r))
+        else:
+            rho = math.sqrt(half * half - disc)  # |lambda|^2 = det for a complex pair
+        for k in range(3, n + 1):
+            i = bord[k]
+            rho = max(rho, abs(J[i, i]))
+        return rho
+    rho = 0.0
+    for i in range(n):
+        r = 0.0
+        for j in range(n):
+            r += abs(J[i, j])
+        rho = max(rho, r)
+    return rho
+
+
+@_jit_inline
 def _invert_inplace(M, piv):
     """M <- M^-1 by Gauss-Jordan elimination with partial pivoting, in place (the row swaps are
     undone as column swaps of the inverse at the end); piv: int work [n]."""
@@ -410,6 +461,27 @@ def integrate(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, bounds, U, t_out, Y
     U[k] held; Y[j] = outputs at t_out[j] (sorted, within [bounds[0], bounds[-1]]); ev_time[k]
     = first time of event k (NaN if none); stats = (accepted, rejected, rhs calls, Jacobians,
     smallest h, largest h). Returns the number of rows written (all unless a fatal event)."""
+    return _integrate(kind, A, w, E, C, gamma, fsal, qexp, kind, A, w, E, C, gamma, fsal, qexp, 1.0, False,
+                      x0, P, F, bounds, U, t_out, Y, rtol, atol, h_first, ev_time, stats, x_final)
+
+
+@_jit
+def integrate_switching(kind, A, w, E, C, gamma, fsal, qexp, kind2, A2, w2, E2, C2, gamma2, fsal2, qexp2, tol2,
+                        x0, P, F, bounds, U, t_out, Y, rtol, atol, h_first, ev_time, stats, x_final):
+    """``integrate`` with two methods (``AdaptiveMethod.partner``): the Rosenbrock pair (kind, A, ...)
+    where the step is stiffness-bound, the explicit pair (kind2, A2, ...; its tolerances times tol2)
+    where h times the Jacobian's spectral radius is inside the explicit pair's region (SW_GO / SW_CAP).
+    stats[ST_EXPLICIT] = the accepted explicit steps."""
+    return _integrate(kind, A, w, E, C, gamma, fsal, qexp, kind2, A2, w2, E2, C2, gamma2, fsal2, qexp2, tol2, True,
+                      x0, P, F, bounds, U, t_out, Y, rtol, atol, h_first, ev_time, stats, x_final)
+
+
+@_jit
+def _integrate(kind, A, w, E, C, gamma, fsal, qexp, kind2, A2, w2, E2, C2, gamma2, fsal2, qexp2, tol2, switching,
+               x0, P, F, bounds, U, t_out, Y, rtol, atol, h_first, ev_time, stats, x_final):
+    """The loop of ``integrate`` (switching False: the second method is never used) and of
+    ``integrate_switching``. Called once per run (not inlined: the per-call cost of its many
+    arguments is paid once)."""
     n = x0.shape[0]
     s = w.shape[0]
     for k in range(ev_time.shape[0]):
@@ -417,7 +489,7 @@ def integrate(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, bounds, U, t_out, Y
     for k in range(stats.shape[0]):
         stats[k] = 0.0
     stats[ST_H_MIN] = 1e300
-    ws = _workspace(n, s)
+    ws = _workspace(n, max(s, w2.shape[0]))
     K = ws[0]
     xs = ws[1]
     xp = ws[3]
@@ -437,7 +509,7 @@ def integrate(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, bounds, U, t_out, Y
     xo = np.empty(n)
     held = np.full(1, -1.0)  # the input is held over each segment (no stage times)
     mh = np.empty(model.N_MH)  # the membranes at x (model.rhs_health): the health check and the Jacobian read them
-    alpha = np.zeros(s)
+    alpha = np.zeros(max(s, w2.shape[0]))
     f_t = np.zeros(n)
     u_st = np.empty(2)
     j_out = 0
@@ -445,6 +517,9 @@ def integrate(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, bounds, U, t_out, Y
     h = h_first
     h_seg0 = 1e300  # the accepted size of the previous segment's first step
     t_end = bounds[bounds.shape[0] - 1]
+    expl = False  # switching: the explicit pair takes the steps
+    rho = 0.0  # switching: the spectral radius of the last Jacobian (_spectral_radius)
+    n_since_j = 0  # switching, explicit: accepted steps since that Jacobian
     for seg in range(bounds.shape[0] - 1):
         t = bounds[seg]
         t1 = bounds[seg + 1]
@@ -456,30 +531,71 @@ def integrate(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, bounds, U, t_out, Y
         last_seg = seg == bounds.shape[0] - 2
         h_floor = H_MIN_REL * max(abs(t1), t1 - t, 1e-300)
         have_j = False
+        have_mh = True  # mh holds the membranes at x (else f_x is an explicit pair's last stage)
         first_step = True
         h = min(h, h_seg0)
+        n_since_j = SW_RHO_EVERY  # switching: the spectral radius again after the input's jump
         while True:
+            if switching:  # which pair takes this attempt (no stage of either straddles the decision)
+                if expl and n_since_j >= SW_RHO_EVERY:  # a fresh spectral radius along the explicit stretch
+                    if have_mh:
+                        stats[ST_NFEV] += model.jacobian_mh(x, u, P, F, f_x, mh, J, xp, fp)
+                    else:
+                        stats[ST_NFEV] += model.jacobian(x, u, P, F, f_x, J, xp, fp)
+                    _find_border(J, bord)
+                    stats[ST_NJEV] += 1
+                    rho = _spectral_radius(J, bord)
+                    n_since_j = 0
+                if expl and h * rho > SW_CAP:  # the stiffness bounds the explicit step: back to Rosenbrock
+                    expl = False
+                    have_j = False
+                    if not have_mh:
+                        model.rhs_health(x, u, P, F, f_x, mh)
+                        stats[ST_NFEV] += 1
+                        have_mh = True
+                if not expl:
+                    if not have_j:
+                        stats[ST_NFEV] += model.jacobian_mh(x, u, P, F, f_x, mh, J, xp, fp)
+                        _find_border(J, bord)
+                        stats[ST_NJEV] += 1
+                        have_j = True
+                        rho = _spectral_radius(J, bord)
+                    if h * rho <= SW_GO:
+                        expl = True
+                        n_since_j = 0
+                if expl:
+                    h = min(h, SW_CAP / max(rho, 1e-300))
             remaining = t1 - t
             land = False
             if h >= remaining * (1.0 - 1e-12):
                 h = remaining
                 land = True
-            if kind == MethodKind.ROSENBROCK_KPP and not have_j:
-                stats[ST_NFEV] += model.jacobian_mh(x, u, P, F, f_x, mh, J, xp, fp)
-                _find_border(J, bord)
-                stats[ST_NJEV] += 1
-                have_j = True
-            stats[ST_NFEV] += _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, xs, J, LU,
-                                        piv, xp, fp, held, t, alpha, alpha, f_t, u_st, bord, dinv)
-            acc = 0.0
-            for q in range(n):
-                sc = atol[q] + rtol * max(abs(x[q]), abs(x_new[q]))
-                acc += (err[q] / sc) ** 2
+            if expl:
+                stats[ST_NFEV] += _try_step(kind2, A2, w2, E2, C2, gamma2, fsal2, x, f_x, u, P, F, h, x_new, err, K,
+                                            xs, J, LU, piv, xp, fp, held, t, alpha, alpha, f_t, u_st, bord, dinv)
+                acc = 0.0
+                for q in range(n):
+                    sc = tol2 * (atol[q] + rtol * max(abs(x[q]), abs(x_new[q])))
+                    acc += (err[q] / sc) ** 2
+                q_now = qexp2
+            else:
+                if kind == MethodKind.ROSENBROCK_KPP and not have_j:
+                    stats[ST_NFEV] += model.jacobian_mh(x, u, P, F, f_x, mh, J, xp, fp)
+                    _find_border(J, bord)
+                    stats[ST_NJEV] += 1
+                    have_j = True
+                stats[ST_NFEV] += _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, xs, J,
+                                            LU, piv, xp, fp, held, t, alpha, alpha, f_t, u_st, bord, dinv)
+                acc = 0.0
+                for q in range(n):
+                    sc = atol[q] + rtol * max(abs(x[q]), abs(x_new[q]))
+                    acc += (err[q] / sc) ** 2
+                q_now = qexp
             en = math.sqrt(acc / n)
             if not (en <= 1.0):  # reject (a NaN error norm too)
                 stats[ST_REJECTED] += 1
                 if math.isfinite(en):
-                    h *= max(0.2, 0.9 * en ** (-1.0 / qexp))
+                    h *= max(0.2, 0.9 * en ** (-1.0 / q_now))
                 else:
                     h *= 0.2
                 if h < h_floor:
@@ -498,7 +614,14 @@ def integrate(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, bounds, U, t_out, Y
             t_new = t1 if land else t + h
             for k in range(flags.shape[0]):
                 flags[k] = 0
-            if fsal and kind == MethodKind.EXPLICIT_RK:  # the last stage is f(x_new) bit for bit (same terms)
+            if expl:  # FSAL: the last stage is f(x_new)
+                stats[ST_EXPLICIT] += 1
+                n_since_j += 1
+                for q in range(n):
+                    f_new[q] = K[w2.shape[0] - 1, q]
+                health.check_step(kind2, A2, w2, C2, gamma2, x, x_new, h, u, P, F, ws, J, True, hist, flags)
+                have_mh = False
+            elif fsal and kind == MethodKind.EXPLICIT_RK:  # the last stage is f(x_new) bit for bit (same terms)
                 for q in range(n):
                     f_new[q] = K[s - 1, q]
                 health.check_step(kind, A, w, C, gamma, x, x_new, h, u, P, F, ws, J, True, hist, flags)
@@ -507,6 +630,7 @@ def integrate(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, bounds, U, t_out, Y
                 model.rhs_health(x_new, u, P, F, f_new, mh)
                 stats[ST_NFEV] += 1
                 health.check_state(x_new, P, F, mh, flags)
+                have_mh = True
             for k in range(health.N_EVENTS):
                 if flags[k] and math.isnan(ev_time[k]):
                     ev_time[k] = t_new
@@ -526,7 +650,7 @@ def integrate(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, bounds, U, t_out, Y
                 f_x[q] = f_new[q]
             have_j = False
             t = t_new
-            h *= min(5.0, max(0.2, 0.9 * max(en, 1e-10) ** (-1.0 / qexp)))
+            h *= min(5.0, max(0.2, 0.9 * max(en, 1e-10) ** (-1.0 / q_now)))
             if land:
                 break
     for q in range(n):

@@ -157,9 +157,15 @@ def _simulate_adaptive(scene, solver, sample_dt, duration, drive, x0, rtol, atol
     stats = np.zeros(adaptive.N_STATS)
     x_final = np.empty(scene.n_states)
     tab = _adaptive_tableau(solver)
-    x_start = scene.x0 if x0 is None else np.asarray(x0, dtype=float)
-    n = adaptive.integrate(*tab, np.ascontiguousarray(x_start, dtype=float), scene.P, scene.F, bounds, U, t_out, Y,
-                           rtol, atol_v, min(1e-4, duration), ev, stats, x_final)
+    x_start = np.ascontiguousarray(scene.x0 if x0 is None else np.asarray(x0, dtype=float), dtype=float)
+    method = adaptive.ADAPTIVE_METHODS[solver]
+    if method.partner:  # a switching method: its explicit partner's tableau too
+        n = adaptive.integrate_switching(*tab, *_adaptive_tableau(method.partner), method.partner_tol, x_start,
+                                         scene.P, scene.F, bounds, U, t_out, Y, rtol, atol_v, min(1e-4, duration), ev,
+                                         stats, x_final)
+    else:
+        n = adaptive.integrate(*tab, x_start, scene.P, scene.F, bounds, U, t_out, Y, rtol, atol_v,
+                               min(1e-4, duration), ev, stats, x_final)
     events = [(health.EVENT_NAMES[k], float(ev[k])) for k in range(health.N_EVENTS) if not math.isnan(ev[k])]
     # one transposing copy; each output is a row of it (the per-output copies were a third of a short run's cost)
     run = Run(scene.name, solver, t_out[:n].copy(), dict(zip(model.OUT_NAMES, np.ascontiguousarray(Y[:n].T))),
@@ -268,6 +274,9 @@ def run_batch(scene: Scene, P_rows: np.ndarray, waves: list[Waveform], solver: s
     if solver in adaptive.ADAPTIVE_METHODS:
         if scene.algebraic:
             raise ValueError(f"solver: {solver!r} is adaptive; the algebraic scene {scene.name!r} has no ODE")
+        if adaptive.ADAPTIVE_METHODS[solver].partner:
+            raise ValueError(f"solver: {solver!r} switches between two methods, which the batch path does not "
+                             "(run_batch: use one of them, e.g. rodas4)")
         r = BATCH_RTOL if rtol is None else float(rtol)
         if not (math.isfinite(r) and r > 0):
             raise ValueError(f"rtol: {rtol!r} must be a positive number")

@@ -14,6 +14,8 @@ from sim_core.waveforms import constant_pair, square_pair
 T_END = 0.064
 DRIVE = constant_pair(3000.0, 0.0)
 ADAPTIVE = solvers.names("adaptive")
+# the fixed-step tests take one tableau: a switching method's own is its Rosenbrock pair's (tested there)
+SINGLE = [n for n in ADAPTIVE if not ADAPTIVE_METHODS[n].partner]
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +37,7 @@ STEPS = {"bs32": (2e-3, 1e-3, 5e-4), "dp54": (2e-3, 1e-3, 5e-4), "ros3p": (4e-3,
          "rodas3": (4e-3, 2e-3, 1e-3), "rodas4": (4e-3, 2e-3, 1e-3)}
 
 
-@pytest.mark.parametrize("name", ADAPTIVE)
+@pytest.mark.parametrize("name", SINGLE)
 def test_convergence_order(smooth, name):
     """Global order of the propagated solution (fixed steps, no error control)."""
     scene, x_ref = smooth
@@ -45,7 +47,7 @@ def test_convergence_order(smooth, name):
     assert abs(slope - ADAPTIVE_METHODS[name].order) <= 0.35, (name, slope, errs)
 
 
-@pytest.mark.parametrize("name", ADAPTIVE)
+@pytest.mark.parametrize("name", SINGLE)
 def test_error_estimate_order(smooth, name):
     """The embedded estimate of one step from the same state scales as h^(p_hat + 1)."""
     scene, _ = smooth
@@ -220,3 +222,24 @@ def test_bordered_solve_is_the_dense_solve(scene_name):
     dense = rng.standard_normal((n, n))
     adaptive._find_border(dense, bord)
     assert bord[0] == 0
+
+
+@pytest.mark.parametrize("scene_name", ["mass_dashpot", "leg_energy_recovery"])
+def test_switching_method_hands_non_stiff_stretches_to_its_partner(scene_name):
+    """rodas4dp54: some accepted steps are dp54's (stats["explicit"]), fewer Jacobians than rodas4's
+    steps, no event, and the stroke within a small factor of rodas4's error at the same rtol (square
+    drive, against LSODA at 1e-11)."""
+    scene = load_scene(scene_name)
+    T = 2.0
+    t = np.arange(0.0, T + 5e-4, 1e-3)
+    ref = runs.reference(scene, t, method="LSODA", rtol=1e-11)
+    out = {}
+    for name in ("rodas4", "rodas4dp54"):
+        run = runs.simulate(scene, name, 1e-3, duration_s=T, rtol=1e-7)
+        assert run.stable and not run.events, (name, run.events)
+        err = np.sqrt(np.mean((run["stroke_m"] - ref["stroke_m"]) ** 2)) / np.ptp(ref["stroke_m"])
+        out[name] = (err, run.stats)
+    (e4, s4), (ew, sw) = out["rodas4"], out["rodas4dp54"]
+    assert sw["explicit"] > 0 and s4["explicit"] == 0
+    assert sw["njev"] < s4["accepted"]
+    assert ew < 3 * e4 + 1e-9, (ew, e4)
