@@ -47,6 +47,22 @@ def _bag_writer(name: str):
     return getattr(bag_io, name)
 
 
+def _checked_outputs(args, csv_bytes: float, csv_hint: str, writer: str):
+    """simulate's --csv and --bag, checked before the run (a bad path costs nothing, and nothing is
+    half-written): the bag writer ``dcdea_ros.bag_io.<writer>`` (None without --bag), or the exit code
+    of the error line."""
+    from sim_core.output_paths import OutputError, check_file, check_new_dir
+
+    try:
+        if args.csv:
+            check_file("--csv", args.csv, csv_bytes, csv_hint)
+        if args.bag:
+            check_new_dir("--bag", args.bag)
+    except OutputError as exc:
+        return _err(str(exc))
+    return _bag_writer(writer) if args.bag else None
+
+
 # ------------------------------------------------------------------------------------ study
 
 
@@ -177,8 +193,7 @@ class _Streamed:
 
 
 def _cmd_simulate(args) -> int:
-    from sim_core.output_paths import (OutputError, atomic_file, check_file, check_new_dir, missing_parents,
-                                       remove_new_tree)
+    from sim_core.output_paths import atomic_file, missing_parents, remove_new_tree
     from sim_core.params import ConfigError, parse_override
     from sim_core.scene import load_scene
 
@@ -203,17 +218,12 @@ def _cmd_simulate(args) -> int:
     n_steps = int(round(args.duration_s / args.dt_s))
     rows = n_steps // args.record_every + 1
     n_cols = len(simulate_column_names(scene))
-    # every output is checked before the run: a bad path costs nothing, and nothing is half-written
-    try:
-        if args.csv:
-            need = rows * n_cols * CSV_BYTES_PER_VALUE
-            every = max(2, math.ceil(args.record_every * need / max(1.0, 0.9 * _free_bytes(args.csv))))
-            check_file("--csv", args.csv, need, f"--record-every {every} or more would fit")
-        if args.bag:
-            check_new_dir("--bag", args.bag)
-    except OutputError as exc:
-        return _err(str(exc))
-    bag_writer = _bag_writer("write_offline_bag") if args.bag else None
+    need = rows * n_cols * CSV_BYTES_PER_VALUE
+    hint = ""
+    if args.csv:
+        every = max(2, math.ceil(args.record_every * need / max(1.0, 0.9 * _free_bytes(args.csv))))
+        hint = f"--record-every {every} or more would fit"
+    bag_writer = _checked_outputs(args, need, hint, "write_offline_bag")
     if isinstance(bag_writer, int):
         return bag_writer
     stats = _Streamed()
@@ -274,8 +284,7 @@ def _simulate_instrumented(args, scene) -> int:
     instants (a subset of the CSV's rows), as sim_node publishes them, and the true ones on
     dcdea/truth."""
     from sim_core import solvers
-    from sim_core.output_paths import (OutputError, atomic_file, check_file, check_new_dir, missing_parents,
-                                       remove_new_tree)
+    from sim_core.output_paths import OutputError, atomic_file, missing_parents, remove_new_tree
     from sim_core.params import ConfigError
 
     from dcdea_ros.offline import bag_samples, simulate_instrumented
@@ -284,15 +293,8 @@ def _simulate_instrumented(args, scene) -> int:
         return _err(f"--solver {args.solver}: an instrument or faults step the device, which needs a real-time "
                     f"method ({', '.join(solvers.names(realtime=True))})")
     names = simulate_column_names(scene)[1:]
-    try:
-        if args.csv:
-            rows = int(round(args.duration_s / args.dt_s)) // args.record_every + 1
-            check_file("--csv", args.csv, rows * 2 * len(names) * CSV_BYTES_PER_VALUE)
-        if args.bag:
-            check_new_dir("--bag", args.bag)
-    except OutputError as exc:
-        return _err(str(exc))
-    bag_writer = _bag_writer("write_device_bag") if args.bag else None
+    rows = int(round(args.duration_s / args.dt_s)) // args.record_every + 1
+    bag_writer = _checked_outputs(args, rows * 2 * len(names) * CSV_BYTES_PER_VALUE, "", "write_device_bag")
     if isinstance(bag_writer, int):
         return bag_writer
     try:
