@@ -617,16 +617,25 @@ class VirtualDevice:
             if truth is not None:  # the true row of the last instant follows its state
                 truth.wait_for(max((k for k in seen if k <= end_ns), default=0), 10.0)
                 truth.close()
-            if self._driver is None:
-                # the controller first: the simulator then holds at its next handshake (for
-                # lockstep_timeout_s), so the recorder below catches up on a finite history. Stopped
-                # after it, the controller kept the lockstep chain going while the recorder caught up:
-                # 30 s more of simulated time, and a recorder that lagged 1000 samples of a topic
-                # behind lost the oldest (a fresh-clone CI run: 57 dcdea/state samples at t = 21 s)
-                self._procs[-1].stop(signal.SIGINT)
-            if rec is not None:  # the niced recorder may lag: the samples it has not taken yet die with the writers
-                _wait_until_idle(rec)
-            sim.stop(signal.SIGINT)
+            ctl = self._procs[-1] if self._driver is None else None
+            # a controller program is frozen (SIGSTOP), not stopped: the simulator then holds at its
+            # next handshake (for lockstep_timeout_s) and the recorder below catches up on a finite
+            # history, while every writer stays alive. Running on, the controller kept the lockstep
+            # chain going while the recorder caught up: 30 s more of simulated time, and a recorder
+            # 1000 samples of a topic behind lost the oldest (a fresh-clone CI run: 57 dcdea/state
+            # samples at t = 21 s). Stopped (SIGINT) instead, its last commands died with its writers
+            # before the niced recorder had taken them (a run under load: the edge at t = 2 s missing).
+            if ctl is not None:
+                ctl.send_signal(signal.SIGSTOP)
+            try:
+                if rec is not None:  # the niced recorder may lag: what it has not taken yet dies with the writers
+                    _wait_until_idle(rec)
+                sim.stop(signal.SIGINT)
+            finally:
+                if ctl is not None:
+                    ctl.send_signal(signal.SIGCONT)
+            if ctl is not None:
+                ctl.stop(signal.SIGINT)
         if rec is None:
             run = self._unrecorded(duration_s, seen, labels)
         else:
