@@ -422,7 +422,9 @@ def test_sparse_samples_are_recorded_and_the_parameter_services_answer_while_it_
 
     from dcdea_ros.testing import _spin_until
 
-    bag, topic, n = tmp_path / "bag", "/q/dcdea/stroke", 30
+    # each lone sample's acknowledgement comes with the writer's next periodic heartbeat (Fast DDS's
+    # default period, 3 s): the wait costs ~3 s per sample, so a few samples, each one alone
+    bag, topic, n = tmp_path / "bag", "/q/dcdea/stroke", 10
     with ros_context(domain) as node:
         pub = node.create_publisher(Float64, topic, QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
         rec = recorder(domain, bag, "namespaces:=['/q']", "chunk_interval_s:=0.5")
@@ -432,7 +434,7 @@ def test_sparse_samples_are_recorded_and_the_parameter_services_answer_while_it_
         for i in range(n):
             pub.publish(Float64(data=float(i)))
             assert pub.wait_for_all_acked(Duration(seconds=10)), "recorder did not acknowledge"
-            if i % 10 == 0:
+            if i % 4 == 0:
                 future = client.call_async(GetParameters.Request(names=["storage", "chunk_interval_s"]))
                 _spin_until(node, future.done, 10, "the recorder's answer to get_parameters")
                 values = future.result().values
