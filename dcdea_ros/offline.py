@@ -73,15 +73,13 @@ def simulate_instrumented(scene, column_names, solver: str, dt_s: float, duratio
     at = {label: j for j, label in enumerate(dev.last_good.labels)}
     n_steps = int(round(duration_s / dt_s))
     drive = scene.drive
-    measured, truth, load, samples = [], [], [], []
+    load, samples = [], []
     events: dict[str, float] = {}
     p_load = model.OUT_NAMES.index("p_load_w")
     for k in range(n_steps + 1):
         if k % record_every == 0:
             row, _ = dev.read()
             if row is not None:
-                measured.append(row)
-                truth.append(dev.truth)
                 samples.append(DeviceSample(k, row, dev.truth, dev.dropped))
                 load.append(float(dev.sim.output_vector()[p_load]))
         if k == n_steps:
@@ -90,8 +88,8 @@ def simulate_instrumented(scene, column_names, solver: str, dt_s: float, duratio
         dev.write(float(top), float(bottom))
         for ev in dev.advance(1):
             events.setdefault(ev.name, ev.t_s)
-    m = np.array(measured, dtype=float).reshape(-1, len(at))
-    tr = np.array(truth, dtype=float).reshape(-1, len(at))
+    m = np.array([s.row for s in samples], dtype=float).reshape(-1, len(at))
+    tr = np.array([s.truth for s in samples], dtype=float).reshape(-1, len(at))
     cols = {"t_s": m[:, 0]}
     for name in column_names:
         cols[name] = np.asarray(load) if name == "load_power_w" else m[:, at[_state_label(name)]]

@@ -124,18 +124,20 @@ ENV_VAR = "DCDEA_PUBLISH_THREAD"
 GIL_FREE_ENV_VAR = "DCDEA_PUBLISH_GIL_FREE"
 
 
-def publish_thread_enabled(environ=None) -> bool:
-    """Whether sim_node publishes from a sending thread (free-running): yes unless ``DCDEA_PUBLISH_THREAD=0``."""
+def _env(name: str, environ) -> str:
     import os
 
-    return (os.environ if environ is None else environ).get(ENV_VAR, "").strip() != "0"
+    return (os.environ if environ is None else environ).get(name, "").strip()
+
+
+def publish_thread_enabled(environ=None) -> bool:
+    """Whether sim_node publishes from a sending thread (free-running): yes unless ``DCDEA_PUBLISH_THREAD=0``."""
+    return _env(ENV_VAR, environ) != "0"
 
 
 def gil_free_enabled(environ=None) -> bool:
     """Whether sim_node's sending thread may switch to the GIL-releasing path (``DCDEA_PUBLISH_GIL_FREE=1``)."""
-    import os
-
-    return (os.environ if environ is None else environ).get(GIL_FREE_ENV_VAR, "").strip() == "1"
+    return _env(GIL_FREE_ENV_VAR, environ) == "1"
 
 
 def _rclpy_publish(publisher, data: bytes) -> None:

@@ -648,9 +648,9 @@ class VirtualDevice:
         return run
 
     def _publishes_truth(self) -> bool:
-        """sim_node runs with ``publish_truth`` (``sim_params`` or ``overrides``, as ``_sim_args``)."""
-        value = {**self.overrides, **self.sim_params}.get("publish_truth", False)
-        return value is True or (isinstance(value, str) and value.strip().lower() == "true")
+        """sim_node runs with ``publish_truth`` (``sim_params`` or ``overrides``, as ``_sim_args``; a bool:
+        ``_ros_args`` passes a string as a string parameter, which the node's bool refuses)."""
+        return {**self.overrides, **self.sim_params}.get("publish_truth", False) is True
 
     def _unrecorded(self, duration_s: float, seen: dict[int, tuple[float, ...]], labels: list[str]) -> DeviceRun:
         """The samples received, without a bag (``record="off"`` or in-process without ``bag``)."""

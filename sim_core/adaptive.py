@@ -573,11 +573,7 @@ def _integrate(kind, A, w, E, C, gamma, fsal, qexp, kind2, A2, w2, E2, C2, gamma
             if expl:
                 stats[ST_NFEV] += _try_step(kind2, A2, w2, E2, C2, gamma2, fsal2, x, f_x, u, P, F, h, x_new, err, K,
                                             xs, J, LU, piv, xp, fp, held, t, alpha, alpha, f_t, u_st, bord, dinv)
-                acc = 0.0
-                for q in range(n):
-                    sc = tol2 * (atol[q] + rtol * max(abs(x[q]), abs(x_new[q])))
-                    acc += (err[q] / sc) ** 2
-                q_now = qexp2
+                q_now, tol_now = qexp2, tol2
             else:
                 if kind == MethodKind.ROSENBROCK_KPP and not have_j:
                     stats[ST_NFEV] += model.jacobian_mh(x, u, P, F, f_x, mh, J, xp, fp)
@@ -586,11 +582,11 @@ def _integrate(kind, A, w, E, C, gamma, fsal, qexp, kind2, A2, w2, E2, C2, gamma
                     have_j = True
                 stats[ST_NFEV] += _try_step(kind, A, w, E, C, gamma, fsal, x, f_x, u, P, F, h, x_new, err, K, xs, J,
                                             LU, piv, xp, fp, held, t, alpha, alpha, f_t, u_st, bord, dinv)
-                acc = 0.0
-                for q in range(n):
-                    sc = atol[q] + rtol * max(abs(x[q]), abs(x_new[q]))
-                    acc += (err[q] / sc) ** 2
-                q_now = qexp
+                q_now, tol_now = qexp, 1.0  # (x 1.0 is exact: the single methods' norm bit for bit)
+            acc = 0.0
+            for q in range(n):
+                sc = tol_now * (atol[q] + rtol * max(abs(x[q]), abs(x_new[q])))
+                acc += (err[q] / sc) ** 2
             en = math.sqrt(acc / n)
             if not (en <= 1.0):  # reject (a NaN error norm too)
                 stats[ST_REJECTED] += 1
