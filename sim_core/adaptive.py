@@ -18,8 +18,11 @@ Every segment is integrated on its own and its last step lands exactly on the se
 **no step straddles an edge**; the step size carries over (the next step is bounded by the
 segment length and by the accepted size of the previous segment's first step: a size carried
 over from a smooth stretch was rejected two or three times at the edge's transient). Samples
-at requested times come from cubic Hermite interpolation on the accepted step (x, f(x), x+,
-f(x+): f(x+) is the next step's first stage, so it costs nothing).
+at requested times come from the method's own continuous extension where it has one
+(``AdaptiveMethod.dense``: Rodas5P's, of order 4, from the step's stages) and otherwise from cubic
+Hermite interpolation on the accepted step (x, f(x), x+, f(x+): f(x+) is the next step's first
+stage, so it costs nothing). The Hermite's O(h^4) error exceeds an order-5 method's own at the
+steps it takes: Rodas5P sampled that way is 100x less accurate on the 1 ms grid than at its steps.
 
 Health: the validity events of ``health.check_step`` after every accepted step; ``non_finite``
 ends the run; a step size driven below ``H_MIN_REL`` times the time scale (or a non-finite
@@ -80,6 +83,7 @@ class AdaptiveMethod:
     description: str = ""
     partner: str = ""  # a switching method: the explicit pair it hands non-stiff stretches to (SW_GO)
     partner_tol: float = 1.0  # the partner's tolerances are these times the run's
+    dense: tuple = ()  # Rosenbrock: rows of the continuous extension's H (x(t + theta h) from the stages; ``_dense``)
 
 
 _S3 = math.sqrt(3.0)
@@ -94,6 +98,30 @@ def _tri(sub, s):
         rows.append(tuple(sub[k:k + i]) + (0.0,) * (s - i))
         k += i
     return tuple(rows)
+# Rodas5P (G. Steinebach, "Construction of Rosenbrock-Wanner method Rodas5P and numerical benchmarks within
+# the Julia Differential Equations package", BIT 63 (2023) 27), in the KPP form of this module: a_ij (rows 2-6),
+# C_ij (rows 2-8) and the continuous extension's H (3 rows over the 8 stages), as the paper and
+# OrdinaryDiffEq.jl's tableau give them
+_R5P_A = (3.0,
+          2.849394379747939, 0.45842242204463923,
+          -6.954028509809101, 2.489845061869568, -10.358996098473584,
+          2.8029986275628964, 0.5072464736228206, -0.3988312541770524, -0.04721187230404641,
+          -7.502846399306121, 2.561846144803919, -11.627539656261098, -0.18268767659942256, 0.030198172008377946)
+_R5P_C = (-14.155112264123755,
+          -17.97296035885952, -2.859693295451294,
+          147.12150275711716, -1.41221402718213, 71.68940251302358,
+          165.43517024871676, -0.4592823456491126, 42.90938336958603, -5.961986721573306,
+          24.854864614690072, -3.0009227002832186, 47.4931110020768, 5.5814197821558125, -0.6610691825249471,
+          30.91273214028599, -3.1208243349937974, 77.79954646070892, 34.28646028294783, -19.097331116725623,
+          -28.087943162872662,
+          37.80277123390563, -3.2571969029072276, 112.26918849496327, 66.9347231244047, -40.06618937091002,
+          -54.66780262877968, -9.48861652309627)
+_R5P_H = ((25.948786856663858, -2.5579724845846235, 10.433815404888879, -2.3679251022685204, 0.524948541321073,
+           1.1241088310450404, 0.4272876194431874, -0.17202221070155493),
+          (-9.91568850695171, -0.9689944594115154, 3.0438037242978453, -24.495224566215796, 20.176138334709044,
+           15.98066361424651, -6.789040303419874, -6.710236069923372),
+          (11.419903575922262, 2.8879645146136994, 72.92137995996029, 80.12511834622643, -52.072871366152654,
+           -59.78993625266729, -0.15582684282751913, 4.883087185713722))
 ADAPTIVE_METHODS = {
     "bs32": AdaptiveMethod(
         "bs32", MethodKind.EXPLICIT_RK, 3, 2,
@@ -149,6 +177,17 @@ ADAPTIVE_METHODS = {
                 -0.3152159432874371e+02, 0.1631930543123136e+02, -0.6058818238834054e+01), 6),
         l_stable=True, description="RODAS4 of Hairer & Wanner (1996), 4(3), stiffly accurate, L-stable",
     ),
+    "rodas5p": AdaptiveMethod(
+        "rodas5p", MethodKind.ROSENBROCK_KPP, 5, 4,
+        # stages 7 and 8 at x + sum_j a_6j k_j + k_6 (+ k_7), x+ = that + k_8 (stiffly accurate, as RODAS4)
+        _tri(_R5P_A + _R5P_A[10:] + (1.0,) + _R5P_A[10:] + (1.0, 1.0), 8),
+        _R5P_A[10:] + (1.0, 1.0, 1.0),
+        (0.0,) * 7 + (1.0,),
+        gamma=0.21193756319429014,
+        C=_tri(_R5P_C, 8),
+        l_stable=True, dense=_R5P_H,
+        description="Rodas5P of Steinebach (2023), 5(4), stiffly accurate, L-stable, dense output of order 4",
+    ),
 }
 # rodas4 where the step is stiffness-bound, dp54 where h rho(J) is inside DP5's region (SW_GO, SW_CAP);
 # dp54 at 3x the tolerances: at one rtol its stroke error is ~ 5x below rodas4's (issue 19, SOLVERS.md)
@@ -159,11 +198,16 @@ ADAPTIVE_METHODS["rodas4dp54"] = _dc.replace(
 
 
 def adaptive_arrays(method: AdaptiveMethod):
-    """(kind, A[s,s], w[s], E[s], C[s,s], gamma, fsal, q) for the compiled loop; q = the
-    exponent order p_hat + 1 of the step-size rule."""
+    """(kind, A[s,s], w[s], E[s], C[s,s], gamma, fsal, q, H[m,s]) for the compiled loop; q = the
+    exponent order p_hat + 1 of the step-size rule, H the continuous extension's rows (m = 0: cubic
+    Hermite on the step's end points and slopes)."""
     kind, A, w, C, gamma = tableau_arrays(method)  # the same packing as the fixed-step methods
+    s = len(method.weights)
+    H = np.zeros((len(method.dense), s))
+    for r, row in enumerate(method.dense):
+        H[r, : len(row)] = row
     return (kind, A, w, np.array(method.E, dtype=float), C, gamma, bool(method.fsal),
-            float(min(method.order, method.error_order) + 1))
+            float(min(method.order, method.error_order) + 1), H)
 
 
 def stage_times(method: AdaptiveMethod):
@@ -455,29 +499,53 @@ def _hermite(x0, f0, x1, f1, h, theta, out):
 
 
 @_jit
-def integrate(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, bounds, U, t_out, Y, rtol, atol, h_first,
+def _dense(H, K, x0, x1, theta, D, out):
+    """A Rosenbrock method's continuous extension on the accepted step x0 -> x1 (stages K):
+    x(theta) = (1 - theta) x0 + theta (x1 + (1 - theta) (d_0 + theta (d_1 + theta (...)))), d_r = sum_i H[r, i] k_i,
+    the form of Hairer & Wanner's RODAS dense output (d filled into D on the step's first sample:
+    D[0, 0] is set NaN by the caller at every accepted step)."""
+    m = H.shape[0]
+    s = H.shape[1]
+    n = x0.shape[0]
+    if math.isnan(D[0, 0]):
+        for r in range(m):
+            for q in range(n):
+                acc = 0.0
+                for i in range(s):
+                    acc += H[r, i] * K[i, q]
+                D[r, q] = acc
+    om = 1.0 - theta
+    for q in range(n):
+        inner = D[m - 1, q]
+        for r in range(m - 2, -1, -1):
+            inner = D[r, q] + theta * inner
+        out[q] = om * x0[q] + theta * (x1[q] + om * inner)
+
+
+@_jit
+def integrate(kind, A, w, E, C, gamma, fsal, qexp, H, x0, P, F, bounds, U, t_out, Y, rtol, atol, h_first,
               ev_time, stats, x_final):
     """Integrate from x0 at bounds[0] over the segments [bounds[k], bounds[k+1]) with the input
     U[k] held; Y[j] = outputs at t_out[j] (sorted, within [bounds[0], bounds[-1]]); ev_time[k]
     = first time of event k (NaN if none); stats = (accepted, rejected, rhs calls, Jacobians,
     smallest h, largest h). Returns the number of rows written (all unless a fatal event)."""
-    return _integrate(kind, A, w, E, C, gamma, fsal, qexp, kind, A, w, E, C, gamma, fsal, qexp, 1.0, False,
+    return _integrate(kind, A, w, E, C, gamma, fsal, qexp, H, kind, A, w, E, C, gamma, fsal, qexp, H, 1.0, False,
                       x0, P, F, bounds, U, t_out, Y, rtol, atol, h_first, ev_time, stats, x_final)
 
 
 @_jit
-def integrate_switching(kind, A, w, E, C, gamma, fsal, qexp, kind2, A2, w2, E2, C2, gamma2, fsal2, qexp2, tol2,
+def integrate_switching(kind, A, w, E, C, gamma, fsal, qexp, H, kind2, A2, w2, E2, C2, gamma2, fsal2, qexp2, H2, tol2,
                         x0, P, F, bounds, U, t_out, Y, rtol, atol, h_first, ev_time, stats, x_final):
     """``integrate`` with two methods (``AdaptiveMethod.partner``): the Rosenbrock pair (kind, A, ...)
     where the step is stiffness-bound, the explicit pair (kind2, A2, ...; its tolerances times tol2)
     where h times the Jacobian's spectral radius is inside the explicit pair's region (SW_GO / SW_CAP).
     stats[ST_EXPLICIT] = the accepted explicit steps."""
-    return _integrate(kind, A, w, E, C, gamma, fsal, qexp, kind2, A2, w2, E2, C2, gamma2, fsal2, qexp2, tol2, True,
-                      x0, P, F, bounds, U, t_out, Y, rtol, atol, h_first, ev_time, stats, x_final)
+    return _integrate(kind, A, w, E, C, gamma, fsal, qexp, H, kind2, A2, w2, E2, C2, gamma2, fsal2, qexp2, H2, tol2,
+                      True, x0, P, F, bounds, U, t_out, Y, rtol, atol, h_first, ev_time, stats, x_final)
 
 
 @_jit
-def _integrate(kind, A, w, E, C, gamma, fsal, qexp, kind2, A2, w2, E2, C2, gamma2, fsal2, qexp2, tol2, switching,
+def _integrate(kind, A, w, E, C, gamma, fsal, qexp, H, kind2, A2, w2, E2, C2, gamma2, fsal2, qexp2, H2, tol2, switching,
                x0, P, F, bounds, U, t_out, Y, rtol, atol, h_first, ev_time, stats, x_final):
     """The loop of ``integrate`` (switching False: the second method is never used) and of
     ``integrate_switching``. Called once per run (not inlined: the per-call cost of its many
@@ -509,6 +577,7 @@ def _integrate(kind, A, w, E, C, gamma, fsal, qexp, kind2, A2, w2, E2, C2, gamma
     xo = np.empty(n)
     held = np.full(1, -1.0)  # the input is held over each segment (no stage times)
     mh = np.empty(model.N_MH)  # the membranes at x (model.rhs_health): the health check and the Jacobian read them
+    D = np.empty((max(H.shape[0], 1), n))  # the continuous extension's d_r of the accepted step (_dense)
     alpha = np.zeros(max(s, w2.shape[0]))
     f_t = np.zeros(n)
     u_st = np.empty(2)
@@ -635,10 +704,15 @@ def _integrate(kind, A, w, E, C, gamma, fsal, qexp, kind2, A2, w2, E2, C2, gamma
                     x_final[q] = x[q]
                 return j_out
             final = land and last_seg
+            dense = H.shape[0] > 0 and not expl  # the Rosenbrock step's own extension, else cubic Hermite
+            D[0, 0] = np.nan
             while j_out < n_out and (t_out[j_out] < t_new or (final and t_out[j_out] <= t_end * (1 + 1e-12))):
                 theta = (t_out[j_out] - t) / h
                 theta = min(max(theta, 0.0), 1.0)
-                _hermite(x, f_x, x_new, f_new, h, theta, xo)
+                if dense:
+                    _dense(H, K, x, x_new, theta, D, xo)
+                else:
+                    _hermite(x, f_x, x_new, f_new, h, theta, xo)
                 model.outputs(xo, u, P, F, Y[j_out])
                 j_out += 1
             for q in range(n):
@@ -655,7 +729,7 @@ def _integrate(kind, A, w, E, C, gamma, fsal, qexp, kind2, A2, w2, E2, C2, gamma
 
 
 @_jit
-def fixed_steps(kind, A, w, E, C, gamma, fsal, qexp, x0, u, P, F, h, n_steps, err_out):
+def fixed_steps(kind, A, w, E, C, gamma, fsal, qexp, H, x0, u, P, F, h, n_steps, err_out):
     """n_steps steps of size h without error control (the order tests); err_out = the last
     step's error estimate. Returns the final state."""
     n = x0.shape[0]
@@ -723,7 +797,7 @@ def _next_break(wp, t, t_max):
 
 
 @_jit
-def cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, wp, n_cycles, steps_per_cycle, rtol, atol, res,
+def cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, H, x0, P, F, wp, n_cycles, steps_per_cycle, rtol, atol, res,
                   alpha, gam_i):
     """kernels.BATCH_NAMES metrics of the last of n_cycles under wp, integrated adaptively and
     sampled by Hermite interpolation on the same grid of steps_per_cycle points per cycle as the
@@ -877,10 +951,10 @@ def cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, wp, n_cycles, s
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
-def run_batch(kind, A, w, E, C, gamma, fsal, qexp, X0, PP, F, WP, n_cycles, steps_per_cycle, rtol, ATOL, RES,
+def run_batch(kind, A, w, E, C, gamma, fsal, qexp, H, X0, PP, F, WP, n_cycles, steps_per_cycle, rtol, ATOL, RES,
               alpha, gam_i):
     """RES[j] = last-cycle metrics (kernels.BATCH_NAMES) of scenario j, adaptive (alpha, gam_i:
     ``stage_times`` of the method)."""
     for j in nb.prange(PP.shape[0]):
-        cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, X0[j], PP[j], F, WP[j], n_cycles, steps_per_cycle, rtol,
+        cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, H, X0[j], PP[j], F, WP[j], n_cycles, steps_per_cycle, rtol,
                       ATOL, RES[j], alpha, gam_i)
