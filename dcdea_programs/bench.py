@@ -60,7 +60,8 @@ FIXED = tuple((s, 1) for s in _solvers.names("fixed")) + tuple((s, JAC_REUSE) fo
                                                                   _solvers.names("fixed", stiff_stable=True))
 ADAPTIVE = _solvers.names("adaptive")  # the compiled adaptive methods (sim_core.adaptive)
 ADAPTIVE_RTOL_FULL = (1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9)
-ADAPTIVE_RTOL_QUICK = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8)
+ADAPTIVE_RTOL_QUICK = (1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8)  # 1e-2: rodas5p's error at 1e-3 is below
+#   1e-5 on mass_dashpot (6.2e-6), which left that cell unmatched and out of the worst-cell figure
 MATCH_ERRORS = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7)  # stroke errors at which adaptive methods meet LSODA
 MATCH_REPEATS = 3  # every adaptive row (LSODA and the compiled methods) is timed in this many passes over all
 #                    of them; each matched cell's speed-up is the median over the passes (spread: min, max)
@@ -745,7 +746,12 @@ def adaptive_speedups(rows) -> dict:
     cost over the method's cost, both interpolated on their work-precision curves ('matched'
     only when the error lies inside both sweeps), in each timing pass (``retime_adaptive``): a cell's
     speed-up is the median over the passes, with its spread (min, max) and every pass's value. A
-    method's figure is its worst matched cell (the claim 'at every scene and error')."""
+    method's figure is its worst matched cell (the claim 'at every scene and error').
+
+    A cell whose error the method cannot be made as inaccurate as (its loosest tolerance is more accurate:
+    status 'above_range') is unmatched; its ``bound`` is LSODA's cost there over the method's cost at its
+    loosest tolerance, a lower bound on the speed-up (a looser run would be cheaper), and the method's
+    ``worst_with_bounds`` the worst over matched cells and bounds together."""
     scenes = sorted({r.scene for r in rows if r.kind == "adaptive" and r.solver in ADAPTIVE})
     n_rep = min((len(r.wall_repeats) for r in rows if r.kind == "adaptive" and r.wall_repeats), default=0)
     reps = list(range(n_rep)) if n_rep else [None]
@@ -754,25 +760,35 @@ def adaptive_speedups(rows) -> dict:
         table = {}
         worst = float("inf")
         worst_cell = None
+        worst_b = float("inf")
         for scene in scenes:
             table[scene] = {}
             for err in MATCH_ERRORS:
                 sps = []
+                bounds = []
                 st_l = st_m = "no_data"
                 for rep in reps:
                     c_l, st_l = _lsoda_cost_at(rows, scene, err, rep=rep)
                     c_m, st_m = _lsoda_cost_at(rows, scene, err, solver, rep=rep)
                     if st_l == "matched" and st_m == "matched":
                         sps.append(c_l / c_m)
+                    elif st_l == "matched" and st_m == "above_range":
+                        bounds.append(c_l / c_m)
                 ok = len(sps) == len(reps)
                 sp = float(np.median(sps)) if ok else float("nan")
+                bound = float(np.median(bounds)) if len(bounds) == len(reps) else float("nan")
                 table[scene][f"{err:g}"] = {"speedup": sp, "lsoda": st_l, "method": st_m,
                                             "speedup_repeats": sps if ok else [],
-                                            "spread": [min(sps), max(sps)] if ok else None}
+                                            "spread": [min(sps), max(sps)] if ok else None,
+                                            "bound": bound if math.isfinite(bound) else None}
                 if ok and sp < worst:
                     worst = sp
                     worst_cell = {"scene": scene, "stroke_error": err, "speedup_repeats": sps}
+                for v in (sp, bound):
+                    if math.isfinite(v):
+                        worst_b = min(worst_b, v)
         out[solver] = {"worst_matched_speedup": worst if math.isfinite(worst) else float("nan"),
+                       "worst_with_bounds": worst_b if math.isfinite(worst_b) else float("nan"),
                        "worst_cell": worst_cell, "repeats": len(reps), "by_scene": table}
     return out
 
@@ -828,6 +844,9 @@ def summarize(rows, sw, extra) -> dict:
                                       f"error, over every dynamic scene and errors {MATCH_ERRORS}; each cell the "
                                       f"median of {MATCH_REPEATS} timing passes"),
         "speedup_vs_solve_ivp_worst_cell": ad[best_ad]["worst_cell"] if best_ad else None,
+        # the same method's worst over its matched cells and its lower bounds on the cells its loosest tolerance
+        # is too accurate for (adaptive_speedups: 'bound')
+        "speedup_vs_solve_ivp_with_bounds": ad[best_ad]["worst_with_bounds"] if best_ad else float("nan"),
         "speedup_adaptive": ad,
         "speedup_vs_solve_ivp_fixed": speedups[chosen]["speedup"] if chosen else float("nan"),
         "speedup_solver": chosen,

@@ -64,6 +64,27 @@ def test_matched_cells_are_medians_of_the_timing_passes():
     assert tight["speedup_repeats"] == pytest.approx([40.0, 40.0, 60.0]) and tight["speedup"] == pytest.approx(40.0)
     assert ad["worst_matched_speedup"] == pytest.approx(20.0) and ad["repeats"] == 3
     assert ad["worst_cell"]["stroke_error"] == 1e-3
+    assert ad["worst_with_bounds"] == pytest.approx(20.0) and cell["bound"] is None
+
+
+def test_a_cell_too_loose_for_the_method_is_a_bound():
+    """A method whose loosest run is more accurate than a cell's error is unmatched there (no speed-up);
+    the cell's bound is LSODA's cost at that error over the method's cost at its loosest run (median of
+    the passes), and it enters the worst-with-bounds figure, not the matched one."""
+    rows = []
+    for e, r, wl in ((1e-2, 1e-2, [2e-3, 2e-3, 2e-3]), (1e-4, 1e-4, [4e-3, 4e-3, 4e-3]), (1e-7, 1e-7, [8e-3] * 3)):
+        rows.append(bench.Row("adaptive", "s", "solve_ivp:LSODA", wl[0], e, 0.0, "w_out", True, rtol=r,
+                              wall_repeats=list(wl)))
+    for e, r, wm in ((1e-5, 1e-2, [4e-4, 2e-4, 1e-4]), (1e-7, 1e-4, [2e-4, 2e-4, 2e-4])):
+        rows.append(bench.Row("adaptive", "s", "rodas5p", wm[0], e, 0.0, "w_out", True, rtol=r, wall_repeats=list(wm)))
+    ad = bench.adaptive_speedups(rows)["rodas5p"]
+    loose = ad["by_scene"]["s"]["0.0001"]
+    assert loose["speedup"] != loose["speedup"] and loose["method"] == "above_range"  # NaN: unmatched
+    assert loose["bound"] == pytest.approx(20.0)  # 4e-3 over 4e-4, 2e-4, 1e-4: 10, 20, 40
+    assert ad["worst_matched_speedup"] > 20.0
+    # at 1e-3 LSODA's cost is 2e-3 x sqrt(2) (log-log between its 1e-2 and 1e-4 runs): bound 10 sqrt(2)
+    assert ad["by_scene"]["s"]["0.001"]["bound"] == pytest.approx(10 * 2 ** 0.5)
+    assert ad["worst_with_bounds"] == pytest.approx(10 * 2 ** 0.5)
 
 
 @pytest.mark.slow
