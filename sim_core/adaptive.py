@@ -44,7 +44,7 @@ from .integrators import _workspace, pivot_rows, tableau_arrays
 from .layout import MODEL_JIT, MethodKind
 from .waveforms import KIND_CONSTANT, KIND_SINE_HALF, KIND_SINE_OFFSET, KIND_SQUARE, wave_value
 
-__all__ = ["AdaptiveMethod", "ADAPTIVE_METHODS", "adaptive_arrays", "integrate", "integrate_switching",
+__all__ = ["AdaptiveMethod", "ADAPTIVE_METHODS", "adaptive_arrays", "dense_array", "integrate", "integrate_switching",
            "held_inputs", "H_MIN_REL", "STATS_NAMES", "N_STATS"]
 
 SAMPLE_STRIDE = 4  # batch: in the sampled cycle a step spans at most this many grid intervals
@@ -198,16 +198,20 @@ ADAPTIVE_METHODS["rodas4dp54"] = _dc.replace(
 
 
 def adaptive_arrays(method: AdaptiveMethod):
-    """(kind, A[s,s], w[s], E[s], C[s,s], gamma, fsal, q, H[m,s]) for the compiled loop; q = the
-    exponent order p_hat + 1 of the step-size rule, H the continuous extension's rows (m = 0: cubic
-    Hermite on the step's end points and slopes)."""
+    """(kind, A[s,s], w[s], E[s], C[s,s], gamma, fsal, q) for the compiled loop; q = the
+    exponent order p_hat + 1 of the step-size rule."""
     kind, A, w, C, gamma = tableau_arrays(method)  # the same packing as the fixed-step methods
-    s = len(method.weights)
-    H = np.zeros((len(method.dense), s))
+    return (kind, A, w, np.array(method.E, dtype=float), C, gamma, bool(method.fsal),
+            float(min(method.order, method.error_order) + 1))
+
+
+def dense_array(method: AdaptiveMethod):
+    """H[m, s]: the rows of the method's continuous extension (``AdaptiveMethod.dense``), the sampling
+    argument of ``integrate``; m = 0: cubic Hermite on the step's end points and slopes."""
+    H = np.zeros((len(method.dense), len(method.weights)))
     for r, row in enumerate(method.dense):
         H[r, : len(row)] = row
-    return (kind, A, w, np.array(method.E, dtype=float), C, gamma, bool(method.fsal),
-            float(min(method.order, method.error_order) + 1), H)
+    return H
 
 
 def stage_times(method: AdaptiveMethod):
@@ -499,21 +503,25 @@ def _hermite(x0, f0, x1, f1, h, theta, out):
 
 
 @_jit
-def _dense(H, K, x0, x1, theta, D, out):
-    """A Rosenbrock method's continuous extension on the accepted step x0 -> x1 (stages K):
-    x(theta) = (1 - theta) x0 + theta (x1 + (1 - theta) (d_0 + theta (d_1 + theta (...)))), d_r = sum_i H[r, i] k_i,
-    the form of Hairer & Wanner's RODAS dense output (d filled into D on the step's first sample:
-    D[0, 0] is set NaN by the caller at every accepted step)."""
-    m = H.shape[0]
-    s = H.shape[1]
+def _dense_coefficients(H, K, D):
+    """D[r] = d_r = sum_i H[r, i] k_i: the continuous extension's coefficients of the accepted step (stages
+    K), once per step that has a sample (``_dense``). Compiled on its own, as ``_dense``: inlined into the
+    loop, fastmath reordered the other methods' arithmetic there (a different last bit)."""
+    for r in range(H.shape[0]):
+        for q in range(D.shape[1]):
+            acc = 0.0
+            for i in range(H.shape[1]):
+                acc += H[r, i] * K[i, q]
+            D[r, q] = acc
+
+
+@_jit
+def _dense(D, x0, x1, theta, out):
+    """A Rosenbrock method's continuous extension on the accepted step x0 -> x1 (D: ``_dense_coefficients``):
+    x(theta) = (1 - theta) x0 + theta (x1 + (1 - theta) (d_0 + theta (d_1 + theta (...)))), the form of
+    Hairer & Wanner's RODAS dense output."""
+    m = D.shape[0]
     n = x0.shape[0]
-    if math.isnan(D[0, 0]):
-        for r in range(m):
-            for q in range(n):
-                acc = 0.0
-                for i in range(s):
-                    acc += H[r, i] * K[i, q]
-                D[r, q] = acc
     om = 1.0 - theta
     for q in range(n):
         inner = D[m - 1, q]
@@ -528,24 +536,26 @@ def integrate(kind, A, w, E, C, gamma, fsal, qexp, H, x0, P, F, bounds, U, t_out
     """Integrate from x0 at bounds[0] over the segments [bounds[k], bounds[k+1]) with the input
     U[k] held; Y[j] = outputs at t_out[j] (sorted, within [bounds[0], bounds[-1]]); ev_time[k]
     = first time of event k (NaN if none); stats = (accepted, rejected, rhs calls, Jacobians,
-    smallest h, largest h). Returns the number of rows written (all unless a fatal event)."""
-    return _integrate(kind, A, w, E, C, gamma, fsal, qexp, H, kind, A, w, E, C, gamma, fsal, qexp, H, 1.0, False,
+    smallest h, largest h); H: the sampling (``dense_array``). Returns the number of rows written (all
+    unless a fatal event)."""
+    return _integrate(kind, A, w, E, C, gamma, fsal, qexp, H, kind, A, w, E, C, gamma, fsal, qexp, 1.0, False,
                       x0, P, F, bounds, U, t_out, Y, rtol, atol, h_first, ev_time, stats, x_final)
 
 
 @_jit
-def integrate_switching(kind, A, w, E, C, gamma, fsal, qexp, H, kind2, A2, w2, E2, C2, gamma2, fsal2, qexp2, H2, tol2,
+def integrate_switching(kind, A, w, E, C, gamma, fsal, qexp, H, kind2, A2, w2, E2, C2, gamma2, fsal2, qexp2, tol2,
                         x0, P, F, bounds, U, t_out, Y, rtol, atol, h_first, ev_time, stats, x_final):
     """``integrate`` with two methods (``AdaptiveMethod.partner``): the Rosenbrock pair (kind, A, ...)
     where the step is stiffness-bound, the explicit pair (kind2, A2, ...; its tolerances times tol2)
     where h times the Jacobian's spectral radius is inside the explicit pair's region (SW_GO / SW_CAP).
-    stats[ST_EXPLICIT] = the accepted explicit steps."""
-    return _integrate(kind, A, w, E, C, gamma, fsal, qexp, H, kind2, A2, w2, E2, C2, gamma2, fsal2, qexp2, H2, tol2,
+    stats[ST_EXPLICIT] = the accepted explicit steps; H samples the Rosenbrock pair's steps (the explicit
+    pair's: cubic Hermite)."""
+    return _integrate(kind, A, w, E, C, gamma, fsal, qexp, H, kind2, A2, w2, E2, C2, gamma2, fsal2, qexp2, tol2,
                       True, x0, P, F, bounds, U, t_out, Y, rtol, atol, h_first, ev_time, stats, x_final)
 
 
 @_jit
-def _integrate(kind, A, w, E, C, gamma, fsal, qexp, H, kind2, A2, w2, E2, C2, gamma2, fsal2, qexp2, H2, tol2, switching,
+def _integrate(kind, A, w, E, C, gamma, fsal, qexp, H, kind2, A2, w2, E2, C2, gamma2, fsal2, qexp2, tol2, switching,
                x0, P, F, bounds, U, t_out, Y, rtol, atol, h_first, ev_time, stats, x_final):
     """The loop of ``integrate`` (switching False: the second method is never used) and of
     ``integrate_switching``. Called once per run (not inlined: the per-call cost of its many
@@ -705,12 +715,15 @@ def _integrate(kind, A, w, E, C, gamma, fsal, qexp, H, kind2, A2, w2, E2, C2, ga
                 return j_out
             final = land and last_seg
             dense = H.shape[0] > 0 and not expl  # the Rosenbrock step's own extension, else cubic Hermite
-            D[0, 0] = np.nan
+            have_d = False  # D holds this step's coefficients
             while j_out < n_out and (t_out[j_out] < t_new or (final and t_out[j_out] <= t_end * (1 + 1e-12))):
                 theta = (t_out[j_out] - t) / h
                 theta = min(max(theta, 0.0), 1.0)
                 if dense:
-                    _dense(H, K, x, x_new, theta, D, xo)
+                    if not have_d:
+                        _dense_coefficients(H, K, D)
+                        have_d = True
+                    _dense(D, x, x_new, theta, xo)
                 else:
                     _hermite(x, f_x, x_new, f_new, h, theta, xo)
                 model.outputs(xo, u, P, F, Y[j_out])
@@ -729,7 +742,7 @@ def _integrate(kind, A, w, E, C, gamma, fsal, qexp, H, kind2, A2, w2, E2, C2, ga
 
 
 @_jit
-def fixed_steps(kind, A, w, E, C, gamma, fsal, qexp, H, x0, u, P, F, h, n_steps, err_out):
+def fixed_steps(kind, A, w, E, C, gamma, fsal, qexp, x0, u, P, F, h, n_steps, err_out):
     """n_steps steps of size h without error control (the order tests); err_out = the last
     step's error estimate. Returns the final state."""
     n = x0.shape[0]
@@ -797,7 +810,7 @@ def _next_break(wp, t, t_max):
 
 
 @_jit
-def cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, H, x0, P, F, wp, n_cycles, steps_per_cycle, rtol, atol, res,
+def cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, wp, n_cycles, steps_per_cycle, rtol, atol, res,
                   alpha, gam_i):
     """kernels.BATCH_NAMES metrics of the last of n_cycles under wp, integrated adaptively and
     sampled by Hermite interpolation on the same grid of steps_per_cycle points per cycle as the
@@ -951,10 +964,10 @@ def cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, H, x0, P, F, wp, n_cycles
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
-def run_batch(kind, A, w, E, C, gamma, fsal, qexp, H, X0, PP, F, WP, n_cycles, steps_per_cycle, rtol, ATOL, RES,
+def run_batch(kind, A, w, E, C, gamma, fsal, qexp, X0, PP, F, WP, n_cycles, steps_per_cycle, rtol, ATOL, RES,
               alpha, gam_i):
     """RES[j] = last-cycle metrics (kernels.BATCH_NAMES) of scenario j, adaptive (alpha, gam_i:
     ``stage_times`` of the method)."""
     for j in nb.prange(PP.shape[0]):
-        cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, H, X0[j], PP[j], F, WP[j], n_cycles, steps_per_cycle, rtol,
+        cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, X0[j], PP[j], F, WP[j], n_cycles, steps_per_cycle, rtol,
                       ATOL, RES[j], alpha, gam_i)

@@ -135,6 +135,12 @@ def _adaptive_tableau(solver: str):
     return adaptive.adaptive_arrays(adaptive.ADAPTIVE_METHODS[solver])
 
 
+@functools.lru_cache(maxsize=None)
+def _dense_array(solver: str):
+    """adaptive.dense_array of a registered method (how ``integrate`` samples its steps), packed once."""
+    return adaptive.dense_array(adaptive.ADAPTIVE_METHODS[solver])
+
+
 def _simulate_adaptive(scene, solver, sample_dt, duration, drive, x0, rtol, atol, t0=0.0):
     if scene.algebraic:
         raise ValueError(f"solver: {solver!r} is adaptive; the algebraic scene {scene.name!r} has no ODE "
@@ -160,11 +166,12 @@ def _simulate_adaptive(scene, solver, sample_dt, duration, drive, x0, rtol, atol
     x_start = np.ascontiguousarray(scene.x0 if x0 is None else np.asarray(x0, dtype=float), dtype=float)
     method = adaptive.ADAPTIVE_METHODS[solver]
     if method.partner:  # a switching method: its explicit partner's tableau too
-        n = adaptive.integrate_switching(*tab, *_adaptive_tableau(method.partner), method.partner_tol, x_start,
+        n = adaptive.integrate_switching(*tab, _dense_array(solver), *_adaptive_tableau(method.partner),
+                                         method.partner_tol, x_start,
                                          scene.P, scene.F, bounds, U, t_out, Y, rtol, atol_v, min(1e-4, duration), ev,
                                          stats, x_final)
     else:
-        n = adaptive.integrate(*tab, x_start, scene.P, scene.F, bounds, U, t_out, Y, rtol, atol_v,
+        n = adaptive.integrate(*tab, _dense_array(solver), x_start, scene.P, scene.F, bounds, U, t_out, Y, rtol, atol_v,
                                min(1e-4, duration), ev, stats, x_final)
     events = [(health.EVENT_NAMES[k], float(ev[k])) for k in range(health.N_EVENTS) if not math.isnan(ev[k])]
     # one transposing copy; each output is a row of it (the per-output copies were a third of a short run's cost)

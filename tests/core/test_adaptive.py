@@ -3,6 +3,8 @@ error control honoured against a tight reference, exact restarts at the drive's 
 step-size collapse event, and the registry every list derives from."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -116,7 +118,8 @@ def test_edges_are_landed_on_exactly():
         ev = np.empty(health.N_EVENTS)
         st = np.zeros(6)
         xf = np.empty(scene.n_states)
-        n = adaptive.integrate(*tab, scene.x0.copy(), scene.P, scene.F, bounds, U, t_out, Y, 1e-10,
+        n = adaptive.integrate(*tab, adaptive.dense_array(ADAPTIVE_METHODS["dp54"]), scene.x0.copy(), scene.P,
+                               scene.F, bounds, U, t_out, Y, 1e-10,
                                runs.default_atol(scene, 1e-10), 1e-4, ev, st, xf)
         assert n == 3
         out.append(xf.copy())
@@ -245,16 +248,15 @@ def test_switching_method_hands_non_stiff_stretches_to_its_partner(scene_name):
     assert ew < 3 * e4 + 1e-9, (ew, e4)
 
 
-def _one_step_samples(scene, name, h, thetas, x0):
+def _one_step_samples(scene, method, h, thetas, x0):
     """The stroke at t = theta h inside one accepted step of size h from x0 (bounds [0, h],
-    h_first = h, a tolerance every step meets): the method's sampling on that step."""
-    tab = adaptive_arrays(ADAPTIVE_METHODS[name])
+    h_first = h, a tolerance every step meets): the sampling of ``method`` (an AdaptiveMethod) on that step."""
     t_out = np.array(thetas) * h
     Y = np.empty((len(t_out), len(runs.model.OUT_NAMES)))
     st = np.zeros(adaptive.N_STATS)
-    n = adaptive.integrate(*tab, x0.copy(), scene.P, scene.F, np.array([0.0, h]), np.array([[3000.0, 0.0]]),
-                           t_out, Y, 1e3, np.full(scene.n_states, 1e3), h, np.empty(health.N_EVENTS), st,
-                           np.empty(scene.n_states))
+    n = adaptive.integrate(*adaptive_arrays(method), adaptive.dense_array(method), x0.copy(), scene.P, scene.F,
+                           np.array([0.0, h]), np.array([[3000.0, 0.0]]), t_out, Y, 1e3, np.full(scene.n_states, 1e3),
+                           h, np.empty(health.N_EVENTS), st, np.empty(scene.n_states))
     assert n == len(t_out) and st[adaptive.ST_ACCEPTED] == 1 and st[adaptive.ST_REJECTED] == 0
     return Y[:, runs.model.OUT_NAMES.index("stroke_m")]
 
@@ -269,8 +271,9 @@ def test_continuous_extension_order(name):
     """A Rosenbrock method with H rows samples inside a step through its own continuous
     extension: the error at theta = 0.3 and 0.7 of one step (from the state 10 ms after 3 kV is
     switched on) scales as h^(p_d + 1) against DOP853 at rtol 1e-13, and at the step's ends it is
-    the step itself. Rodas5P's is smaller than the cubic Hermite's on the same step by more than 10x."""
-    assert ADAPTIVE_METHODS[name].dense
+    the step itself; it is smaller than the cubic Hermite's on the same step by more than 10x."""
+    method = ADAPTIVE_METHODS[name]
+    assert method.dense
     scene = load_scene("mass_dashpot")
     x0 = runs.simulate(scene, "rk4", 1e-5, duration_s=0.01, drive=DRIVE, record_every=10**9).x_final
     thetas = np.array([0.3, 0.7])
@@ -280,22 +283,15 @@ def test_continuous_extension_order(name):
                               x0=x0)["stroke_m"][1:]
 
     hs = np.array([4e-4, 2e-4, 1e-4])
-    errs = [np.max(np.abs(_one_step_samples(scene, name, h, thetas, x0) - ref(h))) for h in hs]
+    errs = [np.max(np.abs(_one_step_samples(scene, method, h, thetas, x0) - ref(h))) for h in hs]
     slope = np.polyfit(np.log(hs), np.log(errs), 1)[0]
     assert abs(slope - (DENSE_ORDER[name] + 1)) <= 0.5, (name, slope, errs)
-    ends = _one_step_samples(scene, name, 2e-3, (0.0, 1.0), x0)
-    x_end = adaptive.fixed_steps(*adaptive_arrays(ADAPTIVE_METHODS[name]), x0.copy(), np.array([3000.0, 0.0]),
+    ends = _one_step_samples(scene, method, 2e-3, (0.0, 1.0), x0)
+    x_end = adaptive.fixed_steps(*adaptive_arrays(method), x0.copy(), np.array([3000.0, 0.0]),
                                  scene.P, scene.F, 2e-3, 1, np.empty(scene.n_states))
     i_d = scene.F[runs.model.F_I_D]
     assert ends[0] == x0[i_d]
     assert ends[1] == pytest.approx(x_end[i_d], rel=1e-14, abs=1e-18)
-    if name == "rodas5p":
-        import dataclasses
-
-        ADAPTIVE_METHODS["rodas5p_hermite"] = dataclasses.replace(ADAPTIVE_METHODS[name], name="rodas5p_hermite",
-                                                                  dense=())
-        try:
-            e_herm = np.max(np.abs(_one_step_samples(scene, "rodas5p_hermite", hs[0], thetas, x0) - ref(hs[0])))
-        finally:
-            del ADAPTIVE_METHODS["rodas5p_hermite"]
-        assert errs[0] < e_herm / 10, (errs[0], e_herm)
+    hermite = dataclasses.replace(method, name=f"{name}_hermite", dense=())  # the same steps, Hermite-sampled
+    e_herm = np.max(np.abs(_one_step_samples(scene, hermite, hs[0], thetas, x0) - ref(hs[0])))
+    assert errs[0] < e_herm / 10, (errs[0], e_herm)
