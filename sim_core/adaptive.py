@@ -558,39 +558,41 @@ def integrate_switching(kind, A, w, E, C, gamma, fsal, qexp, H, kind2, A2, w2, E
 def _integrate(kind, A, w, E, C, gamma, fsal, qexp, H, kind2, A2, w2, E2, C2, gamma2, fsal2, qexp2, tol2, switching,
                x0, P, F, bounds, U, t_out, Y, rtol, atol, h_first, ev_time, stats, x_final):
     """The loop of ``integrate`` (switching False: the second method is never used) and of
-    ``integrate_switching``. Called once per run (not inlined: the per-call cost of its many
-    arguments is paid once)."""
+    ``integrate_switching``: allocates its buffers and calls ``_integrate_loop``, compiled without the
+    reference-counting runtime (with it, the arrays handed to the step, the Jacobian and the health
+    check took atomic counts at every step)."""
     n = x0.shape[0]
     s = w.shape[0]
+    ws = _workspace(n, max(s, w2.shape[0]))
+    return _integrate_loop(kind, A, w, E, C, gamma, fsal, qexp, H, kind2, A2, w2, E2, C2, gamma2, fsal2, qexp2, tol2,
+                           switching, x0.copy(), P, F, bounds, U, t_out, Y, rtol, atol, h_first, ev_time, stats,
+                           x_final, ws[0], ws[1], ws[2], ws[3], ws[4], ws[5], ws[6], ws[7], ws[8], np.zeros((n, n)),
+                           np.zeros(n + 1, dtype=np.int64), np.empty(n), np.zeros(health.HIST_SIZE),
+                           np.zeros(health.N_EVENTS, dtype=np.int64), np.empty(n), np.empty(n), np.empty(n),
+                           np.empty(n), np.empty(n), np.full(1, -1.0), np.empty(model.N_MH),
+                           np.empty((max(H.shape[0], 1), n)), np.zeros(max(s, w2.shape[0])), np.zeros(n),
+                           np.empty(2), np.empty((2, model.N_MB)), np.empty(n), np.empty(n))
+
+
+@nb.njit(_nrt=False, **MODEL_JIT)
+def _integrate_loop(kind, A, w, E, C, gamma, fsal, qexp, H, kind2, A2, w2, E2, C2, gamma2, fsal2, qexp2, tol2,
+                    switching, x, P, F, bounds, U, t_out, Y, rtol, atol, h_first, ev_time, stats, x_final,
+                    K, xs, f0w, xp, fp, LU, piv, lu_key, kap, J, bord, dinv, hist, flags, x_new, f_x, f_new, err, xo,
+                    held, mh, D, alpha, f_t, u_st, out_m, dy, xq):
+    """``_integrate``'s loop, in place on x (a copy of x0), in the buffers it allocated: K ... kap
+    (``integrators._workspace``), J [n, n], bord [n + 1] (``_find_border`` of J), dinv, hist, flags (the
+    health check's), x_new ... xo [n], held [1] = -1 (the input held over each segment: no stage times),
+    mh [N_MH] (the membranes at x, ``model.rhs_health``: the health check and the Jacobian read them),
+    D (the continuous extension's d_r of the accepted step, ``_dense``), alpha [s] 0, f_t [n] 0, u_st [2],
+    out_m, dy, xq (``model.outputs_ws``'s and ``model.stiffness_ws``'s)."""
+    n = x.shape[0]
+    s = w.shape[0]
+    ws = (K, xs, f0w, xp, fp, LU, piv, lu_key, kap)
     for k in range(ev_time.shape[0]):
         ev_time[k] = np.nan
     for k in range(stats.shape[0]):
         stats[k] = 0.0
     stats[ST_H_MIN] = 1e300
-    ws = _workspace(n, max(s, w2.shape[0]))
-    K = ws[0]
-    xs = ws[1]
-    xp = ws[3]
-    fp = ws[4]
-    LU = ws[5]
-    piv = ws[6]
-    J = np.zeros((n, n))
-    bord = np.zeros(n + 1, dtype=np.int64)  # _find_border of J
-    dinv = np.empty(n)
-    hist = np.zeros(health.HIST_SIZE)
-    flags = np.zeros(health.N_EVENTS, dtype=np.int64)
-    x = x0.copy()
-    x_new = np.empty(n)
-    f_x = np.empty(n)
-    f_new = np.empty(n)
-    err = np.empty(n)
-    xo = np.empty(n)
-    held = np.full(1, -1.0)  # the input is held over each segment (no stage times)
-    mh = np.empty(model.N_MH)  # the membranes at x (model.rhs_health): the health check and the Jacobian read them
-    D = np.empty((max(H.shape[0], 1), n))  # the continuous extension's d_r of the accepted step (_dense)
-    alpha = np.zeros(max(s, w2.shape[0]))
-    f_t = np.zeros(n)
-    u_st = np.empty(2)
     j_out = 0
     n_out = t_out.shape[0]
     h = h_first
@@ -726,7 +728,7 @@ def _integrate(kind, A, w, E, C, gamma, fsal, qexp, H, kind2, A2, w2, E2, C2, ga
                     _dense(D, x, x_new, theta, xo)
                 else:
                     _hermite(x, f_x, x_new, f_new, h, theta, xo)
-                model.outputs(xo, u, P, F, Y[j_out])
+                model.outputs_ws(xo, u, P, F, Y[j_out], model.stiffness_ws(xo, u, P, F, xq), out_m, dy)
                 j_out += 1
             for q in range(n):
                 x[q] = x_new[q]

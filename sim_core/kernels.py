@@ -132,20 +132,34 @@ def run(kind, A, w, C, gamma, x0, P, F, wp, t0, n_steps, h, rec_every, algebraic
     """Integrate from x0 at t0 for n_steps under waveform wp; Y[j] = outputs every rec_every
     steps (row 0 at t0), T[j] their times; ev_time[k] = first time of event k (NaN if none).
     Stops at a fatal event (non_finite: last finite state kept; unstable). Returns (rows
-    written, final state)."""
+    written, final state).
+
+    Allocates the loop's buffers and calls ``_run_loop``, which is compiled without the
+    reference-counting runtime: with it, every array handed to the step and the health check took
+    two atomic counts per step, three quarters of an euler step's time on the leg."""
+    n = x0.shape[0]
     x = x0.copy()
-    xn = np.empty_like(x)
-    u = np.empty(2)
-    hist = np.zeros(health.HIST_SIZE)
-    flags = np.zeros(health.N_EVENTS, dtype=np.int64)
+    ws = _workspace(n, w.shape[0])
+    row = _run_loop(kind, A, w, C, gamma, x, np.empty(n), np.empty(2), P, F, wp, t0, n_steps, h, rec_every,
+                    algebraic, Y, T, ev_time, jac_every, np.zeros(health.HIST_SIZE),
+                    np.zeros(health.N_EVENTS, dtype=np.int64), np.empty((n, n)), np.array([np.nan, np.nan]),
+                    ws[0], ws[1], ws[2], ws[3], ws[4], ws[5], ws[6], ws[7], ws[8], np.empty((2, model.N_MB)),
+                    np.empty(n), np.empty(n))
+    return row, x
+
+
+@nb.njit(cache=True, error_model="numpy", _nrt=False)
+def _run_loop(kind, A, w, C, gamma, x, xn, u, P, F, wp, t0, n_steps, h, rec_every, algebraic, Y, T, ev_time,
+              jac_every, hist, flags, J, u_prev, K, xs, f0, xp, fp, LU, piv, lu_key, kap, out_m, dy, xq):
+    """``run``'s loop, in place on x, in the buffers ``run`` allocated (xn, u: [n], [2]; hist, flags:
+    the health check's; J: [n, n]; u_prev: [2] NaN; K ... kap: ``integrators._workspace``; out_m, dy,
+    xq: ``model.outputs_ws``'s and ``model.stiffness_ws``'s). Returns the rows written."""
+    ws = (K, xs, f0, xp, fp, LU, piv, lu_key, kap)
     for k in range(health.N_EVENTS):
         ev_time[k] = np.nan
-    J = np.empty((x.shape[0], x.shape[0]))
-    ws = _workspace(x.shape[0], w.shape[0])
-    u_prev = np.array([np.nan, np.nan])
     since = 0
     wave_value(wp, t0, u)
-    model.outputs(x, u, P, F, Y[0])
+    model.outputs_ws(x, u, P, F, Y[0], model.stiffness_ws(x, u, P, F, xq), out_m, dy)
     T[0] = t0
     row = 1
     for n in range(n_steps):
@@ -159,21 +173,21 @@ def run(kind, A, w, C, gamma, x0, P, F, wp, t0, n_steps, h, rec_every, algebraic
             if flags[k] and math.isnan(ev_time[k]):
                 ev_time[k] = tn
         if flags[health.EV_NON_FINITE]:
-            return row, x
+            return row
         for q in range(x.shape[0]):
             x[q] = xn[q]
         if (n + 1) % rec_every == 0 and row < Y.shape[0]:
             wave_value(wp, tn, u)
-            model.outputs(x, u, P, F, Y[row])
+            model.outputs_ws(x, u, P, F, Y[row], model.stiffness_ws(x, u, P, F, xq), out_m, dy)
             if not _all_finite(Y[row]):  # a finite state whose observables overflow: non_finite, row dropped
                 flags[health.EV_NON_FINITE] = 1
                 ev_time[health.EV_NON_FINITE] = tn
-                return row, x
+                return row
             T[row] = tn
             row += 1
         if flags[health.EV_UNSTABLE]:  # fatal: the numerical solution is meaningless from here on
-            return row, x
-    return row, x
+            return row
+    return row
 
 
 BATCH_NAMES = (
