@@ -596,7 +596,7 @@ def _integrate_loop(kind, A, w, E, C, gamma, fsal, qexp, H, kind2, A2, w2, E2, C
     j_out = 0
     n_out = t_out.shape[0]
     h = h_first
-    h_seg0 = 1e300  # the accepted size of the previous segment's first step
+    h_seg0 = 1e300  # the step the previous segment's first step proposed (a segment starts at the input's jump)
     t_end = bounds[bounds.shape[0] - 1]
     expl = False  # switching: the explicit pair takes the steps
     rho = 0.0  # switching: the spectral radius of the last Jacobian (_spectral_radius)
@@ -682,9 +682,8 @@ def _integrate_loop(kind, A, w, E, C, gamma, fsal, qexp, H, kind2, A2, w2, E2, C
                     return j_out
                 continue
             # accepted
-            if first_step:
-                h_seg0 = h
-                first_step = False
+            seg_first = first_step
+            first_step = False
             stats[ST_ACCEPTED] += 1
             stats[ST_H_MIN] = min(stats[ST_H_MIN], h)
             stats[ST_H_MAX] = max(stats[ST_H_MAX], h)
@@ -736,6 +735,8 @@ def _integrate_loop(kind, A, w, E, C, gamma, fsal, qexp, H, kind2, A2, w2, E2, C
             have_j = False
             t = t_new
             h *= min(5.0, max(0.2, 0.9 * max(en, 1e-10) ** (-1.0 / q_now)))
+            if seg_first:  # the next segment starts from what this segment's first step proposed
+                h_seg0 = h
             if land:
                 break
     for q in range(n):

@@ -113,7 +113,16 @@ def default_atol(scene: Scene, rtol: float) -> np.ndarray:
 def segments(drive: Waveform, t_end: float, hold_dt_s: float | None = None, t0: float = 0.0):
     """(bounds, U): the intervals on which the input is held (square: between switching edges,
     exact; sine: sub-intervals of 1/(200 f), held at their start; hold_dt_s: the zero-order hold
-    at that period) and the input on each. The reference and the adaptive loop share it."""
+    at that period) and the input on each. The reference and the adaptive loop share it.
+
+    Computed once per (drive, t_end, hold_dt_s, t0) and copied out (the edges' Python loop was ~20 us,
+    a tenth of a loose-tolerance adaptive run)."""
+    bounds, U = _segments(drive, float(t_end), None if hold_dt_s is None else float(hold_dt_s), float(t0))
+    return bounds.copy(), U.copy()
+
+
+@functools.lru_cache(maxsize=32)  # a held sine's are ~16 000 segments (0.4 MB) per 8 s
+def _segments(drive: Waveform, t_end: float, hold_dt_s: float | None, t0: float):
     if hold_dt_s:
         breaks = list(np.arange(0.0, t_end + 0.5 * hold_dt_s, hold_dt_s)[1:])
     elif drive.kind == "square" or drive.kind == "constant":
