@@ -291,20 +291,26 @@ def metrics_finish(res, acc, stable):
 
 @_jit
 def _cycle_metrics(kind, A, w, C, gamma, x0, P, F, wp, n_cycles, steps_per_cycle, algebraic, res, jac_every):
+    """One scenario of ``run_batch``: allocates the buffers of ``_cycle_metrics_loop`` (compiled without
+    the reference-counting runtime, as ``_run_loop``)."""
+    n = x0.shape[0]
+    ws = _workspace(n, w.shape[0])
+    _cycle_metrics_loop(kind, A, w, C, gamma, x0.copy(), P, F, wp, n_cycles, steps_per_cycle, algebraic, res,
+                        jac_every, np.empty((n, n)), ws[0], ws[1], ws[2], ws[3], ws[4], ws[5], ws[6], ws[7], ws[8],
+                        np.array([np.nan, np.nan]), np.empty(n), np.empty(2), np.zeros(model.N_OUT),
+                        np.zeros(model.N_OUT), np.zeros(2), np.zeros(health.HIST_SIZE),
+                        np.zeros(health.N_EVENTS, dtype=np.int64), np.empty(N_ACC))
+
+
+@nb.njit(cache=True, error_model="numpy", _nrt=False)
+def _cycle_metrics_loop(kind, A, w, C, gamma, x, P, F, wp, n_cycles, steps_per_cycle, algebraic, res, jac_every, J,
+                        K, xs, f0, xp, fp, LU, piv, lu_key, kap, u_prev, xn, u, y, y_left, u_held, hist, flags, acc):
+    """``_cycle_metrics``' loop, in place on x (a copy of x0): u_prev [2] NaN; y, y_left [N_OUT] 0 (the
+    entries cycle_observables fills are read); u_held [2] 0 (the input of the step that ended at this
+    sample); acc [N_ACC] (metrics_sample's running state)."""
+    ws = (K, xs, f0, xp, fp, LU, piv, lu_key, kap)
     h = 1.0 / (wp[2] * steps_per_cycle)
-    J = np.empty((x0.shape[0], x0.shape[0]))
-    ws = _workspace(x0.shape[0], w.shape[0])
-    u_prev = np.array([np.nan, np.nan])
     since = 0
-    x = x0.copy()
-    xn = np.empty_like(x)
-    u = np.empty(2)
-    y = np.zeros(model.N_OUT)  # cycle_observables fills the entries read below, the rest stay 0
-    y_left = np.zeros(model.N_OUT)
-    u_held = np.zeros(2)  # the input of the step that ended at this sample
-    hist = np.zeros(health.HIST_SIZE)
-    flags = np.zeros(health.N_EVENTS, dtype=np.int64)
-    acc = np.empty(N_ACC)
     metrics_start(res, acc)
     first = (n_cycles - 1) * steps_per_cycle
     total = n_cycles * steps_per_cycle
