@@ -828,40 +828,34 @@ def cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, wp, n_cycles, s
     intervals (a cubic Hermite sample of a long Rosenbrock step misses the fast velocity
     transients that W_out = int c v^2 sums). res[R_STABLE] = 0 on a fatal event (then NaN metrics)."""
     n = x0.shape[0]
+    ws = _workspace(n, w.shape[0])
+    _cycle_metrics_loop(kind, A, w, E, C, gamma, fsal, qexp, x0.copy(), P, F, wp, n_cycles, steps_per_cycle, rtol,
+                        atol, res, alpha, gam_i, np.empty(kernels.N_ACC), ws[0], ws[1], ws[2], ws[3], ws[4], ws[5],
+                        ws[6], ws[7], ws[8], np.zeros((n, n)), np.zeros(n + 1, dtype=np.int64), np.empty(n),
+                        np.zeros(health.HIST_SIZE), np.zeros(health.N_EVENTS, dtype=np.int64), np.empty(n),
+                        np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.zeros(model.N_OUT),
+                        np.zeros(model.N_OUT), np.empty(2), np.zeros(2), np.zeros(2), np.empty(2), np.zeros(n),
+                        np.full(1, -1.0))
+
+
+@nb.njit(_nrt=False, **MODEL_JIT)
+def _cycle_metrics_loop(kind, A, w, E, C, gamma, fsal, qexp, x, P, F, wp, n_cycles, steps_per_cycle, rtol, atol, res,
+                        alpha, gam_i, metrics, K, xs, f0w, xp, fp, LU, piv, lu_key, kap, J, bord, dinv, hist, flags,
+                        x_new, f_x, f_new, err, xo, y, y_left, u, u_prev, u_seg_prev, u_st, f_t, held):
+    """``cycle_metrics``' loop, in place on x (a copy of x0), in the buffers it allocated: metrics [N_ACC] (the
+    running state of kernels.metrics_sample), K ... kap (``integrators._workspace``), J [n, n] 0, bord [n + 1]
+    (``_find_border`` of J), dinv, hist, flags (the health check's), x_new ... xo [n], y, y_left [N_OUT] 0
+    (cycle_observables fills the entries read), u [2], u_prev [2] 0, u_seg_prev [2] 0 (the previous segment's
+    level: a square's edge's left limit), u_st [2], f_t [n] 0, held [1] = -1."""
+    n = x.shape[0]
     s = w.shape[0]
+    ws = (K, xs, f0w, xp, fp, LU, piv, lu_key, kap)
     f = wp[2]
     hg = 1.0 / (f * steps_per_cycle)
     first = (n_cycles - 1) * steps_per_cycle
     total = n_cycles * steps_per_cycle
     t_end = total * hg
-    metrics = np.empty(kernels.N_ACC)  # the running state of kernels.metrics_sample
     kernels.metrics_start(res, metrics)
-    ws = _workspace(n, s)
-    K = ws[0]
-    xs = ws[1]
-    xp = ws[3]
-    fp = ws[4]
-    LU = ws[5]
-    piv = ws[6]
-    J = np.zeros((n, n))
-    bord = np.zeros(n + 1, dtype=np.int64)  # _find_border of J
-    dinv = np.empty(n)
-    hist = np.zeros(health.HIST_SIZE)
-    flags = np.zeros(health.N_EVENTS, dtype=np.int64)
-    x = x0.copy()
-    x_new = np.empty(n)
-    f_x = np.empty(n)
-    f_new = np.empty(n)
-    err = np.empty(n)
-    xo = np.empty(n)
-    y = np.zeros(model.N_OUT)  # cycle_observables fills the entries read below
-    y_left = np.zeros(model.N_OUT)
-    u = np.empty(2)
-    u_prev = np.zeros(2)
-    u_seg_prev = np.zeros(2)  # the previous segment's level (a square's edge: the left limit)
-    u_st = np.empty(2)
-    f_t = np.zeros(n)
-    held = np.full(1, -1.0)
     sine = int(wp[0]) == KIND_SINE_HALF or int(wp[0]) == KIND_SINE_OFFSET
     dt_ft = 1e-6 / f  # the forward difference of the input in time
     j_grid = first
