@@ -16,8 +16,8 @@ Edges: the drive is cut into segments on which the input is held (a square drive
 edges, exactly as ``runs.reference`` does; a sine is held over sub-intervals of 1/(200 f)).
 Every segment is integrated on its own and its last step lands exactly on the segment end, so
 **no step straddles an edge**; the step size carries over (the next step is bounded by the
-segment length and by the accepted size of the previous segment's first step: a size carried
-over from a smooth stretch was rejected two or three times at the edge's transient). Samples
+segment length and by the size the previous segment's first step proposed: a size carried over
+from a smooth stretch was rejected two or three times at the edge's transient). Samples
 at requested times come from the method's own continuous extension where it has one
 (``AdaptiveMethod.dense``: Rodas5P's, of order 4, from the step's stages) and otherwise from cubic
 Hermite interpolation on the accepted step (x, f(x), x+, f(x+): f(x+) is the next step's first
