@@ -105,6 +105,23 @@ def test_no_step_straddles_an_edge():
     assert run.stats["accepted"] >= len(bounds) - 1  # at least one step per held segment
 
 
+def test_segments_are_the_callers_own_copies():
+    """runs.segments is computed once per (drive, t_end, hold, t0): what it returns is a copy, so a
+    caller that writes into it changes neither the next caller's segments nor a run's."""
+    wave = square_pair(3000.0, 7.3, 0.37, 0.21, 0.013, 0.5)
+    b0, U0 = runs.segments(wave, 1.0)
+    expect_b, expect_U = b0.copy(), U0.copy()
+    b0[:] = -1.0
+    U0[:] = -1.0
+    b1, U1 = runs.segments(wave, 1.0)
+    assert np.array_equal(b1, expect_b) and np.array_equal(U1, expect_U)
+    assert b1 is not b0 and U1 is not U0
+    # another horizon or start is other segments, not the cached ones
+    b2, _ = runs.segments(wave, 0.5)
+    b3, _ = runs.segments(wave, 1.0, t0=0.25)
+    assert b2[-1] == 0.5 and b3[0] == 0.25 and np.all(b3[1:] > 0.25)
+
+
 def test_edges_are_landed_on_exactly():
     """The loop's time reaches each segment end exactly: a segment list cut at arbitrary times
     with the same input on both sides gives the same result as one segment up to the tolerance."""
