@@ -563,10 +563,9 @@ def _integrate(kind, A, w, E, C, gamma, fsal, qexp, H, kind2, A2, w2, E2, C2, ga
     check took atomic counts at every step)."""
     n = x0.shape[0]
     s = w.shape[0]
-    ws = _workspace(n, max(s, w2.shape[0]))
     return _integrate_loop(kind, A, w, E, C, gamma, fsal, qexp, H, kind2, A2, w2, E2, C2, gamma2, fsal2, qexp2, tol2,
                            switching, x0.copy(), P, F, bounds, U, t_out, Y, rtol, atol, h_first, ev_time, stats,
-                           x_final, ws[0], ws[1], ws[2], ws[3], ws[4], ws[5], ws[6], ws[7], ws[8], np.zeros((n, n)),
+                           x_final, _workspace(n, max(s, w2.shape[0])), np.zeros((n, n)),
                            np.zeros(n + 1, dtype=np.int64), np.empty(n), np.zeros(health.HIST_SIZE),
                            np.zeros(health.N_EVENTS, dtype=np.int64), np.empty(n), np.empty(n), np.empty(n),
                            np.empty(n), np.empty(n), np.full(1, -1.0), np.empty(model.N_MH),
@@ -577,17 +576,22 @@ def _integrate(kind, A, w, E, C, gamma, fsal, qexp, H, kind2, A2, w2, E2, C2, ga
 @nb.njit(_nrt=False, **MODEL_JIT)
 def _integrate_loop(kind, A, w, E, C, gamma, fsal, qexp, H, kind2, A2, w2, E2, C2, gamma2, fsal2, qexp2, tol2,
                     switching, x, P, F, bounds, U, t_out, Y, rtol, atol, h_first, ev_time, stats, x_final,
-                    K, xs, f0w, xp, fp, LU, piv, lu_key, kap, J, bord, dinv, hist, flags, x_new, f_x, f_new, err, xo,
-                    held, mh, D, alpha, f_t, u_st, out_m, dy, xq):
-    """``_integrate``'s loop, in place on x (a copy of x0), in the buffers it allocated: K ... kap
+                    ws, J, bord, dinv, hist, flags, x_new, f_x, f_new, err, xo, held, mh, D, alpha, f_t, u_st, out_m,
+                    dy, xq):
+    """``_integrate``'s loop, in place on x (a copy of x0), in the buffers it allocated: ws
     (``integrators._workspace``), J [n, n], bord [n + 1] (``_find_border`` of J), dinv, hist, flags (the
     health check's), x_new ... xo [n], held [1] = -1 (the input held over each segment: no stage times),
     mh [N_MH] (the membranes at x, ``model.rhs_health``: the health check and the Jacobian read them),
     D (the continuous extension's d_r of the accepted step, ``_dense``), alpha [s] 0, f_t [n] 0, u_st [2],
-    out_m, dy, xq (``model.outputs_ws``'s and ``model.stiffness_ws``'s)."""
+    out_m, dy, xq (``model.outputs_buf``'s)."""
     n = x.shape[0]
     s = w.shape[0]
-    ws = (K, xs, f0w, xp, fp, LU, piv, lu_key, kap)
+    K = ws[0]
+    xs = ws[1]
+    xp = ws[3]
+    fp = ws[4]
+    LU = ws[5]
+    piv = ws[6]
     for k in range(ev_time.shape[0]):
         ev_time[k] = np.nan
     for k in range(stats.shape[0]):
@@ -727,7 +731,7 @@ def _integrate_loop(kind, A, w, E, C, gamma, fsal, qexp, H, kind2, A2, w2, E2, C
                     _dense(D, x, x_new, theta, xo)
                 else:
                     _hermite(x, f_x, x_new, f_new, h, theta, xo)
-                model.outputs_ws(xo, u, P, F, Y[j_out], model.stiffness_ws(xo, u, P, F, xq), out_m, dy)
+                model.outputs_buf(xo, u, P, F, Y[j_out], out_m, dy, xq)
                 j_out += 1
             for q in range(n):
                 x[q] = x_new[q]
@@ -828,28 +832,31 @@ def cycle_metrics(kind, A, w, E, C, gamma, fsal, qexp, x0, P, F, wp, n_cycles, s
     intervals (a cubic Hermite sample of a long Rosenbrock step misses the fast velocity
     transients that W_out = int c v^2 sums). res[R_STABLE] = 0 on a fatal event (then NaN metrics)."""
     n = x0.shape[0]
-    ws = _workspace(n, w.shape[0])
     _cycle_metrics_loop(kind, A, w, E, C, gamma, fsal, qexp, x0.copy(), P, F, wp, n_cycles, steps_per_cycle, rtol,
-                        atol, res, alpha, gam_i, np.empty(kernels.N_ACC), ws[0], ws[1], ws[2], ws[3], ws[4], ws[5],
-                        ws[6], ws[7], ws[8], np.zeros((n, n)), np.zeros(n + 1, dtype=np.int64), np.empty(n),
-                        np.zeros(health.HIST_SIZE), np.zeros(health.N_EVENTS, dtype=np.int64), np.empty(n),
-                        np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.zeros(model.N_OUT),
-                        np.zeros(model.N_OUT), np.empty(2), np.zeros(2), np.zeros(2), np.empty(2), np.zeros(n),
-                        np.full(1, -1.0))
+                        atol, res, alpha, gam_i, np.empty(kernels.N_ACC), _workspace(n, w.shape[0]), np.zeros((n, n)),
+                        np.zeros(n + 1, dtype=np.int64), np.empty(n), np.zeros(health.HIST_SIZE),
+                        np.zeros(health.N_EVENTS, dtype=np.int64), np.empty(n), np.empty(n), np.empty(n), np.empty(n),
+                        np.empty(n), np.zeros(model.N_OUT), np.zeros(model.N_OUT), np.empty(2), np.zeros(2),
+                        np.zeros(2), np.empty(2), np.zeros(n), np.full(1, -1.0))
 
 
 @nb.njit(_nrt=False, **MODEL_JIT)
 def _cycle_metrics_loop(kind, A, w, E, C, gamma, fsal, qexp, x, P, F, wp, n_cycles, steps_per_cycle, rtol, atol, res,
-                        alpha, gam_i, metrics, K, xs, f0w, xp, fp, LU, piv, lu_key, kap, J, bord, dinv, hist, flags,
-                        x_new, f_x, f_new, err, xo, y, y_left, u, u_prev, u_seg_prev, u_st, f_t, held):
+                        alpha, gam_i, metrics, ws, J, bord, dinv, hist, flags, x_new, f_x, f_new, err, xo, y, y_left,
+                        u, u_prev, u_seg_prev, u_st, f_t, held):
     """``cycle_metrics``' loop, in place on x (a copy of x0), in the buffers it allocated: metrics [N_ACC] (the
-    running state of kernels.metrics_sample), K ... kap (``integrators._workspace``), J [n, n] 0, bord [n + 1]
+    running state of kernels.metrics_sample), ws (``integrators._workspace``), J [n, n] 0, bord [n + 1]
     (``_find_border`` of J), dinv, hist, flags (the health check's), x_new ... xo [n], y, y_left [N_OUT] 0
     (cycle_observables fills the entries read), u [2], u_prev [2] 0, u_seg_prev [2] 0 (the previous segment's
     level: a square's edge's left limit), u_st [2], f_t [n] 0, held [1] = -1."""
     n = x.shape[0]
     s = w.shape[0]
-    ws = (K, xs, f0w, xp, fp, LU, piv, lu_key, kap)
+    K = ws[0]
+    xs = ws[1]
+    xp = ws[3]
+    fp = ws[4]
+    LU = ws[5]
+    piv = ws[6]
     f = wp[2]
     hg = 1.0 / (f * steps_per_cycle)
     first = (n_cycles - 1) * steps_per_cycle

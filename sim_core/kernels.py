@@ -139,27 +139,24 @@ def run(kind, A, w, C, gamma, x0, P, F, wp, t0, n_steps, h, rec_every, algebraic
     two atomic counts per step, three quarters of an euler step's time on the leg."""
     n = x0.shape[0]
     x = x0.copy()
-    ws = _workspace(n, w.shape[0])
     row = _run_loop(kind, A, w, C, gamma, x, np.empty(n), np.empty(2), P, F, wp, t0, n_steps, h, rec_every,
                     algebraic, Y, T, ev_time, jac_every, np.zeros(health.HIST_SIZE),
                     np.zeros(health.N_EVENTS, dtype=np.int64), np.empty((n, n)), np.array([np.nan, np.nan]),
-                    ws[0], ws[1], ws[2], ws[3], ws[4], ws[5], ws[6], ws[7], ws[8], np.empty((2, model.N_MB)),
-                    np.empty(n), np.empty(n))
+                    _workspace(n, w.shape[0]), np.empty((2, model.N_MB)), np.empty(n), np.empty(n))
     return row, x
 
 
 @nb.njit(cache=True, error_model="numpy", _nrt=False)
 def _run_loop(kind, A, w, C, gamma, x, xn, u, P, F, wp, t0, n_steps, h, rec_every, algebraic, Y, T, ev_time,
-              jac_every, hist, flags, J, u_prev, K, xs, f0, xp, fp, LU, piv, lu_key, kap, out_m, dy, xq):
+              jac_every, hist, flags, J, u_prev, ws, out_m, dy, xq):
     """``run``'s loop, in place on x, in the buffers ``run`` allocated (xn, u: [n], [2]; hist, flags:
-    the health check's; J: [n, n]; u_prev: [2] NaN; K ... kap: ``integrators._workspace``; out_m, dy,
-    xq: ``model.outputs_ws``'s and ``model.stiffness_ws``'s). Returns the rows written."""
-    ws = (K, xs, f0, xp, fp, LU, piv, lu_key, kap)
+    the health check's; J: [n, n]; u_prev: [2] NaN; ws: ``integrators._workspace``; out_m, dy, xq:
+    ``model.outputs_buf``'s). Returns the rows written."""
     for k in range(health.N_EVENTS):
         ev_time[k] = np.nan
     since = 0
     wave_value(wp, t0, u)
-    model.outputs_ws(x, u, P, F, Y[0], model.stiffness_ws(x, u, P, F, xq), out_m, dy)
+    model.outputs_buf(x, u, P, F, Y[0], out_m, dy, xq)
     T[0] = t0
     row = 1
     for n in range(n_steps):
@@ -178,7 +175,7 @@ def _run_loop(kind, A, w, C, gamma, x, xn, u, P, F, wp, t0, n_steps, h, rec_ever
             x[q] = xn[q]
         if (n + 1) % rec_every == 0 and row < Y.shape[0]:
             wave_value(wp, tn, u)
-            model.outputs_ws(x, u, P, F, Y[row], model.stiffness_ws(x, u, P, F, xq), out_m, dy)
+            model.outputs_buf(x, u, P, F, Y[row], out_m, dy, xq)
             if not _all_finite(Y[row]):  # a finite state whose observables overflow: non_finite, row dropped
                 flags[health.EV_NON_FINITE] = 1
                 ev_time[health.EV_NON_FINITE] = tn
@@ -294,21 +291,19 @@ def _cycle_metrics(kind, A, w, C, gamma, x0, P, F, wp, n_cycles, steps_per_cycle
     """One scenario of ``run_batch``: allocates the buffers of ``_cycle_metrics_loop`` (compiled without
     the reference-counting runtime, as ``_run_loop``)."""
     n = x0.shape[0]
-    ws = _workspace(n, w.shape[0])
     _cycle_metrics_loop(kind, A, w, C, gamma, x0.copy(), P, F, wp, n_cycles, steps_per_cycle, algebraic, res,
-                        jac_every, np.empty((n, n)), ws[0], ws[1], ws[2], ws[3], ws[4], ws[5], ws[6], ws[7], ws[8],
-                        np.array([np.nan, np.nan]), np.empty(n), np.empty(2), np.zeros(model.N_OUT),
-                        np.zeros(model.N_OUT), np.zeros(2), np.zeros(health.HIST_SIZE),
+                        jac_every, np.empty((n, n)), _workspace(n, w.shape[0]), np.array([np.nan, np.nan]),
+                        np.empty(n), np.empty(2), np.zeros(model.N_OUT), np.zeros(model.N_OUT), np.zeros(2),
+                        np.zeros(health.HIST_SIZE),
                         np.zeros(health.N_EVENTS, dtype=np.int64), np.empty(N_ACC))
 
 
 @nb.njit(cache=True, error_model="numpy", _nrt=False)
 def _cycle_metrics_loop(kind, A, w, C, gamma, x, P, F, wp, n_cycles, steps_per_cycle, algebraic, res, jac_every, J,
-                        K, xs, f0, xp, fp, LU, piv, lu_key, kap, u_prev, xn, u, y, y_left, u_held, hist, flags, acc):
-    """``_cycle_metrics``' loop, in place on x (a copy of x0): u_prev [2] NaN; y, y_left [N_OUT] 0 (the
-    entries cycle_observables fills are read); u_held [2] 0 (the input of the step that ended at this
-    sample); acc [N_ACC] (metrics_sample's running state)."""
-    ws = (K, xs, f0, xp, fp, LU, piv, lu_key, kap)
+                        ws, u_prev, xn, u, y, y_left, u_held, hist, flags, acc):
+    """``_cycle_metrics``' loop, in place on x (a copy of x0): J [n, n]; ws: ``integrators._workspace``;
+    u_prev [2] NaN; y, y_left [N_OUT] 0 (the entries cycle_observables fills are read); u_held [2] 0 (the
+    input of the step that ended at this sample); acc [N_ACC] (metrics_sample's running state)."""
     h = 1.0 / (wp[2] * steps_per_cycle)
     since = 0
     metrics_start(res, acc)

@@ -577,7 +577,15 @@ def _membrane_volume(P):
 @_jit
 def outputs(x, u, P, F, y):
     """Observables and power flows at (x, u) into y[N_OUT] (names in OUT_NAMES)."""
-    outputs_ws(x, u, P, F, y, stiffness(x, u, P, F), np.empty((2, N_MB)), np.empty(x.shape[0]))
+    outputs_buf(x, u, P, F, y, np.empty((2, N_MB)), np.empty(x.shape[0]), np.empty(x.shape[0]))
+
+
+@_jit_no_nrt
+def outputs_buf(x, u, P, F, y, out_m, dy, xq):
+    """``outputs`` in the caller's work buffers (out_m [2, N_MB], dy and xq [n]: ``outputs_ws``'s and
+    ``stiffness_ws``'s): it allocates nothing, so the loops compiled without the reference-counting
+    runtime call it."""
+    outputs_ws(x, u, P, F, y, stiffness_ws(x, u, P, F, xq), out_m, dy)
 
 
 @_jit_no_nrt
