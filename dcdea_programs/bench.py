@@ -724,7 +724,19 @@ def _lsoda_cost_at(rows, scene, err, solver="solve_ivp:LSODA", rep=None):
     def cost(r):
         return r.wall_s_per_sim_s if rep is None or not r.wall_repeats else r.wall_repeats[rep]
 
-    pts = sorted((r.stroke_error_rel, cost(r)) for r in rows
+    return _curve_at(rows, scene, err, solver, cost)
+
+
+def _nfev_at(rows, scene, err, solver="solve_ivp:LSODA"):
+    """``solver``'s rhs calls per run at stroke error ``err``, interpolated as ``_lsoda_cost_at`` interpolates
+    its cost (deterministic: no timing). LSODA's count includes the calls of its difference Jacobians."""
+    return _curve_at(rows, scene, err, solver, lambda r: float(r.nfev) if r.nfev else float("nan"))
+
+
+def _curve_at(rows, scene, err, solver, value):
+    """value(row) at stroke error ``err`` by log-log interpolation over ``solver``'s tolerance sweep on
+    ``scene`` (``_lsoda_cost_at``'s rule and statuses)."""
+    pts = sorted((r.stroke_error_rel, value(r)) for r in rows
                  if r.kind == "adaptive" and r.scene == scene and r.solver == solver and r.stable
                  and np.isfinite(r.stroke_error_rel) and r.stroke_error_rel > 0)
     if not pts or not np.isfinite(err) or err <= 0:
@@ -741,7 +753,7 @@ def _lsoda_cost_at(rows, scene, err, solver="solve_ivp:LSODA", rep=None):
     return float(math.exp(np.interp(le, e, c))), "matched"
 
 
-def adaptive_speedups(rows) -> dict:
+def adaptive_speedups(rows, rhs_cost=None) -> dict:
     """Per compiled adaptive method, per dynamic scene, per stroke error in MATCH_ERRORS: LSODA's
     cost over the method's cost, both interpolated on their work-precision curves ('matched'
     only when the error lies inside both sweeps), in each timing pass (``retime_adaptive``): a cell's
@@ -751,7 +763,13 @@ def adaptive_speedups(rows) -> dict:
     A cell whose error the method cannot be made as inaccurate as (its loosest tolerance is more accurate:
     status 'above_range') is unmatched; its ``bound`` is LSODA's cost there over the method's cost at its
     loosest tolerance, a lower bound on the speed-up (a looser run would be cheaper), and the method's
-    ``worst_with_bounds`` the worst over matched cells and bounds together."""
+    ``worst_with_bounds`` the worst over matched cells and bounds together.
+
+    A matched cell's speed-up splits into ``nfev_ratio`` (LSODA's rhs calls over the method's, at that error;
+    deterministic) times ``per_call_cost_ratio`` (LSODA's cost per rhs call over the method's). With
+    rhs_cost = {scene: {"rhs_call_s", "duration_s"}} (``rhs_call_cost``) also ``rhs_only_bound``: LSODA's cost over
+    the method's rhs calls priced at the compiled rhs alone, the speed-up the method would reach if its Jacobian,
+    stage algebra, error control and call overhead cost nothing."""
     scenes = sorted({r.scene for r in rows if r.kind == "adaptive" and r.solver in ADAPTIVE})
     n_rep = min((len(r.wall_repeats) for r in rows if r.kind == "adaptive" and r.wall_repeats), default=0)
     reps = list(range(n_rep)) if n_rep else [None]
@@ -777,13 +795,16 @@ def adaptive_speedups(rows) -> dict:
                 ok = len(sps) == len(reps)
                 sp = float(np.median(sps)) if ok else float("nan")
                 bound = float(np.median(bounds)) if len(bounds) == len(reps) else float("nan")
-                table[scene][f"{err:g}"] = {"speedup": sp, "lsoda": st_l, "method": st_m,
-                                            "speedup_repeats": sps if ok else [],
-                                            "spread": [min(sps), max(sps)] if ok else None,
-                                            "bound": bound if math.isfinite(bound) else None}
+                cell = {"speedup": sp, "lsoda": st_l, "method": st_m, "speedup_repeats": sps if ok else [],
+                        "spread": [min(sps), max(sps)] if ok else None,
+                        "bound": bound if math.isfinite(bound) else None}
+                if ok:
+                    cell.update(_cost_split(rows, scene, err, solver, sp, reps, (rhs_cost or {}).get(scene)))
+                table[scene][f"{err:g}"] = cell
                 if ok and sp < worst:
                     worst = sp
-                    worst_cell = {"scene": scene, "stroke_error": err, "speedup_repeats": sps}
+                    worst_cell = {"scene": scene, "stroke_error": err, "speedup_repeats": sps,
+                                  **{k: cell[k] for k in ("nfev_ratio", "per_call_cost_ratio", "rhs_only_bound")}}
                 for v in (sp, bound):
                     if math.isfinite(v):
                         worst_b = min(worst_b, v)
@@ -791,6 +812,53 @@ def adaptive_speedups(rows) -> dict:
                        "worst_with_bounds": worst_b if math.isfinite(worst_b) else float("nan"),
                        "worst_cell": worst_cell, "repeats": len(reps), "by_scene": table}
     return out
+
+
+def _cost_split(rows, scene, err, solver, speedup, reps, rhs) -> dict:
+    """``adaptive_speedups``' decomposition of a matched cell (nfev_ratio, per_call_cost_ratio, rhs_only_bound)."""
+    n_l, st_l = _nfev_at(rows, scene, err)
+    n_m, st_m = _nfev_at(rows, scene, err, solver)
+    ratio = n_l / n_m if st_l == st_m == "matched" and n_m > 0 else float("nan")
+    out = {"lsoda_nfev": n_l, "method_nfev": n_m, "nfev_ratio": ratio,
+           "per_call_cost_ratio": speedup / ratio if math.isfinite(ratio) else float("nan"),
+           "rhs_only_bound": float("nan")}
+    if rhs and math.isfinite(ratio):
+        c_l = float(np.median([_lsoda_cost_at(rows, scene, err, rep=rep)[0] for rep in reps]))
+        out["rhs_only_bound"] = c_l / (n_m * rhs["rhs_call_s"] / rhs["duration_s"])
+    return out
+
+
+def rhs_call_cost(scene, n: int = 20000, repeats: int = 5) -> dict:
+    """The compiled vector field's own cost per call on ``scene`` [s] (best of ``repeats`` loops of n calls at the
+    scene's initial state and a held 3 kV / 0 V input), and the scene's duration: ``adaptive_speedups``' rhs_cost."""
+    import numba
+
+    from sim_core import model
+
+    global _RHS_LOOP
+    if _RHS_LOOP is None:
+        @numba.njit
+        def loop(x, u, P, F, dx, n):
+            acc = 0.0
+            for _ in range(n):
+                model.rhs(x, u, P, F, dx)
+                acc += dx[0]
+                x[0] += 1e-30 * dx[0]  # a data dependence between calls: none is hoisted or dropped
+            return acc
+        _RHS_LOOP = loop
+    x = np.array(scene.x0, dtype=float)
+    u = np.array([3000.0, 0.0])
+    dx = np.empty_like(x)
+    _RHS_LOOP(x.copy(), u, scene.P, scene.F, dx, 10)
+    best = math.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        _RHS_LOOP(x.copy(), u, scene.P, scene.F, dx, n)
+        best = min(best, (time.perf_counter() - t0) / n)
+    return {"rhs_call_s": best, "duration_s": scene.duration_s}
+
+
+_RHS_LOOP = None
 
 
 def _matched_reduction(rows, r) -> dict:
@@ -834,7 +902,7 @@ def summarize(rows, sw, extra) -> dict:
     ok = {k: v for k, v in speedups.items() if v["stable"] and v["stroke_error_rel"] <= TARGET_STROKE_ERR}
     chosen = max(ok, key=lambda k: ok[k]["real_time_factor"]) if ok else None
     best = max(ok, key=lambda k: ok[k]["speedup"]) if ok else None
-    ad = adaptive_speedups(rows)
+    ad = adaptive_speedups(rows, extra.get("rhs_call_cost"))
     best_ad = max((k for k in ad if math.isfinite(ad[k]["worst_matched_speedup"])),
                   key=lambda k: ad[k]["worst_matched_speedup"], default=None)
     summary = {
@@ -1076,6 +1144,9 @@ def main(argv=None) -> int:
             rows += linear_rows(budget, quiet)
         extra = {"mode": "quick" if args.quick else "full", "dts": list(dts), "rtols": rtols}
         extra["simulator_advance_wall_s_per_sim_s_1ms"] = simulator_cost()
+        from sim_core.scene import load_scene
+
+        extra["rhs_call_cost"] = {name: rhs_call_cost(load_scene(name)) for name in scenes if name in truths}
         if not args.quick and "leg_energy_recovery" in truths:
             from sim_core.scene import load_scene
 
@@ -1118,6 +1189,7 @@ def main(argv=None) -> int:
         print(format_table(rows))
         print(format_reduction_table(summary["reductions_table"]))
         print(json.dumps(_jsonable({k: summary[k] for k in ("speedup_vs_solve_ivp", "speedup_vs_solve_ivp_solver",
+                                                            "speedup_vs_solve_ivp_worst_cell",
                                                             "speedup_vs_solve_ivp_fixed", "speedup_solver",
                                                             "sweep_wall_s", "reduced_adaptive",
                                                             "targets", "bench_wall_s", "load_average_1min")}),

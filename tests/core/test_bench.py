@@ -67,6 +67,30 @@ def test_matched_cells_are_medians_of_the_timing_passes():
     assert ad["worst_with_bounds"] == pytest.approx(20.0) and cell["bound"] is None
 
 
+def test_a_matched_cell_splits_into_rhs_calls_and_cost_per_call():
+    """adaptive_speedups: a matched cell's speed-up = nfev_ratio (LSODA's rhs calls over the method's at that
+    error, interpolated as the costs are) x per_call_cost_ratio; rhs_only_bound prices the method's calls at the
+    given rhs cost alone."""
+    rows = []
+    for e, r, wl, nl, wm, nm in ((1e-3, 1e-3, 1e-3, 1000, 1e-4, 100), (1e-7, 1e-7, 4e-3, 4000, 2e-4, 200)):
+        rows.append(bench.Row("adaptive", "s", "solve_ivp:LSODA", wl, e, 0.0, "w_out", True, rtol=r, nfev=nl,
+                              wall_repeats=[wl] * 3))
+        rows.append(bench.Row("adaptive", "s", "rodas4", wm, e, 0.0, "w_out", True, rtol=r, nfev=nm,
+                              wall_repeats=[wm] * 3))
+    rhs = {"s": {"rhs_call_s": 1e-7, "duration_s": 8.0}}
+    cells = bench.adaptive_speedups(rows, rhs)["rodas4"]["by_scene"]["s"]
+    loose, tight, mid = cells["0.001"], cells["1e-07"], cells["1e-05"]
+    assert loose["speedup"] == pytest.approx(10.0) and loose["nfev_ratio"] == pytest.approx(10.0)
+    assert loose["per_call_cost_ratio"] == pytest.approx(1.0)
+    assert tight["speedup"] == pytest.approx(20.0) and tight["nfev_ratio"] == pytest.approx(20.0)
+    # at 1e-5, halfway in log error: LSODA 2000 calls and 2e-3 s/s, the method 141.4 calls and 1.414e-4 s/s
+    assert mid["nfev_ratio"] == pytest.approx(2000 / (100 * 200) ** 0.5, rel=1e-9)
+    assert mid["speedup"] == pytest.approx(mid["nfev_ratio"] * mid["per_call_cost_ratio"], rel=1e-12)
+    assert tight["rhs_only_bound"] == pytest.approx(4e-3 / (200 * 1e-7 / 8.0))
+    assert bench.adaptive_speedups(rows)["rodas4"]["by_scene"]["s"]["1e-07"]["rhs_only_bound"] != \
+        tight["rhs_only_bound"]  # NaN without an rhs cost
+
+
 def test_a_cell_too_loose_for_the_method_is_a_bound():
     """A method whose loosest run is more accurate than a cell's error is unmatched there (no speed-up);
     the cell's bound is LSODA's cost at that error over the method's cost at its loosest run (median of
