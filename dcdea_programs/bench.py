@@ -28,6 +28,11 @@ f = 0.1-10 Hz x c = 0.1-100 N s/m, square and half-wave sine (1800 scenarios), v
 ``runs.run_batch`` (ros2, Jacobian every 10 steps and at every edge) on 2 threads, one
 batch call per frequency with a step <= 5 ms and >= 1 s of settling (``sweep_plan``).
 
+Each matched cell of the compiled adaptive methods (``summary.speedup_adaptive``) also carries its split:
+``nfev_ratio`` (LSODA's rhs calls over the method's at that error, deterministic) times
+``per_call_cost_ratio`` (LSODA's cost per rhs call over the method's), and ``rhs_only_bound`` (the speed-up
+if the method paid for its rhs calls alone, at ``rhs_call_cost``'s price of one compiled call).
+
 Output: ``bench.csv``, ``work_precision.png`` (stroke error vs cost, log-log, a curve per
 solver, a panel per scene), ``bench.json``; with ``--json`` the same object on stdout.
 Timings on a shared machine are noisy: best of repeats, and the spread is not a claim.

@@ -91,6 +91,16 @@ def test_a_matched_cell_splits_into_rhs_calls_and_cost_per_call():
         tight["rhs_only_bound"]  # NaN without an rhs cost
 
 
+def test_rhs_call_cost_prices_one_call_of_the_scene():
+    """bench.rhs_call_cost: a positive, finite time per rhs call (the loop ran) and the scene's own duration."""
+    from sim_core.scene import load_scene
+
+    scene = load_scene("mass_dashpot")
+    c = bench.rhs_call_cost(scene, n=200, repeats=2)
+    assert c["duration_s"] == scene.duration_s
+    assert np.isfinite(c["rhs_call_s"]) and 0.0 < c["rhs_call_s"] < 1e-3
+
+
 def test_a_cell_too_loose_for_the_method_is_a_bound():
     """A method whose loosest run is more accurate than a cell's error is unmatched there (no speed-up);
     the cell's bound is LSODA's cost at that error over the method's cost at its loosest run (median of
