@@ -42,6 +42,7 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -836,34 +837,36 @@ def _cost_split(rows, scene, err, solver, speedup, reps, rhs) -> dict:
 def rhs_call_cost(scene, n: int = 20000, repeats: int = 5) -> dict:
     """The compiled vector field's own cost per call on ``scene`` [s] (best of ``repeats`` loops of n calls at the
     scene's initial state and a held 3 kV / 0 V input), and the scene's duration: ``adaptive_speedups``' rhs_cost."""
-    import numba
-
-    from sim_core import model
-
-    global _RHS_LOOP
-    if _RHS_LOOP is None:
-        @numba.njit
-        def loop(x, u, P, F, dx, n):
-            acc = 0.0
-            for _ in range(n):
-                model.rhs(x, u, P, F, dx)
-                acc += dx[0]
-                x[0] += 1e-30 * dx[0]  # a data dependence between calls: none is hoisted or dropped
-            return acc
-        _RHS_LOOP = loop
+    loop = _rhs_loop()
     x = np.array(scene.x0, dtype=float)
     u = np.array([3000.0, 0.0])
     dx = np.empty_like(x)
-    _RHS_LOOP(x.copy(), u, scene.P, scene.F, dx, 10)
+    loop(x.copy(), u, scene.P, scene.F, dx, 10)
     best = math.inf
     for _ in range(repeats):
         t0 = time.perf_counter()
-        _RHS_LOOP(x.copy(), u, scene.P, scene.F, dx, n)
+        loop(x.copy(), u, scene.P, scene.F, dx, n)
         best = min(best, (time.perf_counter() - t0) / n)
     return {"rhs_call_s": best, "duration_s": scene.duration_s}
 
 
-_RHS_LOOP = None
+@functools.lru_cache(maxsize=None)
+def _rhs_loop():
+    """``rhs_call_cost``'s compiled loop of rhs calls (built on first use: the bench's only own kernel)."""
+    import numba
+
+    from sim_core import model
+
+    @numba.njit
+    def loop(x, u, P, F, dx, n):
+        acc = 0.0
+        for _ in range(n):
+            model.rhs(x, u, P, F, dx)
+            acc += dx[0]
+            x[0] += 1e-30 * dx[0]  # a data dependence between calls: none is hoisted or dropped
+        return acc
+
+    return loop
 
 
 def _matched_reduction(rows, r) -> dict:
@@ -1153,8 +1156,6 @@ def main(argv=None) -> int:
 
         extra["rhs_call_cost"] = {name: rhs_call_cost(load_scene(name)) for name in scenes if name in truths}
         if not args.quick and "leg_energy_recovery" in truths:
-            from sim_core.scene import load_scene
-
             leg = load_scene("leg_energy_recovery")
             radau = _truth(leg, "Radau", 1e-10)
             tr = truths["leg_energy_recovery"]
