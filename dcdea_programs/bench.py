@@ -790,10 +790,12 @@ def adaptive_speedups(rows, rhs_cost=None) -> dict:
             for err in MATCH_ERRORS:
                 sps = []
                 bounds = []
+                lsoda_costs = []  # LSODA's interpolated cost in each pass (the cell's rhs_only_bound reads them)
                 st_l = st_m = "no_data"
                 for rep in reps:
                     c_l, st_l = _lsoda_cost_at(rows, scene, err, rep=rep)
                     c_m, st_m = _lsoda_cost_at(rows, scene, err, solver, rep=rep)
+                    lsoda_costs.append(c_l)
                     if st_l == "matched" and st_m == "matched":
                         sps.append(c_l / c_m)
                     elif st_l == "matched" and st_m == "above_range":
@@ -805,7 +807,8 @@ def adaptive_speedups(rows, rhs_cost=None) -> dict:
                         "spread": [min(sps), max(sps)] if ok else None,
                         "bound": bound if math.isfinite(bound) else None}
                 if ok:
-                    cell.update(_cost_split(rows, scene, err, solver, sp, reps, (rhs_cost or {}).get(scene)))
+                    cell.update(_cost_split(rows, scene, err, solver, sp, float(np.median(lsoda_costs)),
+                                            (rhs_cost or {}).get(scene)))
                 table[scene][f"{err:g}"] = cell
                 if ok and sp < worst:
                     worst = sp
@@ -820,8 +823,9 @@ def adaptive_speedups(rows, rhs_cost=None) -> dict:
     return out
 
 
-def _cost_split(rows, scene, err, solver, speedup, reps, rhs) -> dict:
-    """``adaptive_speedups``' decomposition of a matched cell (nfev_ratio, per_call_cost_ratio, rhs_only_bound)."""
+def _cost_split(rows, scene, err, solver, speedup, lsoda_cost, rhs) -> dict:
+    """``adaptive_speedups``' decomposition of a matched cell (nfev_ratio, per_call_cost_ratio, rhs_only_bound);
+    lsoda_cost: the median over the timing passes of LSODA's interpolated cost there [s/s]."""
     n_l, st_l = _nfev_at(rows, scene, err)
     n_m, st_m = _nfev_at(rows, scene, err, solver)
     ratio = n_l / n_m if st_l == st_m == "matched" and n_m > 0 else float("nan")
@@ -829,8 +833,7 @@ def _cost_split(rows, scene, err, solver, speedup, reps, rhs) -> dict:
            "per_call_cost_ratio": speedup / ratio if math.isfinite(ratio) else float("nan"),
            "rhs_only_bound": float("nan")}
     if rhs and math.isfinite(ratio):
-        c_l = float(np.median([_lsoda_cost_at(rows, scene, err, rep=rep)[0] for rep in reps]))
-        out["rhs_only_bound"] = c_l / (n_m * rhs["rhs_call_s"] / rhs["duration_s"])
+        out["rhs_only_bound"] = lsoda_cost / (n_m * rhs["rhs_call_s"] / rhs["duration_s"])
     return out
 
 
@@ -842,12 +845,8 @@ def rhs_call_cost(scene, n: int = 20000, repeats: int = 5) -> dict:
     u = np.array([3000.0, 0.0])
     dx = np.empty_like(x)
     loop(x.copy(), u, scene.P, scene.F, dx, 10)
-    best = math.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        loop(x.copy(), u, scene.P, scene.F, dx, n)
-        best = min(best, (time.perf_counter() - t0) / n)
-    return {"rhs_call_s": best, "duration_s": scene.duration_s}
+    wall, _ = _best_time(lambda: loop(x.copy(), u, scene.P, scene.F, dx, n), 1.0, repeats)
+    return {"rhs_call_s": wall / n, "duration_s": scene.duration_s}
 
 
 @functools.lru_cache(maxsize=None)

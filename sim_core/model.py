@@ -460,8 +460,7 @@ def _jacobian(x, u, P, F, f0, J, xp, fp, mh, from_mh):
         iq = F[F_I_Q_TOP + k]
         if ixi < 0 and iq < 0:
             continue
-        fk = f0_ if k == 0 else f1_
-        lam1, m_E, m_H, sin_t, dlam, lam_e, m_C, cos_t = fk[:8]
+        lam1, m_E, m_H, sin_t, dlam, lam_e, m_C, cos_t, _, _, _, exp_eb = f0_ if k == 0 else f1_
         dforce = 2.0 * math.pi * P[P_R_EFF] * m_H * sin_t  # d(force)/d(sigma), eq (7)
         if k == 0:
             dforce = -dforce
@@ -483,7 +482,7 @@ def _jacobian(x, u, P, F, f0, J, xp, fp, mh, from_mh):
             if F[F_ELECTRICAL] == ElectricalKind.RC_LEAK:
                 area = _leak_area(cos_t, P)
                 # eq 15's exp(E / Eb) is the membrane's own (exp_eb), not taken again
-                di_leak = P[P_GAMMA] * area * fk[11] * (1.0 + m_E / P[P_EB]) * dE
+                di_leak = P[P_GAMMA] * area * exp_eb * (1.0 + m_E / P[P_EB]) * dE
             J[iq, iq] = -1.0 / (m_C * P[P_RS]) - di_leak
     return 0
 
