@@ -298,7 +298,7 @@ def _adaptive_row(scene, method, rtol, truth, budget) -> Row:
     e_s, e_e = _errors(truth, t, run["stroke_m"][sl], (run["p_load_w"] if obs == "w_out" else
                                                           run["strain_energy_j"])[sl])
     end = np.array([0.0, T])
-    wall, reps = _best_time(lambda: runs.reference(scene, end, method=method, rtol=rtol), budget, 3)
+    wall, reps = _best_time(lambda: runs.reference(scene, end, method=method, rtol=rtol), budget)
     return Row("adaptive", scene.name, f"solve_ivp:{method}", wall / T, e_s, e_e, obs, run.stable,
                ";".join(n for n, _ in run.events), "", None, None, rtol, scene.n_states, reps,
                getattr(run, "nfev", None))
@@ -377,7 +377,7 @@ def retime_adaptive(rows, budget_s, repeats=MATCH_REPEATS, quiet=False):
             if r.solver.startswith("solve_ivp:"):
                 method = r.solver.split(":", 1)[1]
                 end = np.array([0.0, T])
-                wall, _ = _best_time(lambda: runs.reference(scene, end, method=method, rtol=r.rtol), budget_s, 3)
+                wall, _ = _best_time(lambda: runs.reference(scene, end, method=method, rtol=r.rtol), budget_s)
             else:
                 wall, _ = _best_time(lambda: runs.simulate(scene, r.solver, T, rtol=r.rtol), budget_s)
             r.wall_repeats.append(wall / T)
