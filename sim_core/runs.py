@@ -226,6 +226,8 @@ def reference(scene: Scene, t_eval: np.ndarray, drive: Waveform | None = None, m
     With ``hold_dt_s`` the input is the zero-order hold of the drive at that period (what the
     fixed-step solvers see); otherwise square drives are exact and sines are held over
     sub-intervals of at most 1/(200 f) (so a sine reference is itself an approximation, stated).
+    A sample at a segment's start is its start state, one at the run's end the end state; only a segment
+    with a sample inside it asks solve_ivp for its interpolant.
     """
     if scene.algebraic:
         raise ValueError("reference: algebraic scenes have no ODE (use simulate)")
