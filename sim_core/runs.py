@@ -254,18 +254,19 @@ def reference(scene: Scene, t_eval: np.ndarray, drive: Waveform | None = None, m
         else:
             u = np.array(drive.value(0.5 * (t0 + t1)) if drive.kind == "square" else drive.value(t0))
         mask = (t_eval >= t0 - 1e-12) & (t_eval < t1 - 1e-12) if t1 < t_end else (t_eval >= t0 - 1e-12)
-        at_start = np.abs(t_eval - t0) <= 1e-12
-        at_end = (t_eval >= t1 - 1e-12) if t1 >= t_end else np.zeros_like(mask)
+        idx = np.flatnonzero(mask)
+        at_start = np.abs(t_eval[idx] - t0) <= 1e-12
+        at_end = (t_eval[idx] >= t1 - 1e-12) & (t1 >= t_end)
         # the interpolant only where a sample lies inside the segment: solve_ivp builds it at every step
         # in Python, which for LSODA is ~40 % of a run that samples nothing inside (the bench's timing runs)
-        dense = bool(np.any(mask & ~at_start & ~at_end))
+        dense = bool(np.any(~at_start & ~at_end))
         sol = solve_ivp(_rhs_py(scene, u), (t0, t1), x, method=method, rtol=rtol, atol=atol_v, dense_output=dense)
         nfev += sol.nfev
         if not sol.success:
             events.append(("non_finite", t0))
             break
-        for j in np.flatnonzero(mask):
-            xs = x if at_start[j] else (sol.y[:, -1] if at_end[j] else sol.sol(t_eval[j]))
+        for j, start, end in zip(idx, at_start, at_end):
+            xs = x if start else (sol.y[:, -1] if end else sol.sol(t_eval[j]))
             uj = np.array(drive.value(t_eval[j])) if not hold_dt_s else u
             model.outputs(xs, uj, scene.P, scene.F, Y[j])
         x = sol.y[:, -1].copy()
