@@ -175,6 +175,32 @@ def _best_time(fn, budget_s: float, max_repeats: int = 25) -> tuple[float, int]:
     return best, n
 
 
+def _best_times_interleaved(fns, budget_s: float, max_repeats: int = 25,
+                            clock=time.perf_counter) -> tuple[list[float], list[int]]:
+    """``_best_time`` of every fn of ``fns``, run in rounds: each round runs every fn still timed once, in
+    turn (the order reversed every other round), so that all of them see the machine of the same seconds.
+    Each fn keeps ``_best_time``'s rule of its own (at least 3 runs, 1 if one run exceeds the budget, more
+    while its budget lasts, at most max_repeats) and leaves the rounds when it has met it. Returns (the
+    best time of each fn, its number of runs)."""
+    best = [math.inf] * len(fns)
+    spent = [0.0] * len(fns)
+    runs = [0] * len(fns)
+    active = list(range(len(fns)))
+    rnd = 0
+    while active:
+        for i in (active if rnd % 2 == 0 else active[::-1]):
+            t0 = clock()
+            fns[i]()
+            dt = clock() - t0
+            best[i] = min(best[i], dt)
+            spent[i] += dt
+            runs[i] += 1
+        active = [i for i in active if runs[i] < max_repeats
+                  and not (spent[i] >= budget_s and runs[i] >= (1 if best[i] > budget_s else 3))]
+        rnd += 1
+    return best, runs
+
+
 def _best_time_pair(fa, fb, budget_s: float, rounds: int = 15) -> tuple[float, float]:
     """Best times of fa and fb measured alternately, so that both see the same load."""
     ba = bb = math.inf
@@ -298,7 +324,8 @@ def _adaptive_row(scene, method, rtol, truth, budget) -> Row:
     e_s, e_e = _errors(truth, t, run["stroke_m"][sl], (run["p_load_w"] if obs == "w_out" else
                                                           run["strain_energy_j"])[sl])
     end = np.array([0.0, T])
-    wall, reps = _best_time(lambda: runs.reference(scene, end, method=method, rtol=rtol), budget)
+    wall, reps = (float("nan"), 0) if budget is None else _best_time(
+        lambda: runs.reference(scene, end, method=method, rtol=rtol), budget)
     return Row("adaptive", scene.name, f"solve_ivp:{method}", wall / T, e_s, e_e, obs, run.stable,
                ";".join(n for n, _ in run.events), "", None, None, rtol, scene.n_states, reps,
                getattr(run, "nfev", None))
@@ -306,7 +333,8 @@ def _adaptive_row(scene, method, rtol, truth, budget) -> Row:
 
 def _own_adaptive_row(scene, solver, rtol, truth, budget) -> Row:
     """A compiled adaptive method (sim_core.adaptive) at rtol: the error from a run sampled on
-    the 1 ms grid, the cost from a run that records only its two end points."""
+    the 1 ms grid, the cost from a run that records only its two end points (budget None: not timed
+    here, ``time_adaptive`` times it)."""
     from sim_core import runs
 
     T = scene.duration_s
@@ -314,13 +342,22 @@ def _own_adaptive_row(scene, solver, rtol, truth, budget) -> Row:
     e_s, e_e = _errors(truth, *_run_series(run, truth.observable))
     if not run.stable:
         e_s = e_e = float("nan")
-    wall, reps = _best_time(lambda: runs.simulate(scene, solver, T, rtol=rtol), budget)
+    wall, reps = (float("nan"), 0) if budget is None else _best_time(
+        lambda: runs.simulate(scene, solver, T, rtol=rtol), budget)
     return Row("adaptive", scene.name, solver, wall / T, e_s, e_e, truth.observable, run.stable,
                ";".join(n for n, _ in run.events), "", None, None, rtol, scene.n_states, reps, run.nfev)
 
 
-def bench_rows(scenes, dts, rtols, budget_s, quiet=False, truths=None, adaptive_rtols=ADAPTIVE_RTOL_QUICK):
-    """Fixed-step and adaptive rows for every scene (quasi_static rows go to the reduced set)."""
+def _cost_text(row) -> str:
+    return (f"{row.wall_s_per_sim_s * 1e3:8.3f} ms/s" if math.isfinite(row.wall_s_per_sim_s)
+            else "  (timed in the interleaved passes)")
+
+
+def bench_rows(scenes, dts, rtols, budget_s, quiet=False, truths=None, adaptive_rtols=ADAPTIVE_RTOL_QUICK,
+               time_adaptive_rows=True):
+    """Fixed-step and adaptive rows for every scene (quasi_static rows go to the reduced set).
+    time_adaptive_rows False: the adaptive rows' errors only (their cost NaN), for ``time_adaptive``."""
+    adaptive_budget = budget_s if time_adaptive_rows else None
     from sim_core.scene import load_scene
 
     rows = []
@@ -341,47 +378,54 @@ def bench_rows(scenes, dts, rtols, budget_s, quiet=False, truths=None, adaptive_
                      f"err_d={row.stroke_error_rel:.2e} err_E={row.energy_error_rel:.2e} {row.events}", quiet)
         for method, tols in rtols.items():
             for rtol in tols:
-                row = _adaptive_row(scene, method, rtol, truth, budget_s)
+                row = _adaptive_row(scene, method, rtol, truth, adaptive_budget)
                 rows.append(row)
-                _log(f"  {name:20s} {method:5s} rtol={rtol:<7g} {row.wall_s_per_sim_s * 1e3:8.3f} ms/s "
+                _log(f"  {name:20s} {method:5s} rtol={rtol:<7g} {_cost_text(row)} "
                      f"err_d={row.stroke_error_rel:.2e} err_E={row.energy_error_rel:.2e}", quiet)
         for solver in ADAPTIVE:
             for rtol in adaptive_rtols:
-                row = _own_adaptive_row(scene, solver, rtol, truth, budget_s)
+                row = _own_adaptive_row(scene, solver, rtol, truth, adaptive_budget)
                 rows.append(row)
-                _log(f"  {name:20s} {solver:6s} rtol={rtol:<7g} {row.wall_s_per_sim_s * 1e3:8.3f} ms/s "
+                _log(f"  {name:20s} {solver:6s} rtol={rtol:<7g} {_cost_text(row)} "
                      f"err_d={row.stroke_error_rel:.2e} err_E={row.energy_error_rel:.2e} nfev={row.nfev} "
                      f"{row.events}", quiet)
     return rows, truths
 
 
-def retime_adaptive(rows, budget_s, repeats=MATCH_REPEATS, quiet=False):
-    """Time every adaptive row (``kind == "adaptive"``: LSODA/Radau and the compiled methods) again in
-    ``repeats - 1`` further passes over all of them, so that each pass sees the machine's load at its own
-    time; row.wall_repeats = the cost of each pass (the first is the row's own). The errors are
-    deterministic and not re-run."""
+def time_adaptive(rows, budget_s, repeats=MATCH_REPEATS, quiet=False):
+    """Time every adaptive row (``kind == "adaptive"``: LSODA/Radau and the compiled methods) in ``repeats``
+    passes over all of them. Within a pass the rows of one scene are timed together, interleaved
+    (``_best_times_interleaved``: LSODA's runs and the compiled methods' alternate), so that a matched cell
+    compares costs measured in the same seconds; each pass sees the machine's load at its own time.
+    row.wall_repeats = the cost of each pass, row.wall_s_per_sim_s = their median, row.repeats = the timed
+    runs over all passes. The errors are deterministic and not re-run."""
     from sim_core import runs
     from sim_core.scene import load_scene
 
-    scenes = {}
+    by_scene = {}
     for r in rows:
         if r.kind == "adaptive":
-            r.wall_repeats = [r.wall_s_per_sim_s]
-    for k in range(1, repeats):
+            by_scene.setdefault(r.scene, []).append(r)
+            r.wall_repeats = []
+            r.repeats = 0
+    for k in range(repeats):
         t0 = time.perf_counter()
-        for r in rows:
-            if r.kind != "adaptive":
-                continue
-            scene = scenes.setdefault(r.scene, load_scene(r.scene))
+        for name, rs in by_scene.items():
+            scene = load_scene(name)
             T = scene.duration_s
-            if r.solver.startswith("solve_ivp:"):
-                method = r.solver.split(":", 1)[1]
-                end = np.array([0.0, T])
-                wall, _ = _best_time(lambda: runs.reference(scene, end, method=method, rtol=r.rtol), budget_s)
-            else:
-                wall, _ = _best_time(lambda: runs.simulate(scene, r.solver, T, rtol=r.rtol), budget_s)
-            r.wall_repeats.append(wall / T)
-        _log(f"[bench] adaptive timing pass {k + 1}/{repeats} in {time.perf_counter() - t0:.1f} s", quiet)
+            end = np.array([0.0, T])
+            fns = [(lambda m=r.solver.split(":", 1)[1], rt=r.rtol: runs.reference(scene, end, method=m, rtol=rt))
+                   if r.solver.startswith("solve_ivp:") else
+                   (lambda m=r.solver, rt=r.rtol: runs.simulate(scene, m, T, rtol=rt)) for r in rs]
+            best, n = _best_times_interleaved(fns, budget_s)
+            for r, b, nr in zip(rs, best, n):
+                r.wall_repeats.append(b / T)
+                r.repeats += nr
+        _log(f"[bench] adaptive timing pass {k + 1}/{repeats} (each scene's rows interleaved) in "
+             f"{time.perf_counter() - t0:.1f} s", quiet)
+    for rs in by_scene.values():
+        for r in rs:
+            r.wall_s_per_sim_s = float(np.median(r.wall_repeats))
 
 
 def reduced_rows(labels, budget_s, quiet=False, truths=None):
@@ -762,7 +806,7 @@ def _curve_at(rows, scene, err, solver, value):
 def adaptive_speedups(rows, rhs_cost=None) -> dict:
     """Per compiled adaptive method, per dynamic scene, per stroke error in MATCH_ERRORS: LSODA's
     cost over the method's cost, both interpolated on their work-precision curves ('matched'
-    only when the error lies inside both sweeps), in each timing pass (``retime_adaptive``): a cell's
+    only when the error lies inside both sweeps), in each timing pass (``time_adaptive``): a cell's
     speed-up is the median over the passes, with its spread (min, max) and every pass's value. A
     method's figure is its worst matched cell (the claim 'at every scene and error').
 
@@ -1142,8 +1186,9 @@ def main(argv=None) -> int:
     numba.set_num_threads(1)  # per-run timing on one core (kernels.run is serial anyway)
     try:
         rows, truths = bench_rows(scenes, dts, rtols, budget, quiet,
-                                  adaptive_rtols=ADAPTIVE_RTOL_QUICK if args.quick else ADAPTIVE_RTOL_FULL)
-        retime_adaptive(rows, budget, MATCH_REPEATS, quiet)
+                                  adaptive_rtols=ADAPTIVE_RTOL_QUICK if args.quick else ADAPTIVE_RTOL_FULL,
+                                  time_adaptive_rows=False)
+        time_adaptive(rows, budget, MATCH_REPEATS, quiet)
         labels = REDUCTIONS_QUICK if args.quick else tuple(lbl for _, lbl, _ in REDUCTIONS)
         rows += reduced_rows(labels, budget, quiet, truths)
         rows += reduced_adaptive_rows(labels, budget, quiet, truths)

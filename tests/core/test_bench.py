@@ -121,6 +121,42 @@ def test_a_cell_too_loose_for_the_method_is_a_bound():
     assert ad["worst_with_bounds"] == pytest.approx(10 * 2 ** 0.5)
 
 
+class _FakeClock:
+    """A clock that only the timed functions move: each call of fn i advances it by cost[i]."""
+
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+
+def test_interleaved_timing_alternates_and_keeps_each_functions_own_rule():
+    clock = _FakeClock()
+    calls = []
+
+    def fn(i, cost):
+        def run():
+            calls.append(i)
+            clock.t += cost[len([c for c in calls if c == i]) - 1] if isinstance(cost, list) else cost
+        return run
+
+    # fn 0 is dear (0.04 s a run: the budget 0.1 s is spent after 3 runs), fn 1 and 2 cheap (stopped by the
+    # 25-run cap); fn 2's third run is its fastest
+    fns = [fn(0, 0.04), fn(1, 1e-3), fn(2, [3e-3, 2e-3, 1e-3] + [4e-3] * 30)]
+    best, runs = bench._best_times_interleaved(fns, 0.1, max_repeats=25, clock=clock)
+    assert runs == [3, 25, 25]
+    assert best == pytest.approx([0.04, 1e-3, 1e-3])
+    # the rounds: every fn still timed runs once per round, in turn, the order reversed every other round
+    assert calls[:9] == [0, 1, 2, 2, 1, 0, 0, 1, 2]
+    assert calls[9:13] == [2, 1, 1, 2]
+    # _best_time's own rule for a single fn: the same number of runs and the same best
+    for cost in (0.04, 1e-3, 0.5):
+        clock.t = 0.0
+        b1, n1 = bench._best_times_interleaved([fn(9, cost)], 0.1, clock=clock)
+        assert n1 == [{0.04: 3, 1e-3: 25, 0.5: 1}[cost]] and b1 == [pytest.approx(cost)]
+
+
 @pytest.mark.slow
 def test_main_json_contract(tmp_path, capsys):
     rc = bench.main(["--quick", "--scenes", "leg_energy_recovery", "--no-sweep", "--json", "--quiet",
@@ -135,6 +171,9 @@ def test_main_json_contract(tmp_path, capsys):
             "reductions_table"} <= set(obj["summary"])
     adaptive = [r for r in obj["rows"] if r["kind"] == "adaptive"]
     assert adaptive and all(len(r["wall_repeats"]) == bench.MATCH_REPEATS for r in adaptive)
+    # every adaptive row's cost is the median of its interleaved passes, each of at least 3 runs
+    assert all(r["wall_s_per_sim_s"] == np.median(r["wall_repeats"]) and r["repeats"] >= 3 * bench.MATCH_REPEATS
+               for r in adaptive)
     at_1ms = [r for r in obj["rows"] if r["kind"] == "fixed" and r["dt_s"] == 1e-3 and r["solver"] == "ros2"]
     assert at_1ms and all(r["stable"] and r["stroke_error_rel"] < 0.01 for r in at_1ms)
     for name in ("bench.csv", "bench.json", "work_precision.png"):
