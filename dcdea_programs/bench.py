@@ -175,28 +175,39 @@ def _best_time(fn, budget_s: float, max_repeats: int = 25) -> tuple[float, int]:
     return best, n
 
 
-def _best_times_interleaved(fns, budget_s: float, max_repeats: int = 25,
+def _best_times_interleaved(fns, budget_s: float, max_repeats: int = 25, burst: int = 3,
                             clock=time.perf_counter) -> tuple[list[float], list[int]]:
-    """``_best_time`` of every fn of ``fns``, run in rounds: each round runs every fn still timed once, in
-    turn (the order reversed every other round), so that all of them see the machine of the same seconds.
-    Each fn keeps ``_best_time``'s rule of its own (at least 3 runs, 1 if one run exceeds the budget, more
-    while its budget lasts, at most max_repeats) and leaves the rounds when it has met it. Returns (the
-    best time of each fn, its number of runs)."""
+    """``_best_time`` of every fn of ``fns``, run in rounds: each round runs every fn still timed ``burst``
+    times back to back, fn after fn (the order reversed every other round), so that all of them see the
+    machine of the same seconds.
+
+    The burst: the first run after another fn's runs finds the caches cold. rodas5p's best of 9 runs, each
+    after an LSODA run, was 16-17 % above its best of 9 back to back; in bursts of 3, 2 %; LSODA's within 2 %
+    either way (the leg and mass_dashpot, 25 alternations each). Each fn keeps ``_best_time``'s rule of its
+    own (at least 3 runs, 1 if one run exceeds the budget, more while its budget lasts, at most
+    max_repeats), tested after every run, and leaves the rounds when it has met it. Returns (the best time
+    of each fn, its number of runs)."""
     best = [math.inf] * len(fns)
     spent = [0.0] * len(fns)
     runs = [0] * len(fns)
+
+    def done(i):
+        return runs[i] >= max_repeats or (spent[i] >= budget_s and runs[i] >= (1 if best[i] > budget_s else 3))
+
     active = list(range(len(fns)))
     rnd = 0
     while active:
         for i in (active if rnd % 2 == 0 else active[::-1]):
-            t0 = clock()
-            fns[i]()
-            dt = clock() - t0
-            best[i] = min(best[i], dt)
-            spent[i] += dt
-            runs[i] += 1
-        active = [i for i in active if runs[i] < max_repeats
-                  and not (spent[i] >= budget_s and runs[i] >= (1 if best[i] > budget_s else 3))]
+            for _ in range(burst):
+                t0 = clock()
+                fns[i]()
+                dt = clock() - t0
+                best[i] = min(best[i], dt)
+                spent[i] += dt
+                runs[i] += 1
+                if done(i):
+                    break
+        active = [i for i in active if not done(i)]
         rnd += 1
     return best, runs
 

@@ -144,12 +144,13 @@ def test_interleaved_timing_alternates_and_keeps_each_functions_own_rule():
     # fn 0 is dear (0.04 s a run: the budget 0.1 s is spent after 3 runs), fn 1 and 2 cheap (stopped by the
     # 25-run cap); fn 2's third run is its fastest
     fns = [fn(0, 0.04), fn(1, 1e-3), fn(2, [3e-3, 2e-3, 1e-3] + [4e-3] * 30)]
-    best, runs = bench._best_times_interleaved(fns, 0.1, max_repeats=25, clock=clock)
+    best, runs = bench._best_times_interleaved(fns, 0.1, max_repeats=25, burst=2, clock=clock)
     assert runs == [3, 25, 25]
     assert best == pytest.approx([0.04, 1e-3, 1e-3])
-    # the rounds: every fn still timed runs once per round, in turn, the order reversed every other round
-    assert calls[:9] == [0, 1, 2, 2, 1, 0, 0, 1, 2]
-    assert calls[9:13] == [2, 1, 1, 2]
+    # the rounds: every fn still timed runs a burst of 2 per round, fn after fn, the order reversed every other
+    # round; fn 0 stops in its second burst, after the run that meets its rule
+    assert calls[:12] == [0, 0, 1, 1, 2, 2, 2, 2, 1, 1, 0, 1]
+    assert calls[12:16] == [1, 2, 2, 2]
     # _best_time's own rule for a single fn: the same number of runs and the same best
     for cost in (0.04, 1e-3, 0.5):
         clock.t = 0.0
