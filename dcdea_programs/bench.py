@@ -4,7 +4,8 @@ For each scene x solver x step size (fixed-step, compiled) or relative tolerance
 ``solve_ivp`` LSODA / Radau on the same rhs, restarted at every drive edge) one row:
 
 - cost: ``wall_s_per_sim_s`` (best of a few repeats after a compiling run; one thread;
-  the run records nothing, so only stepping and health checks are timed) and
+  the run records nothing, so only stepping and health checks are timed; the adaptive rows: the median of
+  ``MATCH_REPEATS`` passes, each scene's rows interleaved within a pass, ``time_adaptive``) and
   ``real_time_factor`` = 1 / wall_s_per_sim_s;
 - ``stroke_error_rel``: RMS of d - d_ref over the last drive period, divided by the
   reference's peak-to-peak stroke over that period;
