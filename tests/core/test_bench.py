@@ -121,24 +121,18 @@ def test_a_cell_too_loose_for_the_method_is_a_bound():
     assert ad["worst_with_bounds"] == pytest.approx(10 * 2 ** 0.5)
 
 
-class _FakeClock:
-    """A clock that only the timed functions move: each call of fn i advances it by cost[i]."""
-
-    def __init__(self):
-        self.t = 0.0
-
-    def __call__(self):
-        return self.t
-
-
 def test_interleaved_timing_alternates_and_keeps_each_functions_own_rule():
-    clock = _FakeClock()
+    now = [0.0]  # a clock that only the timed functions move: a run of fn i advances it by its cost
+
+    def clock():
+        return now[0]
+
     calls = []
 
     def fn(i, cost):
         def run():
             calls.append(i)
-            clock.t += cost[len([c for c in calls if c == i]) - 1] if isinstance(cost, list) else cost
+            now[0] += cost[calls.count(i) - 1] if isinstance(cost, list) else cost
         return run
 
     # fn 0 is dear (0.04 s a run: the budget 0.1 s is spent after 3 runs), fn 1 and 2 cheap (stopped by the
@@ -153,7 +147,7 @@ def test_interleaved_timing_alternates_and_keeps_each_functions_own_rule():
     assert calls[12:16] == [1, 2, 2, 2]
     # _best_time's own rule for a single fn: the same number of runs and the same best
     for cost in (0.04, 1e-3, 0.5):
-        clock.t = 0.0
+        now[0] = 0.0
         b1, n1 = bench._best_times_interleaved([fn(9, cost)], 0.1, clock=clock)
         assert n1 == [{0.04: 3, 1e-3: 25, 0.5: 1}[cost]] and b1 == [pytest.approx(cost)]
 
