@@ -369,8 +369,9 @@ def bench_rows(scenes, dts, rtols, budget_s, quiet=False, truths=None, adaptive_
                time_adaptive_rows=True):
     """Fixed-step and adaptive rows for every scene (quasi_static rows go to the reduced set).
     time_adaptive_rows False: the adaptive rows' errors only (their cost NaN), for ``time_adaptive``."""
-    adaptive_budget = budget_s if time_adaptive_rows else None
     from sim_core.scene import load_scene
+
+    adaptive_budget = budget_s if time_adaptive_rows else None
 
     rows = []
     truths = {} if truths is None else truths
@@ -420,15 +421,19 @@ def time_adaptive(rows, budget_s, repeats=MATCH_REPEATS, quiet=False):
             by_scene.setdefault(r.scene, []).append(r)
             r.wall_repeats = []
             r.repeats = 0
+    timed = {}  # per scene: its duration and a timed run for each of its rows (the scene loaded once)
+    for name, rs in by_scene.items():
+        sc = load_scene(name)
+        T = sc.duration_s
+        end = np.array([0.0, T])
+        timed[name] = (T, [
+            (lambda s=sc, e=end, m=r.solver.split(":", 1)[1], rt=r.rtol: runs.reference(s, e, method=m, rtol=rt))
+            if r.solver.startswith("solve_ivp:") else
+            (lambda s=sc, T=T, m=r.solver, rt=r.rtol: runs.simulate(s, m, T, rtol=rt)) for r in rs])
     for k in range(repeats):
         t0 = time.perf_counter()
         for name, rs in by_scene.items():
-            scene = load_scene(name)
-            T = scene.duration_s
-            end = np.array([0.0, T])
-            fns = [(lambda m=r.solver.split(":", 1)[1], rt=r.rtol: runs.reference(scene, end, method=m, rtol=rt))
-                   if r.solver.startswith("solve_ivp:") else
-                   (lambda m=r.solver, rt=r.rtol: runs.simulate(scene, m, T, rtol=rt)) for r in rs]
+            T, fns = timed[name]
             best, n = _best_times_interleaved(fns, budget_s)
             for r, b, nr in zip(rs, best, n):
                 r.wall_repeats.append(b / T)
