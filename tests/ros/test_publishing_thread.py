@@ -35,11 +35,11 @@ def test_free_running_outputs_go_out_from_their_own_thread(launch, graph, monkey
     graph.spin_until(lambda: diag_status(diag, ": simulator"), 60, "diagnostics")
     names = _threads(sim.proc.pid)
     assert {"dcdea_step", "dcdea_publish"} <= names and "dcdea_diag" not in names, names
-    values = diag_status(diag, ": simulator")[2]
-    # the sending thread's counters are reported, and it publishes what the stepping thread hands it
-    graph.spin_until(lambda: int(diag_status(diag, ": simulator")[2].get("publish_instants_sent", 0)) > 10, 30,
-                     "publish instants sent")
-    assert "publish_instants_dropped" in values and len(log.rows) > 10
+    # the sending thread's counters are reported, and it publishes what the stepping thread hands it: the
+    # node's count runs from its start, the observer's rows from its match, so both are waited for
+    graph.spin_until(lambda: int(diag_status(diag, ": simulator")[2].get("publish_instants_sent", 0)) > 10
+                     and len(log.rows) > 10, 30, "publish instants sent and received")
+    assert "publish_instants_dropped" in diag_status(diag, ": simulator")[2]
     assert sim.stop(signal.SIGINT) == 0, sim.output()
 
 
