@@ -160,20 +160,10 @@ def _log(msg: str, quiet: bool) -> None:
 
 def _best_time(fn, budget_s: float, max_repeats: int = 25) -> tuple[float, int]:
     """Best wall time of fn() over repeats: at least 3 (1 if a single run exceeds the budget),
-    more while the budget lasts. The minimum is the least contaminated by other load."""
-    best = math.inf
-    spent = 0.0
-    n = 0
-    while n < max_repeats:
-        t0 = time.perf_counter()
-        fn()
-        dt = time.perf_counter() - t0
-        best = min(best, dt)
-        spent += dt
-        n += 1
-        if spent >= budget_s and n >= (1 if dt > budget_s else 3):
-            break
-    return best, n
+    more while the budget lasts, at most max_repeats. The minimum is the least contaminated by other load.
+    (``_best_times_interleaved`` of fn alone: one rule for both.)"""
+    best, n = _best_times_interleaved([fn], budget_s, max_repeats)
+    return best[0], n[0]
 
 
 def _best_times_interleaved(fns, budget_s: float, max_repeats: int = 25, burst: int = 3,
@@ -184,16 +174,17 @@ def _best_times_interleaved(fns, budget_s: float, max_repeats: int = 25, burst: 
 
     The burst: the first run after another fn's runs finds the caches cold. rodas5p's best of 9 runs, each
     after an LSODA run, was 16-17 % above its best of 9 back to back; in bursts of 3, 2 %; LSODA's within 2 %
-    either way (the leg and mass_dashpot, 25 alternations each). Each fn keeps ``_best_time``'s rule of its
-    own (at least 3 runs, 1 if one run exceeds the budget, more while its budget lasts, at most
-    max_repeats), tested after every run, and leaves the rounds when it has met it. Returns (the best time
+    either way (the leg and mass_dashpot, 25 alternations each). Each fn keeps the rule of its own, tested
+    after every run: it is done at max_repeats runs, or once its runs have spent the budget and number at
+    least 3 (1 if its last run alone exceeded the budget); then it leaves the rounds. Returns (the best time
     of each fn, its number of runs)."""
     best = [math.inf] * len(fns)
     spent = [0.0] * len(fns)
     runs = [0] * len(fns)
+    last = [0.0] * len(fns)
 
     def done(i):
-        return runs[i] >= max_repeats or (spent[i] >= budget_s and runs[i] >= (1 if best[i] > budget_s else 3))
+        return runs[i] >= max_repeats or (spent[i] >= budget_s and runs[i] >= (1 if last[i] > budget_s else 3))
 
     active = list(range(len(fns)))
     rnd = 0
@@ -206,6 +197,7 @@ def _best_times_interleaved(fns, budget_s: float, max_repeats: int = 25, burst: 
                 best[i] = min(best[i], dt)
                 spent[i] += dt
                 runs[i] += 1
+                last[i] = dt
                 if done(i):
                     break
         active = [i for i in active if not done(i)]
@@ -324,10 +316,10 @@ def _fixed_row(scene, solver, jac_every, dt, truth, budget, kind="fixed", varian
                ";".join(names), variant, jac_every, dt, None, scene.n_states, reps)
 
 
-def _adaptive_row(scene, method, rtol, truth, budget) -> Row:
+def _adaptive_row(scene, method, rtol, truth) -> Row:
+    """solve_ivp's ``method`` at rtol: its error on the last period's grid (its cost: ``time_adaptive``)."""
     from sim_core import runs
 
-    T = scene.duration_s
     k, t = _last_period_grid(scene)
     t_eval = np.concatenate([[0.0], t])
     run = runs.reference(scene, t_eval, method=method, rtol=rtol)
@@ -335,11 +327,8 @@ def _adaptive_row(scene, method, rtol, truth, budget) -> Row:
     obs = truth.observable
     e_s, e_e = _errors(truth, t, run["stroke_m"][sl], (run["p_load_w"] if obs == "w_out" else
                                                           run["strain_energy_j"])[sl])
-    end = np.array([0.0, T])
-    wall, reps = (float("nan"), 0) if budget is None else _best_time(
-        lambda: runs.reference(scene, end, method=method, rtol=rtol), budget)
-    return Row("adaptive", scene.name, f"solve_ivp:{method}", wall / T, e_s, e_e, obs, run.stable,
-               ";".join(n for n, _ in run.events), "", None, None, rtol, scene.n_states, reps,
+    return Row("adaptive", scene.name, f"solve_ivp:{method}", float("nan"), e_s, e_e, obs, run.stable,
+               ";".join(n for n, _ in run.events), "", None, None, rtol, scene.n_states, 0,
                getattr(run, "nfev", None))
 
 
@@ -360,18 +349,10 @@ def _own_adaptive_row(scene, solver, rtol, truth, budget) -> Row:
                ";".join(n for n, _ in run.events), "", None, None, rtol, scene.n_states, reps, run.nfev)
 
 
-def _cost_text(row) -> str:
-    return (f"{row.wall_s_per_sim_s * 1e3:8.3f} ms/s" if math.isfinite(row.wall_s_per_sim_s)
-            else "  (timed in the interleaved passes)")
-
-
-def bench_rows(scenes, dts, rtols, budget_s, quiet=False, truths=None, adaptive_rtols=ADAPTIVE_RTOL_QUICK,
-               time_adaptive_rows=True):
-    """Fixed-step and adaptive rows for every scene (quasi_static rows go to the reduced set).
-    time_adaptive_rows False: the adaptive rows' errors only (their cost NaN), for ``time_adaptive``."""
+def bench_rows(scenes, dts, rtols, budget_s, quiet=False, truths=None, adaptive_rtols=ADAPTIVE_RTOL_QUICK):
+    """Fixed-step and adaptive rows for every scene (quasi_static rows go to the reduced set); the adaptive
+    rows' errors first, then their costs in ``time_adaptive``'s passes."""
     from sim_core.scene import load_scene
-
-    adaptive_budget = budget_s if time_adaptive_rows else None
 
     rows = []
     truths = {} if truths is None else truths
@@ -391,17 +372,18 @@ def bench_rows(scenes, dts, rtols, budget_s, quiet=False, truths=None, adaptive_
                      f"err_d={row.stroke_error_rel:.2e} err_E={row.energy_error_rel:.2e} {row.events}", quiet)
         for method, tols in rtols.items():
             for rtol in tols:
-                row = _adaptive_row(scene, method, rtol, truth, adaptive_budget)
+                row = _adaptive_row(scene, method, rtol, truth)
                 rows.append(row)
-                _log(f"  {name:20s} {method:5s} rtol={rtol:<7g} {_cost_text(row)} "
+                _log(f"  {name:20s} {method:5s} rtol={rtol:<7g} "
                      f"err_d={row.stroke_error_rel:.2e} err_E={row.energy_error_rel:.2e}", quiet)
         for solver in ADAPTIVE:
             for rtol in adaptive_rtols:
-                row = _own_adaptive_row(scene, solver, rtol, truth, adaptive_budget)
+                row = _own_adaptive_row(scene, solver, rtol, truth, None)
                 rows.append(row)
-                _log(f"  {name:20s} {solver:6s} rtol={rtol:<7g} {_cost_text(row)} "
+                _log(f"  {name:20s} {solver:6s} rtol={rtol:<7g} "
                      f"err_d={row.stroke_error_rel:.2e} err_E={row.energy_error_rel:.2e} nfev={row.nfev} "
                      f"{row.events}", quiet)
+    time_adaptive(rows, budget_s, MATCH_REPEATS, quiet)
     return rows, truths
 
 
@@ -1203,9 +1185,7 @@ def main(argv=None) -> int:
     numba.set_num_threads(1)  # per-run timing on one core (kernels.run is serial anyway)
     try:
         rows, truths = bench_rows(scenes, dts, rtols, budget, quiet,
-                                  adaptive_rtols=ADAPTIVE_RTOL_QUICK if args.quick else ADAPTIVE_RTOL_FULL,
-                                  time_adaptive_rows=False)
-        time_adaptive(rows, budget, MATCH_REPEATS, quiet)
+                                  adaptive_rtols=ADAPTIVE_RTOL_QUICK if args.quick else ADAPTIVE_RTOL_FULL)
         labels = REDUCTIONS_QUICK if args.quick else tuple(lbl for _, lbl, _ in REDUCTIONS)
         rows += reduced_rows(labels, budget, quiet, truths)
         rows += reduced_adaptive_rows(labels, budget, quiet, truths)
